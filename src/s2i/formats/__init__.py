@@ -1,0 +1,29 @@
+"""Dataset formats behind one registry: detect by path, read episodes, write annotated copies.
+
+Importing this package registers every built-in format.
+"""
+
+from s2i.formats.base import (
+    BOUNDARIES,
+    KEPT,
+    MASK_HIGH,
+    MASK_LOW,
+    ORIGINAL_ACTIONS,
+    QUALITY,
+    SCORE,
+    SEGMENT_INDEX,
+    WEIGHT,
+    DatasetFormat,
+    DatasetReader,
+    formats,
+    get_format,
+    open_dataset,
+    register,
+)
+from s2i.formats import robomimic  # noqa: F401  (registers the format)
+
+__all__ = [
+    "BOUNDARIES", "KEPT", "MASK_HIGH", "MASK_LOW", "ORIGINAL_ACTIONS", "QUALITY", "SCORE",
+    "SEGMENT_INDEX", "WEIGHT", "DatasetFormat", "DatasetReader", "formats", "get_format",
+    "open_dataset", "register",
+]

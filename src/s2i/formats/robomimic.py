@@ -1,0 +1,212 @@
+"""robomimic HDF5: ``data/demo_i/{actions, states, rewards, dones, obs/*, next_obs/*}``, ``mask/*``.
+
+Reading is lazy and read-only (h5py mode ``"r"``). Writing copies the source file byte for byte
+to a temporary sibling, adds s2i's datasets to each annotated demo (names in
+:mod:`s2i.formats.base`), replaces ``actions`` by the relabeled ones (the input's stay in
+``actions_original``), adds the ``mask/s2i_high`` / ``mask/s2i_low`` filter keys, and renames the
+copy into place. Everything else (attributes, ``env_args``, ``model_file``, other masks, every obs
+key, states) is preserved because it is never touched.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from pathlib import Path
+from typing import Mapping
+
+import h5py
+import numpy as np
+
+from s2i.episode import HIGH, UNLABELED, Annotation, Episode, KeyMap
+from s2i.errors import DataError, FormatError
+from s2i.formats import base
+from s2i.io import atomic_path
+
+
+def _natural_key(name: str) -> list[object]:
+    return [int(p) if p.isdigit() else p for p in re.split(r"(\d+)", name)]
+
+
+class RobomimicReader(base.DatasetReader):
+    def __init__(self, path: Path, keys: KeyMap = KeyMap()) -> None:
+        self.path = Path(path)
+        self.keys = keys
+        if not h5py.is_hdf5(self.path):
+            raise FormatError(f"{self.path} is not an HDF5 file; give a robomimic .hdf5 dataset")
+        self._file = h5py.File(self.path, "r")
+        if "data" not in self._file:
+            self._file.close()
+            raise DataError(f"{self.path} has no 'data' group; it is not a robomimic dataset")
+        self._data = self._file["data"]
+        self._names = sorted((k for k in self._data.keys() if isinstance(self._data[k], h5py.Group)), key=_natural_key)
+        if not self._names:
+            self._file.close()
+            raise DataError(f"{self.path}: 'data' holds no demos")
+
+    @property
+    def names(self) -> list[str]:
+        return list(self._names)
+
+    @property
+    def masks(self) -> dict[str, list[str]]:
+        if "mask" not in self._file:
+            return {}
+        return {k: [n.decode() if isinstance(n, bytes) else str(n) for n in v[()]] for k, v in self._file["mask"].items()}
+
+    @property
+    def env_args(self) -> dict:
+        raw = self._data.attrs.get("env_args")
+        return json.loads(raw) if raw is not None else {}
+
+    def obs_keys(self, name: str | None = None) -> list[str]:
+        demo = self._data[name or self._names[0]]
+        return sorted(demo["obs"].keys()) if "obs" in demo else []
+
+    def _demo(self, name: str) -> h5py.Group:
+        if name not in self._data:
+            raise DataError(f"{self.path}: no demo named {name!r}")
+        return self._data[name]
+
+    def load(self, name: str) -> Episode:
+        demo = self._demo(name)
+        where = f"{self.path}: {name}"
+        if "actions" not in demo:
+            raise DataError(f"{where} has no 'actions' dataset")
+        # s2i always processes the input's original actions, also when the input is an s2i output.
+        actions = demo[base.ORIGINAL_ACTIONS if base.ORIGINAL_ACTIONS in demo else "actions"][()].astype(np.float64)
+        if actions.ndim == 1:
+            actions = actions[:, None]
+        obs = demo["obs"] if "obs" in demo else None
+        if obs is None:
+            raise DataError(f"{where} has no 'obs' group")
+        t = actions.shape[0]
+        for key, ds in obs.items():
+            if ds.shape[0] != t:
+                raise DataError(
+                    f"{where}: obs/{key} has {ds.shape[0]} steps but actions have {t}; "
+                    "every per-step array must have the same length"
+                )
+
+        def get(key: str | None, required: bool, what: str) -> np.ndarray | None:
+            if key is None:
+                return None
+            if key not in obs:
+                if required:
+                    raise DataError(
+                        f"{where}: no obs key {key!r} for the {what}; available: {', '.join(sorted(obs))}. "
+                        f"Name the right key (e.g. --{what.replace(' ', '-')}-key)"
+                    )
+                return None
+            return obs[key][()]
+
+        eef_pos = get(self.keys.eef_pos, True, "eef pos")
+        images = {k: get(k, True, "image") for k in self.keys.images}
+        return Episode(
+            name=name,
+            actions=actions,
+            eef_pos=np.asarray(eef_pos, dtype=np.float64),
+            eef_quat=None if (q := get(self.keys.eef_quat, False, "eef quat")) is None else q.astype(np.float64),
+            gripper=None if (g := get(self.keys.gripper, False, "gripper")) is None else g.astype(np.float64),
+            images=images,
+            attrs=dict(demo.attrs),
+        )
+
+    def annotation(self, name: str) -> Annotation | None:
+        demo = self._demo(name)
+        if base.BOUNDARIES not in demo:
+            return None
+        b = demo[base.BOUNDARIES][()].astype(np.int64)
+        starts = b[:-1]
+        return Annotation(
+            boundaries=b,
+            quality=demo[base.QUALITY][()][starts].astype(np.int8),
+            score=demo[base.SCORE][()][starts].astype(np.float32),
+            actions=demo["actions"][()] if base.ORIGINAL_ACTIONS in demo else None,
+            kept=demo[base.KEPT][()].astype(bool) if base.KEPT in demo else None,
+        )
+
+    def close(self) -> None:
+        if self._file.id.valid:
+            self._file.close()
+
+
+def _replace(group: h5py.Group, name: str, data: np.ndarray) -> None:
+    if name in group:
+        del group[name]
+    group.create_dataset(name, data=data)
+
+
+def write_annotation(demo: h5py.Group, ann: Annotation) -> None:
+    """Write one demo's annotation into an open, writable robomimic demo group."""
+    t = demo["actions"].shape[0]
+    if ann.length != t:
+        raise DataError(f"annotation of {demo.name} covers {ann.length} steps, the demo has {t}")
+    if ann.actions is not None:
+        if base.ORIGINAL_ACTIONS not in demo:
+            demo.move("actions", base.ORIGINAL_ACTIONS)
+        _replace(demo, "actions", ann.actions.astype(demo[base.ORIGINAL_ACTIONS].dtype))
+    elif base.ORIGINAL_ACTIONS in demo:  # input was relabeled by an earlier run: restore its originals
+        del demo["actions"]
+        demo.move(base.ORIGINAL_ACTIONS, "actions")
+    score = ann.per_step(ann.score).astype(np.float32)
+    quality = ann.per_step(ann.quality).astype(np.int8)
+    kept = ann.kept if ann.kept is not None else np.ones(t, dtype=bool)
+    _replace(demo, base.BOUNDARIES, ann.boundaries.astype(np.int64))
+    _replace(demo, base.SEGMENT_INDEX, ann.segment_index)
+    _replace(demo, base.QUALITY, quality)
+    _replace(demo, base.SCORE, score)
+    _replace(demo, base.KEPT, kept.astype(bool))
+    _replace(demo, base.WEIGHT, step_weights(ann))
+
+
+def step_weights(ann: Annotation) -> np.ndarray:
+    """(T,) float32 per-step weights for weighted BC: the segment's vote score, 1 where unscored."""
+    w = ann.per_step(ann.score).astype(np.float32)
+    return np.where(np.isnan(w), 1.0, w).astype(np.float32)
+
+
+def demo_masks(annotations: Mapping[str, Annotation], threshold: float = 0.5) -> dict[str, list[str]]:
+    """Demo-level filter keys: ``s2i_high`` where the length-weighted share of high segments >= threshold."""
+    high, low = [], []
+    for name, ann in annotations.items():
+        if (ann.quality == UNLABELED).all():
+            continue
+        (high if ann.demo_score() >= threshold else low).append(name)
+    return {base.MASK_HIGH: high, base.MASK_LOW: low}
+
+
+class RobomimicFormat(base.DatasetFormat):
+    name = "robomimic"
+    description = "robomimic HDF5 (data/demo_i, mask/)"
+
+    def detect(self, path: Path) -> bool:
+        return Path(path).is_file() and h5py.is_hdf5(path)
+
+    def open(self, path: Path, keys: KeyMap = KeyMap()) -> RobomimicReader:
+        return RobomimicReader(path, keys)
+
+    def write(
+        self,
+        source: base.DatasetReader,
+        out: Path,
+        annotations: Mapping[str, Annotation],
+        metadata: Mapping[str, object] | None = None,
+    ) -> None:
+        with atomic_path(Path(out)) as tmp:
+            shutil.copyfile(source.path, tmp)
+            with h5py.File(tmp, "r+") as f:
+                data = f["data"]
+                for name, ann in annotations.items():
+                    write_annotation(data[name], ann)
+                masks = f.require_group("mask")
+                for key, names in demo_masks(annotations).items():
+                    _replace(masks, key, np.array(names, dtype="S"))
+                if metadata is not None:
+                    data.attrs["s2i"] = json.dumps(metadata, default=str)
+
+
+base.register(RobomimicFormat())
+
+__all__ = ["RobomimicFormat", "RobomimicReader", "write_annotation", "demo_masks", "step_weights", "HIGH"]
