@@ -182,7 +182,9 @@ class RobomimicFormat(base.DatasetFormat):
     description = "robomimic HDF5 (data/demo_i, mask/)"
 
     def detect(self, path: Path) -> bool:
-        return Path(path).is_file() and h5py.is_hdf5(path)
+        # Claim .hdf5/.h5 names even when the content is not HDF5, so the reader says what is wrong.
+        path = Path(path)
+        return path.is_file() and (path.suffix.lower() in (".hdf5", ".h5") or h5py.is_hdf5(path))
 
     def open(self, path: Path, keys: KeyMap = KeyMap()) -> RobomimicReader:
         return RobomimicReader(path, keys)

@@ -1,0 +1,98 @@
+"""``s2i run``: the whole S2I flow on one dataset."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from s2i.cli import core as c
+from s2i.errors import FormatError
+from s2i.optimization import OptimizationConfig
+from s2i.pipeline import RunConfig, run_dir_for
+from s2i.pipeline import run as run_pipeline
+
+
+def run(
+    mixed: Path = typer.Argument(..., help="Mixed-quality dataset D (never modified)."),
+    out: Path = typer.Option(..., "-o", "--out", help="New, processed dataset (same format)."),
+    expert: Optional[str] = typer.Option(
+        None, "--expert",
+        help="Expert demos D*: a separate dataset path, or demo names / a filter key inside MIXED.",
+    ),
+    expert_demos: Optional[str] = typer.Option(
+        None, "--expert-demos", help="With a separate --expert file: use only these demos (names or filter key)."
+    ),
+    format: Optional[str] = c.FormatOpt,
+    eef_pos_key: str = c.EefPosOpt,
+    eef_quat_key: str = c.EefQuatOpt,
+    gripper_key: str = c.GripperOpt,
+    image_key: Optional[list[str]] = c.ImageOpt,
+    demos: Optional[str] = c.DemosOpt,
+    min_gap: int = c.MinGapOpt,
+    velocity: bool = c.VelocityOpt,
+    velocity_threshold: float = c.VelThreshOpt,
+    gripper_source: str = c.GripSrcOpt,
+    backbone: Optional[str] = typer.Option(None, help="Segment model backbone: small (CPU default), resnet18, resnet50 (paper)."),
+    epochs: Optional[int] = typer.Option(None, help="Training epochs of the segment model."),
+    image_size: Optional[int] = typer.Option(None, help="Side of the rendered segment images, pixels."),
+    k: Optional[int] = typer.Option(None, "--k", help="Neighbours in the distance-weighted vote (paper: 64)."),
+    delta_c: Optional[float] = typer.Option(None, help="Vote threshold for high quality (paper: 0.5)."),
+    num_positive: Optional[int] = typer.Option(None, help="Positive augmentations per expert demo (paper: 500)."),
+    num_negative: Optional[int] = typer.Option(None, help="Negative augmentations per expert demo (paper: 500)."),
+    pretrained_weights: Optional[Path] = typer.Option(None, help="Local torchvision state dict for ResNet backbones."),
+    checkpoint: Optional[Path] = typer.Option(
+        None, help="Segment model file: loaded if it exists (its configuration must match), else trained and saved there."
+    ),
+    seed: int = typer.Option(0, help="Seed of augmentation, initialisation and batch order."),
+    optimize: str = typer.Option("low", help="Segments to optimize: low (S2I), all, none."),
+    delta_theta: float = c.DeltaThetaOpt,
+    action_type: str = c.ActionTypeOpt,
+    pos_scale: float = c.PosScaleOpt,
+    rot_scale: float = c.RotScaleOpt,
+    no_relabel: bool = typer.Option(False, "--no-relabel", help="Ablation: mark kept steps but leave actions as recorded."),
+    report: bool = typer.Option(True, "--report/--no-report", help="Write the HTML report into the run folder."),
+    overwrite: bool = c.OverwriteOpt,
+    quiet: bool = c.QuietOpt,
+) -> None:
+    """Segment, select and optimize: write the processed dataset, a summary and a report.
+
+    The run folder ``<OUT stem>_s2i/`` beside OUT holds summary.json, demo_scores.csv,
+    representations.npz, model.pt and report/index.html.
+    """
+    from s2i.selection import SelectionConfig
+
+    chosen = {
+        "backbone": backbone, "epochs": epochs, "image_size": image_size, "k": k, "delta_c": delta_c,
+        "n_positive_per_demo": num_positive, "n_negative_per_demo": num_negative,
+        "pretrained_weights": None if pretrained_weights is None else str(pretrained_weights),
+        "image_keys": tuple(image_key) if image_key else None, "seed": seed,
+    }
+    selection = dataclasses.replace(SelectionConfig(), **{k_: v for k_, v in chosen.items() if v is not None})
+    config = RunConfig(
+        segmentation=c._seg_config(min_gap, velocity, velocity_threshold, gripper_source),
+        selection=selection,
+        optimization=OptimizationConfig(
+            delta_theta=delta_theta, action_type=action_type, pos_scale=pos_scale, rot_scale=rot_scale,
+            relabel=not no_relabel,
+        ),
+        optimize=optimize,
+    )
+    mixed_is_expert = expert is None or not Path(expert).exists()
+    if expert is not None and mixed_is_expert and ("/" in expert or Path(expert).suffix):
+        raise FormatError(f"expert dataset {expert} does not exist; give an existing path, or demo names / a filter key of MIXED")
+    summary = run_pipeline(
+        mixed, out,
+        expert=None if mixed_is_expert else Path(expert),
+        expert_demos=expert if mixed_is_expert else expert_demos,
+        config=config, format=format, keys=c._keys(eef_pos_key, eef_quat_key, gripper_key, image_key),
+        demos=demos, overwrite=overwrite, report=report, checkpoint=checkpoint, progress=not quiet,
+    )
+    n = summary["counts"]
+    typer.echo(
+        f"wrote {out}: {n['demos']} demos, {n['segments']} segments, {n['high']} high / {n['low']} low "
+        f"({summary['high_share']:.0%} high), {n['optimized_segments']} optimized, "
+        f"utilization {summary['utilization']:.0%}; run folder {run_dir_for(out)}"
+    )

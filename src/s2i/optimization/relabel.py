@@ -1,0 +1,170 @@
+"""Action relabeling (section III-D) for absolute and relative actions, and whole-episode optimization.
+
+**Absolute actions** (targets in world coordinates): the paper's rule, ``a~_t = a_{t'}`` with
+``t' = min{t' >= t : t'+1 kept}``, applied to the position and orientation dimensions.
+
+**Relative (delta) actions**, as used by robosuite's OSC controller and robomimic's BC-RNN: an
+action commands a target relative to the current pose, ``p*_t = p_t + s_p a_t[pos]`` and
+``R*_t = exp(s_r a_t[rot]) R_t`` (robosuite's OSC_POSE delta convention, ``s_p = 0.05`` m and
+``s_r = 0.5`` rad at full scale). We convert every action to its absolute target, relabel the
+targets with the paper's rule, and convert back against the *current* pose:
+``a~_t[pos] = (p*_{t'} - p_t) / s_p`` and ``a~_t[rot] = log(R*_{t'} R_t^T) / s_r``. A step whose
+successor is kept (t' = t) gets its own action back exactly. A relabeled target farther than one
+full-scale step is scaled down along the same direction (for rotations, along the geodesic, i.e.
+a slerp toward the next kept orientation), so every action stays inside [-1, 1] and keeps its
+direction instead of being clipped per dimension by the controller.
+
+Gripper dimensions are never relabeled: segments are cut at gripper changes, and moving a
+grasp in time would change what the demo does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from s2i.episode import Episode
+from s2i.errors import ConfigError, DataError
+from s2i.optimization import rotations as rot
+from s2i.optimization.greedy import greedy_waypoints, relabel_sources
+
+
+@dataclass(frozen=True)
+class OptimizationConfig:
+    """Options of trajectory optimization and action relabeling.
+
+    Attributes:
+        delta_theta: Algorithm 1's tolerance angle in degrees (paper: 75).
+        action_type: ``"relative"``, ``"absolute"`` or ``"auto"`` (guessed per dataset with
+            :func:`guess_action_type`).
+        pos_dims: action dimensions of the position command.
+        rot_dims: action dimensions of the orientation command (axis-angle for relative actions;
+            any parameterization for absolute actions, which are copied); empty for none.
+        gripper_dims: action dimensions of the gripper, kept as recorded.
+        pos_scale: metres per unit of a relative position action (robosuite OSC: 0.05).
+        rot_scale: radians per unit of a relative rotation action (robosuite OSC: 0.5).
+        relabel: relabel the discarded steps' actions (the paper's choice); if False only the
+            kept mask is computed and actions are left unchanged.
+    """
+
+    delta_theta: float = 75.0
+    action_type: str = "auto"
+    pos_dims: tuple[int, ...] = (0, 1, 2)
+    rot_dims: tuple[int, ...] = (3, 4, 5)
+    gripper_dims: tuple[int, ...] = (-1,)
+    pos_scale: float = 0.05
+    rot_scale: float = 0.5
+    relabel: bool = True
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.delta_theta <= 180.0:
+            raise ConfigError(f"delta_theta must be in (0, 180] degrees, got {self.delta_theta}")
+        if self.action_type not in ("auto", "relative", "absolute"):
+            raise ConfigError(f"action_type must be auto, relative or absolute, got {self.action_type!r}")
+        if len(self.pos_dims) != 3:
+            raise ConfigError(f"pos_dims must name 3 action dimensions, got {self.pos_dims}")
+        if self.pos_scale <= 0 or self.rot_scale <= 0:
+            raise ConfigError("pos_scale and rot_scale must be > 0")
+
+
+def guess_action_type(actions: np.ndarray, eef_pos: np.ndarray, pos_dims: tuple[int, ...] = (0, 1, 2)) -> str:
+    """``"absolute"`` if the position actions track the end-effector positions, else ``"relative"``.
+
+    Args:
+        actions: (T, Da); eef_pos: (T, 3).
+
+    Absolute position targets sit within a few centimetres of the next position; delta actions
+    are normalized commands unrelated to where the arm is.
+    """
+    a = actions[:-1, list(pos_dims)]
+    gap = np.linalg.norm(a - eef_pos[1:], axis=1)
+    return "absolute" if float(np.median(gap)) < 0.05 else "relative"
+
+
+def _limit(v: np.ndarray, limit: float) -> np.ndarray:
+    """Scale rows of (N, D) ``v`` down so that max |v_i| <= limit, keeping their direction."""
+    peak = np.abs(v).max(axis=1, keepdims=True)
+    return v * np.minimum(1.0, limit / np.maximum(peak, 1e-12))
+
+
+def relabel_segment(
+    actions: np.ndarray,
+    eef_pos: np.ndarray,
+    eef_quat: np.ndarray | None,
+    kept: np.ndarray,
+    action_type: str,
+    config: OptimizationConfig = OptimizationConfig(),
+) -> np.ndarray:
+    """Relabeled actions of one segment.
+
+    Args:
+        actions: (L, Da) the segment's actions.
+        eef_pos: (L, 3) end-effector positions.
+        eef_quat: (L, 4) unit quaternions (x, y, z, w), or None (relative rotations then stay as
+            recorded, since they cannot be re-targeted without the orientation).
+        kept: (K,) kept indices from :func:`~s2i.optimization.greedy.greedy_waypoints`.
+        action_type: ``"absolute"`` or ``"relative"``.
+
+    Returns:
+        (L, Da) relabeled actions; gripper dimensions unchanged.
+    """
+    src = relabel_sources(kept, len(actions))
+    out = actions.copy()
+    pos, rdims = list(config.pos_dims), list(config.rot_dims)
+    if action_type == "absolute":
+        out[:, pos] = actions[src][:, pos]
+        if rdims:
+            out[:, rdims] = actions[src][:, rdims]
+        return out
+    if action_type != "relative":
+        raise ConfigError(f"action_type must be absolute or relative here, got {action_type!r}")
+    target = eef_pos + config.pos_scale * actions[:, pos]  # p*_t
+    out[:, pos] = _limit((target[src] - eef_pos) / config.pos_scale, 1.0)
+    if rdims and eef_quat is not None:
+        q = rot.normalize(eef_quat)
+        q_target = rot.multiply(rot.from_rotvec(config.rot_scale * actions[:, rdims]), q)  # R*_t
+        delta = rot.to_rotvec(rot.multiply(q_target[src], rot.conjugate(q)))
+        out[:, rdims] = _limit(delta / config.rot_scale, 1.0)
+        # Steps whose own action is kept must come back bit-for-bit, not through exp/log.
+        same = src == np.arange(len(src))
+        out[same] = actions[same]
+    return out
+
+
+def optimize_episode(
+    episode: Episode,
+    boundaries: np.ndarray,
+    optimize: np.ndarray,
+    config: OptimizationConfig = OptimizationConfig(),
+    action_type: str | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Optimize the chosen segments of one episode (Algorithm 1 + relabeling).
+
+    Args:
+        episode: the demo.
+        boundaries: (S+1,) segment offsets.
+        optimize: (S,) bool, the segments to optimize (the low-quality ones, D_{s,-}).
+        action_type: overrides ``config.action_type``; ``"auto"``/None guesses from the episode.
+
+    Returns:
+        ``(actions, kept)``: (T, Da) actions with the optimized segments relabeled (a copy), and
+        (T,) bool, True on the optimized paths' waypoints and everywhere outside optimized segments.
+    """
+    optimize = np.asarray(optimize, dtype=bool)
+    if len(optimize) != len(boundaries) - 1:
+        raise DataError(f"{episode.name}: {len(optimize)} flags for {len(boundaries) - 1} segments")
+    kind = action_type or config.action_type
+    if kind == "auto":
+        kind = guess_action_type(episode.actions, episode.eef_pos, config.pos_dims)
+    actions = episode.actions.copy()
+    kept = np.ones(episode.length, dtype=bool)
+    for s in np.flatnonzero(optimize):
+        a, b = int(boundaries[s]), int(boundaries[s + 1])
+        idx = greedy_waypoints(episode.eef_pos[a:b], config.delta_theta)
+        kept[a:b] = False
+        kept[a + idx] = True
+        if config.relabel:
+            quat = None if episode.eef_quat is None else episode.eef_quat[a:b]
+            actions[a:b] = relabel_segment(episode.actions[a:b], episode.eef_pos[a:b], quat, idx, kind, config)
+    return actions, kept

@@ -1,0 +1,328 @@
+"""The whole S2I flow: segment -> select -> optimize -> write (paper, Fig. 2).
+
+Each stage is a plain function over episodes and arrays; :func:`run` only wires them, streaming
+the mixed-quality episodes one at a time after the segment model is fit on the expert demos.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Iterable, Iterator, Sequence
+
+import numpy as np
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from s2i.episode import HIGH, LOW, Annotation, Episode, KeyMap, Segment
+from s2i.errors import ConfigError, DataError
+from s2i.formats import DatasetReader, get_format, open_dataset
+from s2i.io import atomic_path, check_output_path
+from s2i.optimization import OptimizationConfig, guess_action_type, optimize_episode
+from s2i.segmentation import SegmentationConfig, segment_episode, segments_of
+
+if TYPE_CHECKING:  # torch is an optional dependency, imported only when selection runs
+    from s2i.selection import SegmentSelector, SelectionConfig
+
+
+def progress_bar(disable: bool = False) -> Progress:
+    return Progress(
+        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+        disable=disable, transient=False,
+    )
+
+
+def tracked(items: Sequence, description: str, show: bool) -> Iterator:
+    """Iterate ``items`` with a progress bar when ``show``."""
+    with progress_bar(disable=not show) as bar:
+        task = bar.add_task(description, total=len(items))
+        for item in items:
+            yield item
+            bar.advance(task)
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Configuration of a whole run; every stage's options with the paper's defaults.
+
+    Attributes:
+        optimize: which segments to optimize: ``"low"`` (S2I), ``"all"`` (the ablation without
+            selection) or ``"none"`` (selection only).
+        demo_threshold: demo-level filter keys mark a demo high if its length-weighted share of
+            high segments is at least this.
+    """
+
+    segmentation: SegmentationConfig = field(default_factory=SegmentationConfig)
+    selection: "SelectionConfig | None" = None
+    optimization: OptimizationConfig = field(default_factory=OptimizationConfig)
+    optimize: str = "low"
+
+    def __post_init__(self) -> None:
+        if self.optimize not in ("low", "all", "none"):
+            raise ConfigError(f"optimize must be low, all or none, got {self.optimize!r}")
+
+    def to_dict(self) -> dict:
+        return {
+            "segmentation": asdict(self.segmentation),
+            "selection": None if self.selection is None else asdict(self.selection),
+            "optimization": asdict(self.optimization),
+            "optimize": self.optimize,
+        }
+
+
+def resolve_action_type(reader: DatasetReader, names: Sequence[str], config: OptimizationConfig) -> str:
+    """The dataset's action type: the configured one, or a guess from its first episode."""
+    if config.action_type != "auto":
+        return config.action_type
+    ep = reader.load(names[0])
+    return guess_action_type(ep.actions, ep.eef_pos, config.pos_dims)
+
+
+def expert_segments(
+    episodes: Iterable[Episode], config: SegmentationConfig = SegmentationConfig()
+) -> list[Segment]:
+    """All segments of the expert demos D* (section III-B applied to D*)."""
+    segs = [s for ep in episodes for s in segments_of(ep, segment_episode(ep, config))]
+    if not segs:
+        raise DataError("the expert set has no segments; give at least one expert demo with 2 or more steps")
+    return segs
+
+
+def annotate_episode(
+    episode: Episode,
+    config: RunConfig,
+    action_type: str,
+    selector: "SegmentSelector | None" = None,
+    boundaries: np.ndarray | None = None,
+    quality: np.ndarray | None = None,
+) -> tuple[Annotation, np.ndarray | None]:
+    """Segment, judge and optimize one episode.
+
+    Args:
+        boundaries: reuse these (S+1,) offsets instead of segmenting.
+        quality: (S,) labels to use instead of the selector's (e.g. from an earlier annotation).
+
+    Returns:
+        The episode's annotation and the (S, D) representations of its segments (None without
+        a selector).
+    """
+    if boundaries is None:
+        boundaries = segment_episode(episode, config.segmentation)
+    segs = segments_of(episode, boundaries)
+    z = None
+    ann = Annotation.unlabeled(boundaries)
+    if selector is not None:
+        z = selector.embed(segs)
+        score = selector.score_embeddings(z).astype(np.float32)
+        labels = np.where(score >= selector.config.delta_c, HIGH, LOW).astype(np.int8)
+        ann = Annotation(boundaries=ann.boundaries, quality=labels, score=score)
+    elif quality is not None:
+        ann = replace(ann, quality=np.asarray(quality, dtype=np.int8))
+    if config.optimize == "none":
+        return ann, z
+    if config.optimize == "low":
+        which = ann.quality == LOW
+    else:
+        which = np.ones(ann.num_segments, dtype=bool)
+    if which.any():
+        actions, kept = optimize_episode(episode, boundaries, which, config.optimization, action_type)
+        ann = replace(ann, actions=actions, kept=kept)
+    return ann, z
+
+
+def utilization(annotations: Iterable[Annotation]) -> float:
+    """Share of original steps that still carry a (possibly relabeled) action: 1.0 with relabeling."""
+    total = used = 0
+    for ann in annotations:
+        total += ann.length
+        used += ann.length if ann.kept is None or ann.actions is not None else int(ann.kept.sum())
+    return used / total if total else float("nan")
+
+
+def run_dir_for(out: Path) -> Path:
+    """Where a run's summary, representations, checkpoint and report go: ``<out stem>_s2i/``."""
+    out = Path(out)
+    return out.parent / f"{out.stem}_s2i"
+
+
+def run(
+    mixed: Path | str,
+    out: Path | str,
+    expert: Path | str | None = None,
+    expert_demos: str | Sequence[str] | None = None,
+    config: RunConfig = RunConfig(),
+    format: str | None = None,
+    keys: KeyMap = KeyMap(),
+    demos: str | Sequence[str] | None = None,
+    overwrite: bool = False,
+    report: bool = True,
+    checkpoint: Path | None = None,
+    progress: bool = True,
+) -> dict:
+    """Run S2I on ``mixed`` and write the processed dataset to ``out``.
+
+    Args:
+        mixed: the mixed-quality dataset D.
+        out: the new dataset (same format as ``mixed``).
+        expert: a separate dataset holding the expert demos D*; None means they are in ``mixed``.
+        expert_demos: demo names (list or comma-separated) or a filter key selecting D* inside
+            ``expert`` (or ``mixed``); None = every demo of ``expert``.
+        config: stage options; ``config.selection`` None means the selection defaults.
+        demos: restrict processing to these demos of ``mixed`` (names or a filter key).
+        checkpoint: where the trained segment model is saved (default ``<run dir>/model.pt``); an
+            existing file there is loaded instead of training, after checking its configuration.
+
+    Returns:
+        The run summary (also written to ``<run dir>/summary.json``).
+    """
+    from s2i.selection import SegmentSelector, SelectionConfig  # optional dependency: torch
+
+    mixed, out = Path(mixed), Path(out)
+    expert_path = Path(expert) if expert is not None else mixed
+    out = check_output_path(out, inputs=(mixed, expert_path), overwrite=overwrite)
+    run_dir = run_dir_for(out)
+    if run_dir.exists() and not overwrite:
+        raise ConfigError(f"run folder {run_dir} already exists; remove it or pass --overwrite")
+    if config.selection is None:
+        config = replace(config, selection=SelectionConfig())
+    fmt = get_format(format, mixed)
+    timings: dict[str, float] = {}
+    with open_dataset(mixed, fmt.name, keys) as reader:
+        names = reader.resolve_names(demos)
+        t0 = time.perf_counter()
+        if expert is None and expert_demos is None:
+            raise ConfigError("give the expert demos: a separate dataset (--expert) or their names / filter key")
+        with (open_dataset(expert_path, None, keys) if expert is not None else _borrow(reader)) as ex_reader:
+            ex_names = ex_reader.resolve_names(expert_demos)
+            if not ex_names:
+                raise DataError("the expert set is empty; name at least one expert demo")
+            ex_segments = expert_segments(ex_reader.episodes(ex_names), config.segmentation)
+        timings["segmentation_expert"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        ckpt = Path(checkpoint) if checkpoint is not None else None
+        if ckpt is not None and ckpt.exists():
+            selector = SegmentSelector.load(ckpt, expected=config.selection)
+        else:
+            selector = SegmentSelector(config.selection).fit(ex_segments, progress=progress)
+        timings["selection_fit"] = time.perf_counter() - t0
+
+        action_type = resolve_action_type(reader, names, config.optimization)
+        annotations: dict[str, Annotation] = {}
+        reps: list[np.ndarray] = []
+        rep_ids: list[tuple[str, int]] = []
+        t_stage = time.perf_counter()
+        for ep in tracked(names, "segment, select, optimize", progress):
+            episode = reader.load(ep)
+            ann, z = annotate_episode(episode, config, action_type, selector)
+            annotations[ep] = ann
+            if z is not None:
+                reps.append(z)
+                rep_ids.extend((ep, i) for i in range(len(z)))
+        timings["segment_select_optimize"] = time.perf_counter() - t_stage
+
+        metadata = {"s2i_version": _version(), "config": config.to_dict(), "action_type": action_type}
+        t0 = time.perf_counter()
+        fmt.write(reader, out, annotations, metadata)
+        timings["write"] = time.perf_counter() - t0
+
+    summary = _summary(mixed, out, fmt.name, expert_path, ex_names, config, annotations, timings, action_type)
+    with atomic_path(run_dir, directory=True) as tmp:
+        _write_json(tmp / "summary.json", summary)
+        _write_demo_scores(tmp / "demo_scores.csv", annotations)
+        _write_representations(tmp / "representations.npz", selector, reps, rep_ids)
+        selector.save(tmp / "model.pt")
+    if report:
+        from s2i.report import write_report
+
+        write_report(run_dir)
+    return summary
+
+
+class _borrow:
+    """Use an already open reader in a ``with`` block without closing it."""
+
+    def __init__(self, reader: DatasetReader) -> None:
+        self.reader = reader
+
+    def __enter__(self) -> DatasetReader:
+        return self.reader
+
+    def __exit__(self, *exc: object) -> None:
+        pass
+
+
+def _version() -> str:
+    from s2i import __version__
+
+    return __version__
+
+
+def _summary(mixed, out, fmt, expert, ex_names, config, annotations, timings, action_type) -> dict:
+    anns = list(annotations.values())
+    quality = np.concatenate([a.quality for a in anns]) if anns else np.empty(0)
+    lengths = np.concatenate([np.diff(a.boundaries) for a in anns]) if anns else np.empty(0)
+    return {
+        "input": str(mixed),
+        "output": str(out),
+        "format": fmt,
+        "expert": str(expert),
+        "expert_demos": list(ex_names),
+        "action_type": action_type,
+        "config": config.to_dict(),
+        "counts": {
+            "demos": len(anns),
+            "segments": int(len(quality)),
+            "high": int((quality == HIGH).sum()),
+            "low": int((quality == LOW).sum()),
+            "optimized_segments": int(sum(int((a.quality == LOW).sum()) for a in anns if a.actions is not None))
+            if config.optimize == "low"
+            else int(sum(a.num_segments for a in anns if a.actions is not None)),
+            "steps": int(lengths.sum()),
+            "high_steps": int(lengths[quality == HIGH].sum()) if len(lengths) else 0,
+        },
+        "high_share": float((quality == HIGH).mean()) if len(quality) else float("nan"),
+        "utilization": utilization(anns),
+        "timings_s": {k: round(v, 3) for k, v in timings.items()},
+        "demos": [
+            {
+                "name": name,
+                "length": a.length,
+                "demo_score": a.demo_score(),
+                "mean_segment_score": float(np.nanmean(a.score)) if np.isfinite(a.score).any() else float("nan"),
+                "segments": [
+                    {"start": int(s), "stop": int(e), "score": float(sc), "quality": int(q)}
+                    for s, e, sc, q in zip(a.boundaries[:-1], a.boundaries[1:], a.score, a.quality)
+                ],
+            }
+            for name, a in annotations.items()
+        ],
+    }
+
+
+def _write_json(path: Path, obj: object) -> None:
+    path.write_text(json.dumps(obj, indent=1, allow_nan=True))
+
+
+def _write_demo_scores(path: Path, annotations: dict[str, Annotation]) -> None:
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["demo", "length", "segments", "high_segments", "demo_score", "mean_segment_score"])
+        for name, a in annotations.items():
+            mean = float(np.nanmean(a.score)) if np.isfinite(a.score).any() else float("nan")
+            w.writerow([name, a.length, a.num_segments, int((a.quality == HIGH).sum()), f"{a.demo_score():.4f}", f"{mean:.4f}"])
+
+
+def _write_representations(path: Path, selector, reps: list[np.ndarray], rep_ids: list[tuple[str, int]]) -> None:
+    labeled = np.asarray(selector.labeled_embeddings_, dtype=np.float32)
+    kinds = np.asarray(selector.labeled_kinds_).astype(str)
+    mixed = np.concatenate(reps).astype(np.float32) if reps else np.empty((0, labeled.shape[1]), np.float32)
+    np.savez_compressed(
+        path,
+        z=np.concatenate([labeled, mixed]),
+        kind=np.concatenate([kinds, np.full(len(mixed), "mixed")]),
+        episode=np.array([""] * len(labeled) + [e for e, _ in rep_ids]),
+        segment=np.array([-1] * len(labeled) + [i for _, i in rep_ids], dtype=np.int64),
+    )
