@@ -83,8 +83,13 @@ def test_closed_loop_segment_terminates():
     assert kept[0] == 0 and kept[-1] == 29
 
 
-def test_long_segment_is_chunked_consistently():
+def test_matrix_and_lazy_forms_agree():
+    from s2i.optimization.greedy import _greedy_long
+
     rng = np.random.default_rng(0)
-    points = np.cumsum(rng.normal(size=(2500, 3)) * 0.01 + [0.001, 0, 0], axis=0)
-    kept = greedy_waypoints(points)
+    for n in (3, 17, 40, 300):
+        walk = np.cumsum(rng.normal(size=(n, 3)) * 0.01 + [0.002, 0, 0], axis=0)
+        np.testing.assert_array_equal(greedy_waypoints(walk), _greedy_long(walk, 75.0))
+    long = np.cumsum(rng.normal(size=(2500, 3)) * 0.01 + [0.001, 0, 0], axis=0)
+    kept = greedy_waypoints(long)
     assert kept[0] == 0 and kept[-1] == 2499 and np.all(np.diff(kept) > 0)

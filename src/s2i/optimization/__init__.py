@@ -1,9 +1,15 @@
 """Trajectory optimization of low-quality segments (paper, section III-D): Algorithm 1 and action relabeling."""
 
 from s2i.optimization.greedy import greedy_waypoints, relabel_sources
-from s2i.optimization.relabel import OptimizationConfig, guess_action_type, optimize_episode, relabel_segment
+from s2i.optimization.relabel import (
+    OptimizationConfig,
+    guess_action_type,
+    optimize_episode,
+    relabel_actions,
+    relabel_segment,
+)
 
 __all__ = [
-    "OptimizationConfig", "greedy_waypoints", "guess_action_type", "optimize_episode", "relabel_segment",
+    "OptimizationConfig", "greedy_waypoints", "guess_action_type", "optimize_episode", "relabel_actions", "relabel_segment",
     "relabel_sources",
 ]

@@ -21,37 +21,31 @@ import numpy as np
 
 #: Offsets shorter than this are "the same point": a stationary point has no direction.
 _EPS = 1e-9
-#: Rows of the pairwise matrix handled at once, bounding memory to ~_CHUNK * L * 3 floats.
-_CHUNK = 1024
+#: Segments longer than this are optimized point by point instead of through the (L, L) matrix
+#: (which then holds 3 L^2 floats: 24 MB at L = 1000).
+_LONG = 1000
 
 
 def _successors(points: np.ndarray, cos_theta: float, delta_s: float) -> np.ndarray:
-    """Successor of every point under Algorithm 1's rule: (L,) int, ``succ[L-1] = L-1``."""
+    """Successor of every point of one segment under Algorithm 1's rule: (L,) int, ``succ[L-1] = L-1``."""
     n = len(points)
-    end = points[-1]
-    succ = np.full(n, n - 1, dtype=np.int64)
-    cols = np.arange(n)
-    for lo in range(0, n - 1, _CHUNK):
-        hi = min(lo + _CHUNK, n - 1)
-        rows = np.arange(lo, hi)
-        offsets = points[None, :, :] - points[rows, None, :]  # (R, L, 3): e_k - e_j
-        dist = np.linalg.norm(offsets, axis=2)  # (R, L): |e_{k,j}|
-        to_end = end[None, :] - points[rows]  # (R, 3): e_{T,j}
-        to_end_len = np.linalg.norm(to_end, axis=1)  # (R,)
-        later = cols[None, :] > rows[:, None]
-        dots = np.einsum("rkc,rc->rk", offsets, to_end)
-        # angle(e_kj, e_Tj) <= delta_theta  <=>  e_kj . e_Tj >= cos(delta_theta) |e_kj| |e_Tj|
-        in_cone = later & (dist > _EPS) & (to_end_len[:, None] > _EPS) & (dots >= cos_theta * dist * to_end_len[:, None])
-        far = later & (dist >= delta_s)
-        d_cone = np.where(in_cone, dist, np.inf)
-        d_far = np.where(far, dist, np.inf)
-        best_cone = d_cone.argmin(axis=1)
-        best_far = d_far.argmin(axis=1)
-        has_cone = np.isfinite(d_cone[np.arange(len(rows)), best_cone])
-        has_far = np.isfinite(d_far[np.arange(len(rows)), best_far])
-        # With neither (all later points within delta_s of a waypoint sitting on the end point),
-        # jump to the end point, which terminates the loop as the algorithm requires.
-        succ[rows] = np.where(has_cone, best_cone, np.where(has_far, best_far, n - 1))
+    offsets = points[None, :, :] - points[:, None, :]  # (L, L, 3): [j, k] = e_k - e_j
+    dist = np.sqrt(np.einsum("jkc,jkc->jk", offsets, offsets))
+    to_end = points[-1] - points  # (L, 3): e_{T,j}
+    to_end_len = np.sqrt(np.einsum("jc,jc->j", to_end, to_end))[:, None]
+    later = np.triu(np.ones((n, n), dtype=bool), k=1)
+    dots = np.einsum("jkc,jc->jk", offsets, to_end)
+    # angle(e_kj, e_Tj) <= delta_theta  <=>  e_kj . e_Tj >= cos(delta_theta) |e_kj| |e_Tj|
+    in_cone = later & (dist > _EPS) & (to_end_len > _EPS) & (dots >= cos_theta * dist * to_end_len)
+    d_cone = np.where(in_cone, dist, np.inf)
+    succ = d_cone.argmin(axis=1)
+    succ[-1] = n - 1
+    # Rows with an empty cone (rare: the waypoint sits on the end point) fall back to the nearest
+    # later point at least delta_s away; with none, jump to the end point, which terminates the
+    # loop as the algorithm requires.
+    for j in np.flatnonzero(~np.isfinite(d_cone[np.arange(n), succ])[:-1]):
+        far = np.flatnonzero(later[j] & (dist[j] >= delta_s))
+        succ[j] = far[dist[j, far].argmin()] if far.size else n - 1
     return succ
 
 
@@ -69,13 +63,38 @@ def greedy_waypoints(points: np.ndarray, delta_theta: float = 75.0) -> np.ndarra
     n = len(points)
     if n <= 2:
         return np.arange(n, dtype=np.int64)
-    steps = np.linalg.norm(np.diff(points, axis=0), axis=1)
-    delta_s = float(steps.max())  # line 2: delta_s = max_i |e_{i+1,i}|
+    if n > _LONG:
+        return _greedy_long(points, delta_theta)
+    diffs = np.diff(points, axis=0)
+    delta_s = float(np.sqrt(np.einsum("ic,ic->i", diffs, diffs).max()))  # line 2: max_i |e_{i+1,i}|
     succ = _successors(points, float(np.cos(np.deg2rad(delta_theta))), delta_s)
-    kept = [0]
-    j = 0
+    kept, j = [0], 0
     while j != n - 1:  # one iteration per kept waypoint; successors are strictly later
         j = int(succ[j])
+        kept.append(j)
+    return np.asarray(kept, dtype=np.int64)
+
+
+def _greedy_long(points: np.ndarray, delta_theta: float) -> np.ndarray:
+    """Algorithm 1 for a segment too long for the (L, L) matrix: successors computed lazily."""
+    n = len(points)
+    diffs = np.diff(points, axis=0)
+    delta_s = float(np.sqrt(np.einsum("ic,ic->i", diffs, diffs).max()))
+    cos_theta = float(np.cos(np.deg2rad(delta_theta)))
+    end = points[-1]
+    # Same rule as _successors, evaluated only for the waypoints the chain visits.
+    kept, j = [0], 0
+    while j != n - 1:
+        rest = points[j + 1 :] - points[j]
+        dist = np.sqrt(np.einsum("kc,kc->k", rest, rest))
+        to_end = end - points[j]
+        to_end_len = float(np.sqrt(to_end @ to_end))
+        in_cone = (dist > _EPS) & (to_end_len > _EPS) & (rest @ to_end >= cos_theta * dist * to_end_len)
+        if in_cone.any():
+            j = j + 1 + int(np.where(in_cone, dist, np.inf).argmin())
+        else:
+            far = dist >= delta_s
+            j = j + 1 + int(np.where(far, dist, np.inf).argmin()) if far.any() else n - 1
         kept.append(j)
     return np.asarray(kept, dtype=np.int64)
 

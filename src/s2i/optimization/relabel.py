@@ -88,6 +88,50 @@ def _limit(v: np.ndarray, limit: float) -> np.ndarray:
     return v * np.minimum(1.0, limit / np.maximum(peak, 1e-12))
 
 
+def relabel_actions(
+    actions: np.ndarray,
+    eef_pos: np.ndarray,
+    eef_quat: np.ndarray | None,
+    sources: np.ndarray,
+    action_type: str,
+    config: OptimizationConfig = OptimizationConfig(),
+) -> np.ndarray:
+    """Relabel actions given each step's source step t' (see :func:`relabel_sources`).
+
+    Args:
+        actions: (T, Da) actions.
+        eef_pos: (T, 3) end-effector positions.
+        eef_quat: (T, 4) unit quaternions (x, y, z, w), or None (relative rotations then stay as
+            recorded, since they cannot be re-targeted without the orientation).
+        sources: (T,) int, t' for every step; ``t' = t`` leaves the step's action as recorded.
+        action_type: ``"absolute"`` or ``"relative"``.
+
+    Returns:
+        (T, Da) relabeled actions; gripper dimensions unchanged.
+    """
+    src = np.asarray(sources)
+    out = actions.copy()
+    moved = np.flatnonzero(src != np.arange(len(src)))  # steps whose action changes
+    if moved.size == 0:
+        return out
+    s = src[moved]
+    pos, rdims = list(config.pos_dims), list(config.rot_dims)
+    dims = pos + rdims
+    if action_type == "absolute":
+        out[np.ix_(moved, dims)] = actions[np.ix_(s, dims)]
+        return out
+    if action_type != "relative":
+        raise ConfigError(f"action_type must be absolute or relative here, got {action_type!r}")
+    target = eef_pos[s] + config.pos_scale * actions[np.ix_(s, pos)]  # p*_{t'}
+    out[np.ix_(moved, pos)] = _limit((target - eef_pos[moved]) / config.pos_scale, 1.0)
+    if rdims and eef_quat is not None:
+        q_src = rot.normalize(eef_quat[s])
+        q_target = rot.multiply(rot.from_rotvec(config.rot_scale * actions[np.ix_(s, rdims)]), q_src)  # R*_{t'}
+        delta = rot.to_rotvec(rot.multiply(q_target, rot.conjugate(rot.normalize(eef_quat[moved]))))
+        out[np.ix_(moved, rdims)] = _limit(delta / config.rot_scale, 1.0)
+    return out
+
+
 def relabel_segment(
     actions: np.ndarray,
     eef_pos: np.ndarray,
@@ -96,40 +140,8 @@ def relabel_segment(
     action_type: str,
     config: OptimizationConfig = OptimizationConfig(),
 ) -> np.ndarray:
-    """Relabeled actions of one segment.
-
-    Args:
-        actions: (L, Da) the segment's actions.
-        eef_pos: (L, 3) end-effector positions.
-        eef_quat: (L, 4) unit quaternions (x, y, z, w), or None (relative rotations then stay as
-            recorded, since they cannot be re-targeted without the orientation).
-        kept: (K,) kept indices from :func:`~s2i.optimization.greedy.greedy_waypoints`.
-        action_type: ``"absolute"`` or ``"relative"``.
-
-    Returns:
-        (L, Da) relabeled actions; gripper dimensions unchanged.
-    """
-    src = relabel_sources(kept, len(actions))
-    out = actions.copy()
-    pos, rdims = list(config.pos_dims), list(config.rot_dims)
-    if action_type == "absolute":
-        out[:, pos] = actions[src][:, pos]
-        if rdims:
-            out[:, rdims] = actions[src][:, rdims]
-        return out
-    if action_type != "relative":
-        raise ConfigError(f"action_type must be absolute or relative here, got {action_type!r}")
-    target = eef_pos + config.pos_scale * actions[:, pos]  # p*_t
-    out[:, pos] = _limit((target[src] - eef_pos) / config.pos_scale, 1.0)
-    if rdims and eef_quat is not None:
-        q = rot.normalize(eef_quat)
-        q_target = rot.multiply(rot.from_rotvec(config.rot_scale * actions[:, rdims]), q)  # R*_t
-        delta = rot.to_rotvec(rot.multiply(q_target[src], rot.conjugate(q)))
-        out[:, rdims] = _limit(delta / config.rot_scale, 1.0)
-        # Steps whose own action is kept must come back bit-for-bit, not through exp/log.
-        same = src == np.arange(len(src))
-        out[same] = actions[same]
-    return out
+    """Relabeled (L, Da) actions of one segment whose optimized path keeps the (K,) indices ``kept``."""
+    return relabel_actions(actions, eef_pos, eef_quat, relabel_sources(kept, len(actions)), action_type, config)
 
 
 def optimize_episode(
@@ -157,14 +169,15 @@ def optimize_episode(
     kind = action_type or config.action_type
     if kind == "auto":
         kind = guess_action_type(episode.actions, episode.eef_pos, config.pos_dims)
-    actions = episode.actions.copy()
     kept = np.ones(episode.length, dtype=bool)
-    for s in np.flatnonzero(optimize):
-        a, b = int(boundaries[s]), int(boundaries[s + 1])
+    sources = np.arange(episode.length)
+    for seg in np.flatnonzero(optimize):
+        a, b = int(boundaries[seg]), int(boundaries[seg + 1])
         idx = greedy_waypoints(episode.eef_pos[a:b], config.delta_theta)
         kept[a:b] = False
         kept[a + idx] = True
-        if config.relabel:
-            quat = None if episode.eef_quat is None else episode.eef_quat[a:b]
-            actions[a:b] = relabel_segment(episode.actions[a:b], episode.eef_pos[a:b], quat, idx, kind, config)
+        sources[a:b] = a + relabel_sources(idx, b - a)
+    if not config.relabel:
+        return episode.actions.copy(), kept
+    actions = relabel_actions(episode.actions, episode.eef_pos, episode.eef_quat, sources, kind, config)
     return actions, kept
