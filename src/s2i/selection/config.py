@@ -1,0 +1,264 @@
+"""Options of segment selection (paper, section III-C), validated on construction.
+
+The paper fixes the representation size (256), the vote (k = 64, delta_c = 0.5), the augmentation
+budget (500 positives + 500 negatives per expert demo), the optimizer (SGD, lr 0.005) and the
+backbone (ResNet-50 per branch). Everything else -- rendering, noise magnitudes, epochs -- is ours,
+documented per field. The CPU default backbone is the small CNN (see ``docs/results.md``): ResNet-50
+costs ~1.6 s per batch of 32 at 128 px on 2 cores, minutes per epoch on 3 x 1,000 samples.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+
+from s2i.errors import ConfigError
+
+BACKBONES = ("small", "resnet18", "resnet50")
+VIEWS = ("top", "front", "side")
+NOISE_KINDS = ("point_noise", "jitter_burst", "loop", "detour", "hesitation")
+COLOR_MODES = ("feature", "gradient", "solid")
+
+RGB = tuple[float, float, float]
+
+
+def _as_matrix(value: Any, shape: tuple[int, int], what: str) -> tuple[tuple[float, ...], ...]:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != shape:
+        raise ConfigError(f"{what} must be a {shape[0]}x{shape[1]} matrix, got shape {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ConfigError(f"{what} contains NaN or inf")
+    return tuple(tuple(float(x) for x in row) for row in arr)
+
+
+def _normalize_calibration(value: Any) -> tuple[tuple[str, tuple, tuple], ...]:
+    """Turn ``{key: {"K": 3x3, "world_to_camera" | "camera_pose": 4x4}}`` into hashable tuples.
+
+    The stored form is ``((key, K, world_to_camera), ...)`` sorted by key; a camera pose
+    (camera-to-world) is inverted here so the rest of the code sees one convention.
+    """
+    if value is None:
+        return ()
+    items = value.items() if isinstance(value, Mapping) else [(v[0], {"K": v[1], "world_to_camera": v[2]}) for v in value]
+    out = []
+    for key, spec in items:
+        if not isinstance(spec, Mapping) or "K" not in spec:
+            raise ConfigError(f"camera_calibration[{key!r}] must be a mapping with 'K' and 'world_to_camera' or 'camera_pose'")
+        k = _as_matrix(spec["K"], (3, 3), f"camera_calibration[{key!r}]['K']")
+        if "world_to_camera" in spec:
+            t = _as_matrix(spec["world_to_camera"], (4, 4), f"camera_calibration[{key!r}]['world_to_camera']")
+        elif "camera_pose" in spec:
+            pose = np.asarray(_as_matrix(spec["camera_pose"], (4, 4), f"camera_calibration[{key!r}]['camera_pose']"))
+            t = _as_matrix(np.linalg.inv(pose), (4, 4), "inverted camera_pose")
+        else:
+            raise ConfigError(f"camera_calibration[{key!r}] needs 'world_to_camera' (4x4) or 'camera_pose' (4x4, camera-to-world)")
+        out.append((str(key), k, t))
+    return tuple(sorted(out))
+
+
+def _tuplify(value: Any) -> Any:
+    """Lists (e.g. from a saved dict) back to tuples so configs compare equal after a round trip."""
+    if isinstance(value, (list, tuple)):
+        return tuple(_tuplify(v) for v in value)
+    return value
+
+
+@dataclass(frozen=True)
+class SelectionConfig:
+    """Options of the segment model, its augmentations and the vote.
+
+    Attributes (paper values marked [paper]):
+        embedding_dim: size of the representation z, half from each branch [paper: 256].
+        k: neighbours in the distance-weighted vote [paper: 64].
+        delta_c: a segment is high quality iff its weighted positive share >= delta_c [paper: 0.5].
+        n_positive_per_demo / n_negative_per_demo: augmented samples per expert demo [paper: 500
+            each]; a demo's budget is split evenly over its segments (remainder to the first ones).
+        lr: SGD learning rate [paper: 0.005]. momentum, weight_decay: SGD's other knobs (ours).
+        temperature: t of the contrastive loss (ours: 0.1, SupCon's usual value).
+        loss_reduction: ``"paper"`` is the equation of section III-C as printed (each class's sum
+            over anchor-positive pairs divided by the class size); ``"supcon"`` divides each
+            anchor's sum by its number of positives as in Khosla et al.
+        epochs, batch_size: training length (CPU default sized for a < 3 min fit on 2 cores).
+        backbone: ``"small"`` (4-stage CNN, CPU default), ``"resnet18"``, ``"resnet50"`` [paper].
+        pretrained_weights: local path of a torchvision state dict for the ResNet backbone, loaded
+            into both branches; None trains from scratch. Nothing is ever downloaded.
+        image_size: side in pixels of every branch input (square).
+        line_width: path thickness in pixels.
+        color_mode: how the path is coloured. ``"feature"`` (default): per point R = time along the
+            segment, G = speed, B = acceleration (both divided by expert reference values), each
+            mapped to [0, 0.8] so the path never fades into a white background -- this is what
+            makes hesitation (G ~ 0 mid-path) and sub-pixel jitter (B saturated) visible.
+            ``"gradient"``: path_colors[0] at the start to path_colors[1] at the end.
+            ``"solid"``: path_colors[0] (the official release's red line).
+        path_colors: two RGB colours in [0, 1] for the gradient / solid modes.
+        views: virtual views drawn for state-based data (``image_keys`` empty), stacked as channels
+            of the start branch input: ``"top"`` looks down -z, ``"front"`` looks along -x, ``"side"``
+            along -y. Two orthogonal views keep the 3D shape of the path.
+        virtual_camera: ``"orthographic"`` (default: the path's metric scale is the same anywhere in
+            the workspace) or ``"pinhole"`` for the virtual views.
+        workspace: fixed world box ((xmin, ymin, zmin), (xmax, ymax, zmax)) the virtual cameras
+            frame; None = the expert paths' bounding box grown by ``workspace_margin`` on each side.
+            It is fitted once and never per segment, so absolute position and scale survive.
+        workspace_margin: fraction of the box's largest half-extent added on every side.
+        image_keys: camera observation keys used as start/end images; empty = state-based (white
+            images, as the paper does for state-based tasks).
+        camera_calibration: per image key ``{"K": 3x3, "world_to_camera": 4x4}`` or
+            ``{"K": 3x3, "camera_pose": 4x4}`` (camera-to-world, OpenCV axes: x right, y down, z
+            forward); K is for the dataset's image resolution. Keys without calibration get the
+            virtual views drawn over their start image (not aligned with the scene).
+        chord_rotation_deg, view_rotation_deg, view_shift: positive augmentations. A positive is
+            the path rotated about its start-end chord by up to chord_rotation_deg, seen from a
+            camera turned by up to view_rotation_deg about the path's start and shifted by up to
+            view_shift x the workspace half-extent.
+        time_scale: positives are also replayed uniformly faster or slower by up to this fraction
+            (ours: a calm expert at another pace is still an expert; hesitation is local).
+        noise_kinds: trajectory noises for negatives; each negative draws 1..max_compose distinct
+            kinds and applies them in sequence, each to the output of the previous one.
+        noise_scale: multiplies every noise magnitude (they are expressed in the expert's own
+            reference step length and path length, see ``augment.py``).
+        mismatch_fraction: share of negatives made by pairing a segment's start image with
+            another expert segment's end image (image data only: for state-based data both end
+            images are white, such a pair would equal a positive).
+        seed: seeds augmentation, initialisation and batch order.
+    """
+
+    embedding_dim: int = 256
+    k: int = 64
+    delta_c: float = 0.5
+    n_positive_per_demo: int = 500
+    n_negative_per_demo: int = 500
+    lr: float = 0.005
+    momentum: float = 0.9
+    weight_decay: float = 1e-4
+    temperature: float = 0.1
+    loss_reduction: str = "paper"
+    epochs: int = 4
+    batch_size: int = 64
+    backbone: str = "small"
+    pretrained_weights: str | None = None
+    image_size: int = 64
+    line_width: float = 2.0
+    color_mode: str = "feature"
+    path_colors: tuple[RGB, RGB] = ((0.85, 0.1, 0.1), (0.1, 0.1, 0.85))
+    views: tuple[str, ...] = ("top", "front")
+    virtual_camera: str = "orthographic"
+    workspace: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+    workspace_margin: float = 0.25
+    image_keys: tuple[str, ...] = ()
+    camera_calibration: Any = field(default=())
+    chord_rotation_deg: float = 20.0
+    view_rotation_deg: float = 8.0
+    view_shift: float = 0.05
+    time_scale: float = 0.2
+    noise_kinds: tuple[str, ...] = NOISE_KINDS
+    max_compose: int = 3
+    noise_scale: float = 1.0
+    mismatch_fraction: float = 0.25
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        # Normalise containers first (a dict calibration, lists from a saved file) so that equal
+        # options compare equal and the dataclass stays hashable.
+        set_ = lambda name, v: object.__setattr__(self, name, v)  # noqa: E731
+        for name in ("path_colors", "views", "workspace", "image_keys", "noise_kinds"):
+            set_(name, _tuplify(getattr(self, name)))
+        set_("camera_calibration", _normalize_calibration(self.camera_calibration))
+        self._validate()
+
+    def _validate(self) -> None:
+        def positive_int(name: str) -> None:
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
+                raise ConfigError(f"{name} must be a positive integer, got {v!r}")
+
+        for name in ("embedding_dim", "k", "epochs", "batch_size", "image_size", "max_compose"):
+            positive_int(name)
+        for name in ("n_positive_per_demo", "n_negative_per_demo"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or v < 0:
+                raise ConfigError(f"{name} must be an integer >= 0, got {v!r}")
+        if self.embedding_dim % 2:
+            raise ConfigError(f"embedding_dim must be even (half per branch), got {self.embedding_dim}")
+        if self.batch_size < 2:
+            raise ConfigError("batch_size must be >= 2: the contrastive loss needs pairs")
+        if not 0.0 <= self.delta_c <= 1.0:
+            raise ConfigError(f"delta_c must lie in [0, 1], got {self.delta_c}")
+        for name in ("lr", "temperature", "line_width", "noise_scale"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
+        for name in ("momentum", "weight_decay", "workspace_margin", "chord_rotation_deg", "view_rotation_deg",
+                     "view_shift", "time_scale"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.time_scale >= 0.9:
+            raise ConfigError(f"time_scale must be < 0.9, got {self.time_scale}")
+        if not 0.0 <= self.mismatch_fraction <= 1.0:
+            raise ConfigError(f"mismatch_fraction must lie in [0, 1], got {self.mismatch_fraction}")
+        if self.image_size < 32:
+            raise ConfigError(f"image_size must be >= 32 pixels, got {self.image_size}")
+        if self.backbone not in BACKBONES:
+            raise ConfigError(f"backbone must be one of {', '.join(BACKBONES)}; got {self.backbone!r}")
+        if self.pretrained_weights is not None and self.backbone == "small":
+            raise ConfigError("pretrained_weights applies to the resnet18/resnet50 backbones, not 'small'")
+        if self.loss_reduction not in ("paper", "supcon"):
+            raise ConfigError(f"loss_reduction must be 'paper' or 'supcon', got {self.loss_reduction!r}")
+        if self.color_mode not in COLOR_MODES:
+            raise ConfigError(f"color_mode must be one of {', '.join(COLOR_MODES)}; got {self.color_mode!r}")
+        colors = np.asarray(self.path_colors, dtype=np.float64)
+        if colors.shape != (2, 3) or colors.min() < 0 or colors.max() > 1:
+            raise ConfigError("path_colors must be two RGB triples with values in [0, 1]")
+        if not self.views or any(v not in VIEWS for v in self.views) or len(set(self.views)) != len(self.views):
+            raise ConfigError(f"views must be distinct names among {', '.join(VIEWS)}; got {self.views!r}")
+        if self.virtual_camera not in ("orthographic", "pinhole"):
+            raise ConfigError(f"virtual_camera must be 'orthographic' or 'pinhole', got {self.virtual_camera!r}")
+        if self.workspace is not None:
+            box = np.asarray(self.workspace, dtype=np.float64)
+            if box.shape != (2, 3) or not np.isfinite(box).all() or not (box[1] > box[0]).all():
+                raise ConfigError("workspace must be ((xmin, ymin, zmin), (xmax, ymax, zmax)) with max > min")
+        if len(set(self.image_keys)) != len(self.image_keys):
+            raise ConfigError(f"image_keys has duplicates: {self.image_keys!r}")
+        unknown = [key for key, _, _ in self.camera_calibration if key not in self.image_keys]
+        if unknown:
+            raise ConfigError(f"camera_calibration names {unknown} which are not in image_keys {self.image_keys!r}")
+        bad = [n for n in self.noise_kinds if n not in NOISE_KINDS]
+        if bad or not self.noise_kinds:
+            raise ConfigError(f"noise_kinds must be a non-empty subset of {', '.join(NOISE_KINDS)}; got {self.noise_kinds!r}")
+        if self.n_negative_per_demo > 0 and self.max_compose > len(self.noise_kinds):
+            raise ConfigError(f"max_compose ({self.max_compose}) exceeds the number of noise kinds ({len(self.noise_kinds)})")
+
+    @property
+    def state_based(self) -> bool:
+        """True when no camera key is used: white start/end images, the path alone carries signal."""
+        return not self.image_keys
+
+    def calibration(self, key: str) -> tuple[np.ndarray, np.ndarray] | None:
+        """(K (3, 3), world_to_camera (4, 4)) of image key ``key``, or None when uncalibrated."""
+        for name, k, t in self.camera_calibration:
+            if name == key:
+                return np.asarray(k), np.asarray(t)
+        return None
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-Python form (lists, floats, strings) for checkpoints; ``from_dict`` inverts it."""
+        out = dataclasses.asdict(self)
+        out["camera_calibration"] = [[key, [list(r) for r in k], [list(r) for r in t]] for key, k, t in self.camera_calibration]
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "SelectionConfig":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"unknown selection options {unknown}; the file was written by another s2i version")
+        return cls(**dict(data))
+
+    def differences(self, other: "SelectionConfig") -> list[str]:
+        """Human-readable ``name: mine != theirs`` for each option that differs."""
+        return [
+            f"{f.name}: {getattr(self, f.name)!r} != {getattr(other, f.name)!r}"
+            for f in dataclasses.fields(self)
+            if getattr(self, f.name) != getattr(other, f.name)
+        ]

@@ -1,0 +1,362 @@
+"""Rendering a segment for the segment model (paper, section III-C).
+
+A segment enters the model as two images: its start image with the end-effector path drawn on
+it, and its end image. For state-based data both images are empty (white) as in the paper, so the
+path carries all the signal; we then draw it from several fixed virtual views (default: top and
+front, orthographic) stacked as channels of the start input, so the 3D shape survives.
+
+Two choices make low-quality paths distinguishable from expert ones:
+
+* The virtual cameras frame a **fixed world box** (fitted once from the expert paths, or given),
+  never the individual segment: a detour of 5 cm looks like 5 cm anywhere, and a path's absolute
+  position is kept.
+* In the default ``"feature"`` colour mode each point's colour encodes time along the segment
+  (R), speed (G) and acceleration (B), each relative to the experts' reference values. Hesitation
+  shows as a dark-G stretch, jitter as a saturated-B stretch even when its amplitude is below a
+  pixel, and a loop as a time colour that jumps back.
+
+Everything is numpy, vectorized over the points of a path; no PIL, OpenCV or matplotlib.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from s2i.selection.config import SelectionConfig
+
+# Feature colours stay below this value so that even a zero-feature point is not white.
+_FEATURE_MAX = 0.8
+# Samples per pixel of path length: dense enough that consecutive discs overlap without gaps.
+_SAMPLES_PER_PIXEL = 2.0
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A camera with OpenCV axes (x right, y down, z forward).
+
+    Attributes:
+        K: (3, 3) intrinsics in pixels. For ``orthographic``, ``u = K[0,0] x_c + K[0,2]`` and
+            ``v = K[1,1] y_c + K[1,2]`` with camera-frame metric x_c, y_c (depth is ignored).
+        world_to_camera: (4, 4) rigid transform from world to camera coordinates.
+        model: ``"pinhole"`` or ``"orthographic"``.
+    """
+
+    K: np.ndarray
+    world_to_camera: np.ndarray
+    model: str = "pinhole"
+
+    def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Project world points.
+
+        Args:
+            points: (N, 3) world coordinates.
+
+        Returns:
+            uv: (N, 2) float pixel coordinates (u = column, v = row; pixel (i, j) covers
+                [j, j+1) x [i, i+1)).
+            valid: (N,) bool, False for points behind a pinhole camera.
+        """
+        p = np.asarray(points, dtype=np.float64)
+        pc = p @ self.world_to_camera[:3, :3].T + self.world_to_camera[:3, 3]
+        k = self.K
+        if self.model == "orthographic":
+            uv = np.stack([k[0, 0] * pc[:, 0] + k[0, 2], k[1, 1] * pc[:, 1] + k[1, 2]], axis=1)
+            return uv, np.ones(len(p), dtype=bool)
+        z = pc[:, 2]
+        valid = z > 1e-6
+        zs = np.where(valid, z, 1.0)
+        uv = np.stack([k[0, 0] * pc[:, 0] / zs + k[0, 1] * pc[:, 1] / zs + k[0, 2], k[1, 1] * pc[:, 1] / zs + k[1, 2]], axis=1)
+        return uv, valid
+
+    def scaled(self, sx: float, sy: float) -> "Camera":
+        """The same camera for an image resized by (sx, sy) (K's rows 0 and 1 scale)."""
+        k = self.K.copy()
+        k[0] *= sx
+        k[1] *= sy
+        return Camera(k, self.world_to_camera, self.model)
+
+
+def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """(4, 4) world-to-camera transform of a camera at ``eye`` looking at ``target``.
+
+    OpenCV axes: z toward the target, y down (opposite ``up`` projected), x = y cross z.
+    """
+    eye, target, up = (np.asarray(v, dtype=np.float64) for v in (eye, target, up))
+    z = target - eye
+    z /= np.linalg.norm(z)
+    y = -(up - np.dot(up, z) * z)
+    y /= np.linalg.norm(y)
+    x = np.cross(y, z)
+    r = np.stack([x, y, z])  # rows: camera axes in world coordinates
+    t = np.eye(4)
+    t[:3, :3] = r
+    t[:3, 3] = -r @ eye
+    return t
+
+
+# View direction (from the camera toward the scene) and image "up" for each virtual view, in a
+# robot/world frame with z up (robosuite, robomimic).
+_VIEW_AXES = {
+    "top": (np.array([0.0, 0.0, -1.0]), np.array([1.0, 0.0, 0.0])),
+    "front": (np.array([-1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])),
+    "side": (np.array([0.0, -1.0, 0.0]), np.array([0.0, 0.0, 1.0])),
+}
+
+
+@dataclass(frozen=True)
+class RenderFrame:
+    """What rendering needs from the experts, fitted once and stored with the model.
+
+    Attributes:
+        center: (3,) world centre of the framed box.
+        half_extent: half side of the (cubic) framed box, world units.
+        ref_step: reference per-step displacement (95th percentile of the experts' steps).
+        ref_accel: reference second difference (95th percentile of the experts').
+        ref_length: median expert segment path length (scales the detour/loop noises).
+    """
+
+    center: tuple[float, float, float]
+    half_extent: float
+    ref_step: float
+    ref_accel: float
+    ref_length: float
+
+    @classmethod
+    def fit(cls, paths: list[np.ndarray], config: SelectionConfig) -> "RenderFrame":
+        """Frame from expert paths, list of (L_i, 3)."""
+        allp = np.concatenate(paths)
+        if config.workspace is not None:
+            lo, hi = (np.asarray(b, dtype=np.float64) for b in config.workspace)
+            half = float((hi - lo).max() / 2)
+        else:
+            lo, hi = allp.min(0), allp.max(0)
+            half = float(max((hi - lo).max() / 2, 1e-3))
+            half *= 1.0 + 2.0 * config.workspace_margin
+        steps = np.concatenate([np.linalg.norm(np.diff(p, axis=0), axis=1) for p in paths if len(p) > 1] or [np.zeros(1)])
+        accs = np.concatenate([np.linalg.norm(np.diff(p, 2, axis=0), axis=1) for p in paths if len(p) > 2] or [np.zeros(1)])
+        lengths = np.array([np.linalg.norm(np.diff(p, axis=0), axis=1).sum() if len(p) > 1 else 0.0 for p in paths])
+        # Floors keep the normalisation finite for experts that barely move (a pure grasp).
+        ref_step = float(max(np.percentile(steps, 95), 1e-3 * half))
+        ref_accel = float(max(np.percentile(accs, 95), 1e-4 * half))
+        ref_length = float(max(np.median(lengths), 10 * ref_step))
+        return cls(tuple(float(c) for c in (lo + hi) / 2), half, ref_step, ref_accel, ref_length)
+
+    def to_dict(self) -> dict[str, object]:
+        return {"center": list(self.center), "half_extent": self.half_extent, "ref_step": self.ref_step,
+                "ref_accel": self.ref_accel, "ref_length": self.ref_length}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "RenderFrame":
+        return cls(tuple(float(c) for c in d["center"]), float(d["half_extent"]), float(d["ref_step"]),
+                   float(d["ref_accel"]), float(d["ref_length"]))
+
+
+def virtual_cameras(frame: RenderFrame, config: SelectionConfig) -> list[Camera]:
+    """One fixed camera per ``config.views`` framing the cube ``center +- half_extent``."""
+    size = config.image_size
+    c = np.asarray(frame.center)
+    cams = []
+    for name in config.views:
+        direction, up = _VIEW_AXES[name]
+        if config.virtual_camera == "orthographic":
+            f = (size / 2) / frame.half_extent
+            eye = c - direction * 3 * frame.half_extent
+        else:
+            # Pinhole 3 half-extents away; the focal length makes the box's near face fill the view.
+            dist = 3.0 * frame.half_extent
+            eye = c - direction * dist
+            f = (size / 2) * (dist - frame.half_extent) / frame.half_extent
+        k = np.array([[f, 0.0, size / 2], [0.0, f, size / 2], [0.0, 0.0, 1.0]])
+        cams.append(Camera(k, look_at(eye, c, up), config.virtual_camera))
+    return cams
+
+
+def path_colors(points: np.ndarray, frame: RenderFrame, config: SelectionConfig) -> np.ndarray:
+    """Per-point RGB colours of a path.
+
+    Args:
+        points: (L, 3) path.
+
+    Returns:
+        (L, 3) float colours in [0, 1] (see ``SelectionConfig.color_mode``).
+    """
+    n = len(points)
+    time = np.linspace(0.0, 1.0, n) if n > 1 else np.zeros(1)
+    if config.color_mode == "solid":
+        return np.tile(np.asarray(config.path_colors[0], dtype=np.float64), (n, 1))
+    if config.color_mode == "gradient":
+        a, b = (np.asarray(c, dtype=np.float64) for c in config.path_colors)
+        return a + time[:, None] * (b - a)
+    # Speed at a point: mean of its two adjacent steps; acceleration: second difference (zero at
+    # the ends, where it is undefined).
+    step = np.linalg.norm(np.diff(points, axis=0), axis=1) if n > 1 else np.zeros(0)
+    speed = np.zeros(n)
+    if n > 1:
+        speed[:-1] += step
+        speed[1:] += step
+        speed[1:-1] /= 2
+    accel = np.zeros(n)
+    if n > 2:
+        accel[1:-1] = np.linalg.norm(np.diff(points, 2, axis=0), axis=1)
+    g = np.clip(speed / frame.ref_step, 0.0, 1.0)
+    b = np.clip(accel / (2.0 * frame.ref_accel), 0.0, 1.0)
+    return _FEATURE_MAX * np.stack([time, g, b], axis=1)
+
+
+def draw_polyline(canvas: np.ndarray, uv: np.ndarray, colors: np.ndarray, width: float, valid: np.ndarray | None = None) -> np.ndarray:
+    """Draw a thick polyline into ``canvas`` in place (later points paint over earlier ones).
+
+    The polyline is sampled every 1/2 pixel; each sample stamps a disc of diameter ``width``.
+    Overlaps resolve to the latest sample, so the colour at a pixel is the last time the path
+    passed there -- deterministic, unlike numpy's unspecified order for repeated indices.
+
+    Args:
+        canvas: (H, W, 3) float array, modified and returned.
+        uv: (L, 2) pixel coordinates (u = column, v = row).
+        colors: (L, 3) per-point colours, interpolated along each piece.
+        width: line thickness in pixels.
+        valid: (L,) bool; pieces touching an invalid point are skipped.
+
+    Returns:
+        ``canvas``.
+    """
+    h, w = canvas.shape[:2]
+    uv = np.asarray(uv, dtype=np.float64)
+    colors = np.asarray(colors, dtype=np.float64)
+    if len(uv) == 0:
+        return canvas
+    if len(uv) == 1:
+        pos, col = uv, colors
+    else:
+        a, b = uv[:-1], uv[1:]
+        ok = np.isfinite(a).all(1) & np.isfinite(b).all(1)
+        if valid is not None:
+            ok &= valid[:-1] & valid[1:]
+        seg_len = np.linalg.norm(b - a, axis=1)
+        # Clamp absurd lengths (points projected far off-screen) to keep the sample count bounded.
+        n_sub = np.where(ok, np.ceil(np.minimum(seg_len, 4 * (h + w)) * _SAMPLES_PER_PIXEL).astype(np.int64) + 1, 0)
+        if n_sub.sum() == 0:
+            return canvas
+        piece = np.repeat(np.arange(len(a)), n_sub)
+        # Fraction along each piece, 0 .. 1 inclusive: position within the run of its piece.
+        first = np.cumsum(n_sub) - n_sub
+        idx = np.arange(len(piece)) - first[piece]
+        frac = idx / np.maximum(n_sub[piece] - 1, 1)
+        pos = a[piece] + frac[:, None] * (b - a)[piece]
+        col = colors[:-1][piece] + frac[:, None] * (colors[1:] - colors[:-1])[piece]
+    r = width / 2.0
+    span = int(np.ceil(r))
+    dy, dx = np.mgrid[-span : span + 1, -span : span + 1]
+    # Disc offsets relative to the sample's pixel centre; a width below 1 still paints one pixel.
+    disc = (dx**2 + dy**2) <= max(r, 0.5) ** 2
+    off = np.stack([dy[disc], dx[disc]], axis=1)  # (P, 2) row, col
+    rows = (np.floor(pos[:, 1])[:, None] + off[None, :, 0]).astype(np.int64)  # (S, P)
+    cols = (np.floor(pos[:, 0])[:, None] + off[None, :, 1]).astype(np.int64)
+    sample = np.broadcast_to(np.arange(len(pos))[:, None], rows.shape)
+    inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+    lin = (rows * w + cols)[inside]
+    sample = sample[inside]
+    if lin.size == 0:
+        return canvas
+    # Last sample per pixel: unique over the reversed order returns first occurrences there.
+    rev_lin = lin[::-1]
+    uniq, first_rev = np.unique(rev_lin, return_index=True)
+    last_sample = sample[::-1][first_rev]
+    flat = canvas.reshape(h * w, -1)
+    flat[uniq] = col[last_sample]
+    return canvas
+
+
+def blank(size: int, channels: int = 3) -> np.ndarray:
+    """(size, size, channels) float white canvas."""
+    return np.ones((size, size, channels), dtype=np.float64)
+
+
+def resize_image(image: np.ndarray, size: int) -> np.ndarray:
+    """(H, W, 3) uint8 -> (size, size, 3) float in [0, 1] by area averaging / nearest sampling.
+
+    Integer-factor downsizing averages blocks (no aliasing); anything else samples the nearest
+    source pixel. Enough for the segment model's small inputs, with no image library.
+    """
+    img = np.asarray(image, dtype=np.float64) / 255.0
+    h, w = img.shape[:2]
+    if h == size and w == size:
+        return img
+    if h % size == 0 and w % size == 0:
+        fh, fw = h // size, w // size
+        return img.reshape(size, fh, size, fw, -1).mean(axis=(1, 3))
+    ri = np.minimum(((np.arange(size) + 0.5) * h / size).astype(np.int64), h - 1)
+    ci = np.minimum(((np.arange(size) + 0.5) * w / size).astype(np.int64), w - 1)
+    return img[ri][:, ci]
+
+
+def to_uint8_chw(img: np.ndarray) -> np.ndarray:
+    """(H, W, C) float in [0, 1] -> (C, H, W) uint8 (the model's stored input format)."""
+    return np.ascontiguousarray((np.clip(img, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8).transpose(2, 0, 1))
+
+
+class SegmentRenderer:
+    """Turns a path (and, for image data, start/end frames) into the two branch inputs.
+
+    State-based (``config.image_keys`` empty): start = the path drawn from each virtual view on
+    white, stacked to (3 V, S, S); end = None, meaning one white (3, S, S) image shared by all
+    segments (the model computes its features once).
+
+    Image data: for each key, the start frame resized to S with the path drawn through the key's
+    calibrated camera (or, without calibration, the virtual views drawn over it), and the end
+    frame resized; stacked over keys to (3 n_keys, S, S) each.
+    """
+
+    def __init__(self, config: SelectionConfig, frame: RenderFrame) -> None:
+        self.config = config
+        self.frame = frame
+        self.virtual = virtual_cameras(frame, config)
+
+    @property
+    def start_channels(self) -> int:
+        return 3 * (len(self.config.views) if self.config.state_based else len(self.config.image_keys))
+
+    @property
+    def end_channels(self) -> int:
+        return 3 * max(1, len(self.config.image_keys))
+
+    def _draw(self, canvas: np.ndarray, camera: Camera, points: np.ndarray, colors: np.ndarray) -> np.ndarray:
+        uv, valid = camera.project(points)
+        return draw_polyline(canvas, uv, colors, self.config.line_width, valid)
+
+    def render_start(self, points: np.ndarray, start_frames: list[np.ndarray] | None = None) -> np.ndarray:
+        """Start-branch input.
+
+        Args:
+            points: (L, 3) path in world coordinates.
+            start_frames: per image key, the (H, W, 3) uint8 start frame; None for state-based.
+
+        Returns:
+            (C_start, S, S) uint8.
+        """
+        cfg, size = self.config, self.config.image_size
+        colors = path_colors(points, self.frame, cfg)
+        if cfg.state_based:
+            views = [self._draw(blank(size), cam, points, colors) for cam in self.virtual]
+            return np.concatenate([to_uint8_chw(v) for v in views], axis=0)
+        out = []
+        for key, frame in zip(cfg.image_keys, start_frames or []):
+            canvas = resize_image(frame, size)
+            calib = cfg.calibration(key)
+            if calib is not None:
+                h0, w0 = frame.shape[:2]
+                cam = Camera(*calib, model="pinhole").scaled(size / w0, size / h0)
+                self._draw(canvas, cam, points, colors)
+            else:
+                for cam in self.virtual:
+                    self._draw(canvas, cam, points, colors)
+            out.append(to_uint8_chw(canvas))
+        return np.concatenate(out, axis=0)
+
+    def render_end(self, end_frames: list[np.ndarray] | None = None) -> np.ndarray | None:
+        """End-branch input: (C_end, S, S) uint8, or None for state-based data (shared white)."""
+        if self.config.state_based:
+            return None
+        return np.concatenate([to_uint8_chw(resize_image(f, self.config.image_size)) for f in end_frames or []], axis=0)

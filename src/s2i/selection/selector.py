@@ -1,0 +1,240 @@
+"""Segment selection as an estimator (paper, section III-C).
+
+>>> sel = SegmentSelector(SelectionConfig()).fit(expert_segments)   # doctest: +SKIP
+>>> labels = sel.predict(segments)                                  # doctest: +SKIP
+
+``fit`` renders the expert segments, augments them (500 positives + 500 negatives per expert
+demo), trains the two-branch encoder with the two-class contrastive loss and embeds the labeled
+set (experts + positives + negatives). ``score`` is the distance-weighted kNN vote's weighted
+positive share on the trained representation; ``predict`` thresholds it at delta_c.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from s2i.episode import HIGH, LOW, Segment
+from s2i.errors import ConfigError, DataError
+from s2i.io.atomic import atomic_path
+from s2i.selection.augment import Sample, augment
+from s2i.selection.config import SelectionConfig
+from s2i.selection.model import SegmentEncoder
+from s2i.selection.render import RenderFrame, SegmentRenderer
+from s2i.selection.train import train_encoder
+from s2i.selection.vote import knn_vote
+
+MODEL_FORMAT = "s2i.selection/1"
+_EMBED_BATCH = 256
+
+
+def _check_segments(segments: Sequence[Segment], config: SelectionConfig, what: str) -> list[Segment]:
+    segs = list(segments)
+    for s in segs:
+        if not isinstance(s, Segment):
+            raise DataError(f"{what} must be s2i.episode.Segment objects, got {type(s).__name__}; "
+                            "build them with s2i.segmentation.segments_of(episode, segment_episode(episode))")
+        if s.length < 1:
+            raise DataError(f"{what}: segment {s.index} of episode {s.episode.name!r} is empty ([{s.start}, {s.stop}))")
+        missing = [k for k in config.image_keys if k not in s.episode.images]
+        if missing:
+            have = sorted(s.episode.images) or "none"
+            raise DataError(
+                f"{what}: episode {s.episode.name!r} has no image key(s) {missing} (it has: {have}); "
+                "load the dataset with those camera keys, or set image_keys=() for state-based selection"
+            )
+    return segs
+
+
+def _fingerprint(segments: Sequence[Segment]) -> str:
+    """Hash of the expert paths (and their episodes' names): identifies a training set."""
+    h = hashlib.sha256()
+    for s in segments:
+        h.update(f"{s.episode.name}:{s.start}:{s.stop};".encode())
+        h.update(np.ascontiguousarray(s.eef_pos, dtype=np.float64).tobytes())
+    return h.hexdigest()
+
+
+class SegmentSelector:
+    """Select segments to imitate: a contrastive segment model plus a distance-weighted vote.
+
+    Hyperparameters live in ``config``; fitted state ends in ``_``:
+
+    Attributes:
+        frame_: ``RenderFrame`` fitted on the experts (virtual camera box, reference speeds).
+        model_: the trained ``SegmentEncoder`` (eval mode).
+        labeled_embeddings_: (M, D) float32 representations of experts, positives, negatives.
+        labeled_kinds_: (M,) str, ``"expert"`` | ``"positive"`` | ``"negative"``.
+        train_losses_: mean loss per epoch.
+        timings_: seconds per stage (render, augment, train, embed_labeled; embed, vote after
+            the latest ``score``).
+    """
+
+    def __init__(self, config: SelectionConfig | None = None) -> None:
+        self.config = config if config is not None else SelectionConfig()
+        self.timings_: dict[str, float] = {}
+
+    # -- fitting -----------------------------------------------------------------------------
+
+    def fit(self, expert_segments: Sequence[Segment], checkpoint: str | Path | None = None,
+            progress: bool = False) -> "SegmentSelector":
+        """Train on the expert segments D*_s (section III-C).
+
+        Args:
+            expert_segments: segments of the expert demos (grouped into demos by episode).
+            checkpoint: training checkpoint file, written every epoch and resumed from if present.
+            progress: show a progress bar while training.
+
+        Returns:
+            self.
+        """
+        cfg = self.config
+        segs = _check_segments(expert_segments, cfg, "expert segments")
+        if not segs:
+            raise DataError("no expert segments: segment selection needs at least one expert demo with one segment "
+                            "(check the expert filter key / demo list you passed)")
+        t0 = time.perf_counter()
+        paths = [np.asarray(s.eef_pos, dtype=np.float64) for s in segs]
+        self.frame_ = RenderFrame.fit(paths, cfg)
+        renderer = SegmentRenderer(cfg, self.frame_)
+        # Demo identity: the episode object (names may repeat across datasets).
+        demo_ids: dict[int, int] = {}
+        demo_of = np.array([demo_ids.setdefault(id(s.episode), len(demo_ids)) for s in segs])
+        samples = augment(paths, demo_of, cfg, self.frame_, np.random.default_rng(cfg.seed))
+        t1 = time.perf_counter()
+        start, end = self._render_samples(samples, segs, renderer)
+        t2 = time.perf_counter()
+        positive = torch.tensor([s.positive for s in samples])
+        with torch.random.fork_rng(devices=[]):
+            # Initialisation from the config's seed without touching the caller's global RNG.
+            torch.manual_seed(cfg.seed)
+            self.model_ = SegmentEncoder(cfg, renderer.start_channels, renderer.end_channels)
+        self.train_losses_ = train_encoder(self.model_, start, end, positive, cfg, checkpoint=checkpoint,
+                                           fingerprint=_fingerprint(segs), progress=progress)
+        t3 = time.perf_counter()
+        self.labeled_embeddings_ = self._embed_tensors(start, end)
+        self.labeled_kinds_ = np.array([s.kind for s in samples])
+        t4 = time.perf_counter()
+        self.timings_ = {"augment_s": t1 - t0, "render_s": t2 - t1, "train_s": t3 - t2, "embed_labeled_s": t4 - t3}
+        return self
+
+    def _render_samples(self, samples: list[Sample], segs: list[Segment],
+                        renderer: SegmentRenderer) -> tuple[torch.Tensor, torch.Tensor | None]:
+        keys = self.config.image_keys
+        starts = [[s.image(k, 0) for k in keys] for s in segs] if keys else [None] * len(segs)
+        ends = [renderer.render_end([s.image(k, -1) for k in keys]) for s in segs] if keys else None
+        start = torch.from_numpy(np.stack([renderer.render_start(x.points, starts[x.source]) for x in samples]))
+        end = None if ends is None else torch.from_numpy(np.stack([ends[x.end_source] for x in samples]))
+        return start, end
+
+    # -- inference ---------------------------------------------------------------------------
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "model_"):
+            raise ConfigError("this SegmentSelector is not fitted: call fit(expert_segments) or SegmentSelector.load(path)")
+
+    @torch.no_grad()
+    def _embed_tensors(self, start: torch.Tensor, end: torch.Tensor | None) -> np.ndarray:
+        self.model_.eval()
+        out = [self.model_(start[i : i + _EMBED_BATCH], None if end is None else end[i : i + _EMBED_BATCH])
+               for i in range(0, start.shape[0], _EMBED_BATCH)]
+        if not out:
+            return np.zeros((0, self.config.embedding_dim), dtype=np.float32)
+        return torch.cat(out).numpy().astype(np.float32)
+
+    def render(self, segments: Sequence[Segment]) -> tuple[np.ndarray, np.ndarray | None]:
+        """Branch inputs of segments: start (N, Cs, S, S) uint8, end (N, Ce, S, S) uint8 or None."""
+        self._check_fitted()
+        segs = _check_segments(segments, self.config, "segments")
+        renderer = SegmentRenderer(self.config, self.frame_)
+        keys = self.config.image_keys
+        cs, size = renderer.start_channels, self.config.image_size
+        start = np.stack([renderer.render_start(s.eef_pos, [s.image(k, 0) for k in keys] if keys else None)
+                          for s in segs]) if segs else np.zeros((0, cs, size, size), np.uint8)
+        end = None
+        if keys:
+            end = np.stack([renderer.render_end([s.image(k, -1) for k in keys]) for s in segs]) if segs else \
+                np.zeros((0, renderer.end_channels, size, size), np.uint8)
+        return start, end
+
+    def embed(self, segments: Sequence[Segment]) -> np.ndarray:
+        """(N, D) float32 L2-normalised representations z of ``segments``."""
+        t0 = time.perf_counter()
+        start, end = self.render(segments)
+        z = self._embed_tensors(torch.from_numpy(start), None if end is None else torch.from_numpy(end))
+        self.timings_["embed_s"] = time.perf_counter() - t0
+        return z
+
+    def score(self, segments: Sequence[Segment]) -> np.ndarray:
+        """(N,) float64 weighted positive share of each segment's distance-weighted k-NN vote."""
+        z = self.embed(segments)
+        t0 = time.perf_counter()
+        positive = self.labeled_kinds_ != "negative"
+        s = knn_vote(z, self.labeled_embeddings_, positive, k=self.config.k)
+        self.timings_["vote_s"] = time.perf_counter() - t0
+        return s
+
+    def predict(self, segments: Sequence[Segment]) -> np.ndarray:
+        """(N,) int8 labels: ``HIGH`` (1) iff score >= delta_c, else ``LOW`` (0)."""
+        s = self.score(segments)
+        return np.where(s >= self.config.delta_c, HIGH, LOW).astype(np.int8)
+
+    # -- persistence -------------------------------------------------------------------------
+
+    def save(self, path: str | Path) -> Path:
+        """Write config, frame, weights and labeled embeddings to one file (atomically)."""
+        self._check_fitted()
+        path = Path(path)
+        renderer = SegmentRenderer(self.config, self.frame_)
+        state = {
+            "format": MODEL_FORMAT,
+            "config": self.config.to_dict(),
+            "frame": self.frame_.to_dict(),
+            "channels": [renderer.start_channels, renderer.end_channels],
+            "model": self.model_.state_dict(),
+            "labeled_embeddings": torch.from_numpy(np.ascontiguousarray(self.labeled_embeddings_)),
+            "labeled_kinds": [str(k) for k in self.labeled_kinds_],
+            "train_losses": [float(x) for x in self.train_losses_],
+        }
+        with atomic_path(path) as tmp:
+            torch.save(state, tmp)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path, config: SelectionConfig | None = None) -> "SegmentSelector":
+        """Read a file written by :meth:`save`.
+
+        Args:
+            config: if given, the stored configuration must equal it (else ``ConfigError`` lists
+                the differences).
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise DataError(f"selection model {path} does not exist")
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as exc:  # torch raises several types for foreign files
+            raise ConfigError(f"{path} is not an s2i selection model ({type(exc).__name__}: {exc})") from None
+        if not isinstance(state, dict) or state.get("format") != MODEL_FORMAT:
+            raise ConfigError(f"{path} is not an s2i selection model (expected format {MODEL_FORMAT!r})")
+        stored = SelectionConfig.from_dict(state["config"])
+        if config is not None and config != stored:
+            raise ConfigError(f"selection model {path} was trained with another configuration: "
+                              f"{'; '.join(config.differences(stored))}")
+        sel = cls(stored)
+        sel.frame_ = RenderFrame.from_dict(state["frame"])
+        sc, ec = state["channels"]
+        # The weights file is not needed to rebuild: the stored state dict replaces it.
+        sel.model_ = SegmentEncoder(dataclasses.replace(stored, pretrained_weights=None), int(sc), int(ec))
+        sel.model_.load_state_dict(state["model"])
+        sel.model_.eval()
+        sel.labeled_embeddings_ = state["labeled_embeddings"].numpy().astype(np.float32)
+        sel.labeled_kinds_ = np.array(state["labeled_kinds"])
+        sel.train_losses_ = list(state["train_losses"])
+        return sel
