@@ -114,8 +114,11 @@ def annotate_episode(
     z = None
     ann = Annotation.unlabeled(boundaries)
     if selector is not None:
+        from s2i.selection import knn_vote
+
         z = selector.embed(segs)
-        score = selector.score_embeddings(z).astype(np.float32)
+        positive = selector.labeled_kinds_ != "negative"
+        score = knn_vote(z, selector.labeled_embeddings_, positive, k=selector.config.k).astype(np.float32)
         labels = np.where(score >= selector.config.delta_c, HIGH, LOW).astype(np.int8)
         ann = Annotation(boundaries=ann.boundaries, quality=labels, score=score)
     elif quality is not None:
@@ -179,8 +182,8 @@ def run(
     """
     from s2i.selection import SegmentSelector, SelectionConfig  # optional dependency: torch
 
-    mixed, out = Path(mixed), Path(out)
-    expert_path = Path(expert) if expert is not None else mixed
+    mixed, out = Path(mixed).resolve(), Path(out)
+    expert_path = Path(expert).resolve() if expert is not None else mixed
     out = check_output_path(out, inputs=(mixed, expert_path), overwrite=overwrite)
     run_dir = run_dir_for(out)
     if run_dir.exists() and not overwrite:
@@ -203,10 +206,12 @@ def run(
 
         t0 = time.perf_counter()
         ckpt = Path(checkpoint) if checkpoint is not None else None
+        # Training state for resuming an interrupted run; removed once the run has finished.
+        train_state = out.parent / f".{out.stem}_s2i_training.pt"
         if ckpt is not None and ckpt.exists():
-            selector = SegmentSelector.load(ckpt, expected=config.selection)
+            selector = SegmentSelector.load(ckpt, config=config.selection)
         else:
-            selector = SegmentSelector(config.selection).fit(ex_segments, progress=progress)
+            selector = SegmentSelector(config.selection).fit(ex_segments, checkpoint=train_state, progress=progress)
         timings["selection_fit"] = time.perf_counter() - t0
 
         action_type = resolve_action_type(reader, names, config.optimization)
@@ -234,6 +239,9 @@ def run(
         _write_demo_scores(tmp / "demo_scores.csv", annotations)
         _write_representations(tmp / "representations.npz", selector, reps, rep_ids)
         selector.save(tmp / "model.pt")
+    if ckpt is not None and not ckpt.exists():
+        selector.save(ckpt)
+    train_state.unlink(missing_ok=True)
     if report:
         from s2i.report import write_report
 
@@ -277,9 +285,7 @@ def _summary(mixed, out, fmt, expert, ex_names, config, annotations, timings, ac
             "segments": int(len(quality)),
             "high": int((quality == HIGH).sum()),
             "low": int((quality == LOW).sum()),
-            "optimized_segments": int(sum(int((a.quality == LOW).sum()) for a in anns if a.actions is not None))
-            if config.optimize == "low"
-            else int(sum(a.num_segments for a in anns if a.actions is not None)),
+            "optimized_segments": int(sum(optimized_segments(a, config.optimize) for a in anns)),
             "steps": int(lengths.sum()),
             "high_steps": int(lengths[quality == HIGH].sum()) if len(lengths) else 0,
         },
@@ -300,6 +306,13 @@ def _summary(mixed, out, fmt, expert, ex_names, config, annotations, timings, ac
             for name, a in annotations.items()
         ],
     }
+
+
+def optimized_segments(ann: Annotation, which: str) -> int:
+    """Number of segments of ``ann`` that were optimized under ``which`` (low, all, none)."""
+    if ann.kept is None:
+        return 0
+    return int((ann.quality == LOW).sum()) if which == "low" else ann.num_segments
 
 
 def _write_json(path: Path, obj: object) -> None:

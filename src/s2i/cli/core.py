@@ -12,12 +12,12 @@ from rich.console import Console
 from rich.table import Table
 
 from s2i.cli.common import handle_errors
-from s2i.episode import LOW, Annotation, KeyMap
+from s2i.episode import Annotation, KeyMap
 from s2i.errors import DataError
 from s2i.formats import get_format, open_dataset
 from s2i.io import check_output_path
 from s2i.optimization import OptimizationConfig, guess_action_type
-from s2i.pipeline import RunConfig, annotate_episode, resolve_action_type, tracked, utilization
+from s2i.pipeline import RunConfig, annotate_episode, optimized_segments, resolve_action_type, tracked, utilization
 from s2i.segmentation import SegmentationConfig
 
 out_console = Console()
@@ -175,7 +175,7 @@ def optimize(
             if prior is not None:  # keep the earlier run's scores beside the new actions
                 anns[name] = Annotation(prior.boundaries, prior.quality, prior.score, anns[name].actions, anns[name].kept)
         fmt.write(r, out, anns, {"command": "optimize", "action_type": kind, "config": config.to_dict()})
-    n_opt = sum(int((a.quality == LOW).sum()) if only_low else a.num_segments for a in anns.values() if a.kept is not None)
+    n_opt = sum(optimized_segments(a, config.optimize) for a in anns.values())
     kept = sum(int(a.kept.sum()) for a in anns.values() if a.kept is not None)
     total = sum(a.length for a in anns.values())
     typer.echo(
