@@ -21,6 +21,9 @@ from s2i.formats.base import (
     register,
 )
 from s2i.formats import robomimic  # noqa: F401  (registers the format)
+from s2i.formats import lerobot  # noqa: F401,E402  (registers the format)
+from s2i.formats import replay_buffer  # noqa: F401,E402  (registers the format)
+from s2i.formats import npz  # noqa: F401,E402  (registers the format)
 
 __all__ = [
     "BOUNDARIES", "KEPT", "MASK_HIGH", "MASK_LOW", "ORIGINAL_ACTIONS", "QUALITY", "SCORE",

@@ -1,0 +1,353 @@
+"""LeRobot datasets: read codebase versions v2.1 (and v2.0) and v3.0, write v3.0.
+
+v3.0 layout (what LeRobot 0.4 writes)::
+
+    meta/info.json                      codebase_version, fps, features, data_path, video_path
+    meta/stats.json                     per-feature min/max/mean/std/count/quantiles
+    meta/tasks.parquet                  task strings (index) -> task_index
+    meta/episodes/chunk-XXX/file-YYY.parquet
+                                        one row per episode: length, data/chunk_index,
+                                        data/file_index, dataset_from_index, dataset_to_index,
+                                        videos/<key>/{chunk_index,file_index,from_timestamp,to_timestamp},
+                                        stats/<feature>/<stat>
+    data/chunk-XXX/file-YYY.parquet     many episodes per file, one row per frame
+    videos/<key>/chunk-XXX/file-YYY.mp4 many episodes per file, located by timestamps
+
+v2.1 has one ``data/chunk-XXX/episode_YYYYYY.parquet`` and one
+``videos/chunk-XXX/<key>/episode_YYYYYY.mp4`` per episode, with ``meta/episodes.jsonl``,
+``meta/tasks.jsonl`` and ``meta/episodes_stats.jsonl``.
+
+Episodes are named ``episode_<episode_index>``. KeyMap fields are key specs over LeRobot
+feature names (:mod:`s2i.formats.keys`), e.g. ``observation.state[0:3]`` or
+``observation.state[x,y,z]`` (dimension names from ``features[...]["names"]``); a spec naming a
+bare key ``k`` that is not a feature also tries ``observation.k``. Image keys may be ``image``
+features (PNG bytes in the parquet) or ``video`` features (decoded with PyAV).
+
+What s2i adds (see :mod:`s2i.formats.lerobot_write`): per-frame features ``s2i_action_original``,
+``s2i_segment_index``, ``s2i_quality``, ``s2i_score``, ``s2i_kept``, ``s2i_weight``; ``action``
+holds the relabeled actions. Every addition starts with ``s2i_`` because LeRobot's policy
+factory treats every feature whose name starts with ``action`` as an action to predict and
+every ``observation*`` feature as an input: ``action_original`` would become a second action.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from collections import OrderedDict
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from s2i.episode import Annotation, Episode, KeyMap
+from s2i.errors import DataError, FormatError, MissingDependencyError
+from s2i.formats import base, columns
+from s2i.formats.keys import DictSource, load_pose
+from s2i.formats.video import decode_frames
+
+ACTION = "action"
+ACTION_ORIGINAL = "s2i_action_original"
+EP_DEMO_QUALITY = "s2i_demo_quality"  # episodes-metadata column: 1 high, 0 low, -1 none
+EP_RELABELED = "s2i_relabeled"  # episodes-metadata column: this episode's actions were relabeled
+READ_VERSIONS = ("v2.0", "v2.1", "v3.0")
+WRITE_VERSION = "v3.0"
+DEFAULT_CHUNK_SIZE = 1000
+
+
+def _pa():
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError as exc:  # pragma: no cover - depends on the environment
+        raise MissingDependencyError("the LeRobot format needs pyarrow: pip install 's2i[lerobot]'") from exc
+    return pa, pq
+
+
+def column_to_numpy(col, shape: Sequence[int]) -> np.ndarray:
+    """A pyarrow (chunked) column of T rows -> (T, *shape) array; shape (1,) gives (T,)."""
+    pa, _ = _pa()
+    arr = col.combine_chunks() if isinstance(col, pa.ChunkedArray) else col
+    t = len(arr)
+    while pa.types.is_list(arr.type) or pa.types.is_fixed_size_list(arr.type) or pa.types.is_large_list(arr.type):
+        arr = arr.flatten()  # flatten() honours slice offsets, unlike .values
+    values = arr.to_numpy(zero_copy_only=False)
+    if tuple(shape) in ((1,), ()):
+        return values.reshape(t)
+    return values.reshape((t, *shape))
+
+
+def dim_names(feature: Mapping) -> list[str] | None:
+    """Column names of a feature: ``names`` as a list, or the one list of a ``{"motors": [...]}`` dict."""
+    names = feature.get("names")
+    if isinstance(names, dict) and len(names) == 1:
+        names = next(iter(names.values()))
+    return [str(n) for n in names] if isinstance(names, list) else None
+
+
+def _decode_images(col) -> np.ndarray:
+    """(T,) struct<bytes, path> image column -> (T, H, W, 3) uint8 (PNG/JPEG through Pillow)."""
+    from PIL import Image
+
+    frames = []
+    for item in col.to_pylist():
+        raw = item.get("bytes") if isinstance(item, dict) else None
+        if raw is None:
+            raise DataError("an image feature holds no embedded bytes; s2i reads images stored in the parquet files")
+        frames.append(np.asarray(Image.open(io.BytesIO(raw)).convert("RGB")))
+    return np.stack(frames)
+
+
+class LeRobotReader(base.DatasetReader):
+    """Read-only LeRobot dataset; data files are read one episode's row groups at a time."""
+
+    def __init__(self, path: Path, keys: KeyMap = KeyMap()) -> None:
+        self.path = Path(path)
+        self.keys = keys
+        self._open_files: OrderedDict[Path, object] = OrderedDict()
+        info_path = self.path / "meta" / "info.json"
+        if not info_path.is_file():
+            raise FormatError(f"{self.path} has no meta/info.json; it is not a LeRobot dataset")
+        try:
+            self.info: dict = json.loads(info_path.read_text())
+        except ValueError as exc:
+            raise DataError(f"{info_path} is not valid JSON ({exc})") from exc
+        self.version = str(self.info.get("codebase_version", "unknown"))
+        if self.version not in READ_VERSIONS:
+            raise FormatError(
+                f"{self.path}: LeRobot codebase_version {self.version!r} is not supported; s2i reads "
+                f"{', '.join(READ_VERSIONS)} (convert older datasets with LeRobot's converters first)"
+            )
+        for field in ("features", "fps"):
+            if field not in self.info:
+                raise DataError(f"{info_path} has no {field!r}")
+        self.features: dict[str, dict] = self.info["features"]
+        self.fps = float(self.info["fps"])
+        self.episodes_meta = self._load_episodes_meta()
+        if not self.episodes_meta:
+            raise DataError(f"{self.path} holds no episodes")
+        self._by_name = {f"episode_{int(ep['episode_index'])}": ep for ep in self.episodes_meta}
+        self._names = list(self._by_name)
+        if self.version == "v3.0":
+            starts: dict[tuple[int, int], int] = {}
+            for ep in self.episodes_meta:
+                loc = (int(ep["data/chunk_index"]), int(ep["data/file_index"]))
+                starts[loc] = min(starts.get(loc, 1 << 62), int(ep["dataset_from_index"]))
+            self._file_start = starts
+
+    # -- metadata ---------------------------------------------------------------------------
+    def _load_episodes_meta(self) -> list[dict]:
+        """Per-episode metadata rows, without the bulky per-episode stats."""
+        if self.version == "v3.0":
+            _, pq = _pa()
+            files = sorted((self.path / "meta" / "episodes").glob("*/*.parquet"))
+            if not files:
+                raise DataError(f"{self.path} has no meta/episodes/*/*.parquet")
+            rows: list[dict] = []
+            for f in files:
+                cols = [c for c in pq.read_schema(f).names if not c.startswith("stats/")]
+                rows.extend(pq.read_table(f, columns=cols).to_pylist())
+        else:
+            f = self.path / "meta" / "episodes.jsonl"
+            if not f.is_file():
+                raise DataError(f"{self.path} has no meta/episodes.jsonl (LeRobot {self.version})")
+            rows = [json.loads(line) for line in f.read_text().splitlines() if line.strip()]
+        for row in rows:
+            if "episode_index" not in row or "length" not in row:
+                raise DataError(f"{self.path}: an episode's metadata lacks episode_index or length")
+        return sorted(rows, key=lambda r: int(r["episode_index"]))
+
+    def episode_stats(self) -> dict[int, dict[str, dict[str, list]]]:
+        """episode_index -> feature -> stat name -> values, as stored (for the writer)."""
+        out: dict[int, dict[str, dict[str, list]]] = {}
+        if self.version == "v3.0":
+            _, pq = _pa()
+            for f in sorted((self.path / "meta" / "episodes").glob("*/*.parquet")):
+                cols = [c for c in pq.read_schema(f).names if c.startswith("stats/") or c == "episode_index"]
+                for row in pq.read_table(f, columns=cols).to_pylist():
+                    stats: dict[str, dict[str, list]] = {}
+                    for key, value in row.items():
+                        if key.startswith("stats/") and value is not None:
+                            feat, stat = key[len("stats/"):].rsplit("/", 1)
+                            stats.setdefault(feat, {})[stat] = value
+                    out[int(row["episode_index"])] = stats
+        else:
+            f = self.path / "meta" / "episodes_stats.jsonl"
+            if f.is_file():
+                for line in f.read_text().splitlines():
+                    if line.strip():
+                        row = json.loads(line)
+                        out[int(row["episode_index"])] = row.get("stats", {})
+        return out
+
+    @property
+    def names(self) -> list[str]:
+        return list(self._names)
+
+    @property
+    def masks(self) -> dict[str, list[str]]:
+        if not any(EP_DEMO_QUALITY in ep for ep in self.episodes_meta):
+            return {}
+        return {
+            base.MASK_HIGH: [n for n, ep in self._by_name.items() if ep.get(EP_DEMO_QUALITY) == 1],
+            base.MASK_LOW: [n for n, ep in self._by_name.items() if ep.get(EP_DEMO_QUALITY) == 0],
+        }
+
+    def meta(self, name: str) -> dict:
+        if name not in self._by_name:
+            raise DataError(f"{self.path}: no episode named {name!r}; episodes are e.g. {', '.join(self._names[:3])}")
+        return self._by_name[name]
+
+    @property
+    def video_keys(self) -> list[str]:
+        return [k for k, f in self.features.items() if f.get("dtype") == "video"]
+
+    # -- data -------------------------------------------------------------------------------
+    def data_file(self, name: str) -> Path:
+        ep = self.meta(name)
+        template = self.info.get("data_path")
+        if not template:
+            raise DataError(f"{self.path}/meta/info.json has no data_path")
+        if self.version == "v3.0":
+            rel = template.format(chunk_index=int(ep["data/chunk_index"]), file_index=int(ep["data/file_index"]))
+        else:
+            i = int(ep["episode_index"])
+            chunk = i // int(self.info.get("chunks_size", DEFAULT_CHUNK_SIZE))
+            rel = template.format(episode_chunk=chunk, episode_index=i)
+        return self.path / rel
+
+    def _parquet(self, path: Path):
+        """An open ParquetFile; a few stay open, since consecutive episodes share a v3.0 file."""
+        _, pq = _pa()
+        if path in self._open_files:
+            self._open_files.move_to_end(path)
+            return self._open_files[path]
+        if not path.is_file():
+            raise DataError(f"{path} is missing; the dataset's data files and meta/episodes disagree")
+        self._open_files[path] = pq.ParquetFile(path)
+        while len(self._open_files) > 4:
+            self._open_files.popitem(last=False)[1].close()
+        return self._open_files[path]
+
+    def table(self, name: str, columns: Sequence[str] | None = None):
+        """The episode's rows as a pyarrow Table (only the row groups that hold them are read).
+
+        Raises:
+            DataError: the rows found disagree with the episode's metadata (ragged dataset).
+        """
+        ep = self.meta(name)
+        f = self._parquet(self.data_file(name))
+        length = int(ep["length"])
+        cols = None if columns is None else list(dict.fromkeys([*columns, "episode_index"]))
+        if self.version == "v3.0":
+            loc = (int(ep["data/chunk_index"]), int(ep["data/file_index"]))
+            lo = int(ep["dataset_from_index"]) - self._file_start[loc]
+            hi = lo + int(ep["dataset_to_index"]) - int(ep["dataset_from_index"])
+            sizes = np.array([f.metadata.row_group(i).num_rows for i in range(f.num_row_groups)], dtype=np.int64)
+            ends = np.cumsum(sizes)
+            groups = np.flatnonzero((ends > lo) & (ends - sizes < hi))
+            first = int(ends[groups[0]] - sizes[groups[0]]) if groups.size else 0
+            tbl = f.read_row_groups(groups.tolist(), columns=cols).slice(lo - first, hi - lo)
+        else:
+            tbl = f.read(columns=cols)
+        where = f"{self.path}: {name}"
+        if tbl.num_rows != length:
+            raise DataError(f"{where}: {tbl.num_rows} frames in {self.data_file(name).name}, meta says {length}")
+        idx = tbl.column("episode_index").to_numpy()
+        if (idx != int(ep["episode_index"])).any():
+            raise DataError(f"{where}: rows of other episodes in its range of {self.data_file(name).name}; "
+                            "meta/episodes and the data files disagree")
+        return tbl if columns is None or "episode_index" in columns else tbl.drop_columns(["episode_index"])
+
+    def video_location(self, name: str, key: str) -> tuple[Path, float]:
+        """The MP4 holding episode ``name``'s frames of camera ``key``, and its first frame's time (s)."""
+        ep = self.meta(name)
+        template = self.info.get("video_path")
+        if not template:
+            raise DataError(f"{self.path}/meta/info.json has no video_path but {key} is a video feature")
+        if self.version == "v3.0":
+            rel = template.format(video_key=key, chunk_index=int(ep[f"videos/{key}/chunk_index"]),
+                                  file_index=int(ep[f"videos/{key}/file_index"]))
+            return self.path / rel, float(ep[f"videos/{key}/from_timestamp"])
+        i = int(ep["episode_index"])
+        chunk = i // int(self.info.get("chunks_size", DEFAULT_CHUNK_SIZE))
+        return self.path / template.format(episode_chunk=chunk, video_key=key, episode_index=i), 0.0
+
+    def column(self, name: str, key: str) -> np.ndarray:
+        """(T, *shape) values of feature ``key`` for episode ``name`` (frames decoded for cameras)."""
+        feat = self.features[key]
+        if feat.get("dtype") == "video":
+            path, start = self.video_location(name, key)
+            return decode_frames(path, start, int(self.meta(name)["length"]), self.fps)
+        col = self.table(name, [key]).column(key)
+        if feat.get("dtype") == "image":
+            return _decode_images(col)
+        return column_to_numpy(col, feat.get("shape", (1,)))
+
+    def original_actions(self, name: str) -> np.ndarray:
+        # s2i always processes the input's original actions, also when the input is an s2i output.
+        key = ACTION_ORIGINAL if ACTION_ORIGINAL in self.features else ACTION
+        if key not in self.features:
+            raise DataError(f"{self.path} has no 'action' feature; features are {', '.join(self.features)}")
+        a = self.column(name, key)
+        return a[:, None] if a.ndim == 1 else a
+
+    def _source(self, name: str) -> DictSource:
+        arrays: dict = {k: (lambda k=k: self.column(name, k)) for k in self.features}
+        names = {k: dim_names(f) for k, f in self.features.items()}
+        # Bare robomimic-style names (the KeyMap defaults) also match LeRobot's observation.<name>.
+        for k in list(arrays):
+            if k.startswith("observation.") and k[len("observation."):] not in arrays:
+                short = k[len("observation."):]
+                arrays[short], names[short] = arrays[k], names[k]
+        return DictSource(arrays, names)
+
+    def load(self, name: str) -> Episode:
+        ep = self.meta(name)
+        actions = self.original_actions(name).astype(np.float64)
+        pos, quat, grip, images = load_pose(self._source(name), self.keys, f"{self.path}: {name}")
+        return Episode(name=name, actions=actions, eef_pos=pos, eef_quat=quat, gripper=grip, images=images,
+                       attrs={"episode_index": int(ep["episode_index"]), "tasks": list(ep.get("tasks") or [])})
+
+    def annotation(self, name: str) -> Annotation | None:
+        if base.SEGMENT_INDEX not in self.features:
+            return None
+        keys = [base.SEGMENT_INDEX, base.QUALITY, base.SCORE, base.KEPT]
+        tbl = self.table(name, keys)
+        cols = [column_to_numpy(tbl.column(k), (1,)) for k in keys]
+        relabeled = bool(self.meta(name).get(EP_RELABELED))
+        return columns.annotation_from_columns(*cols, self.column(name, ACTION) if relabeled else None)
+
+    def close(self) -> None:
+        while self._open_files:
+            self._open_files.popitem()[1].close()
+
+
+class LeRobotFormat(base.DatasetFormat):
+    name = "lerobot"
+    description = "LeRobot dataset (read v2.1/v3.0, write v3.0: meta/info.json, parquet, mp4)"
+
+    def detect(self, path: Path) -> bool:
+        return (Path(path) / "meta" / "info.json").is_file()
+
+    def open(self, path: Path, keys: KeyMap = KeyMap()) -> LeRobotReader:
+        return LeRobotReader(path, keys)
+
+    def write(
+        self,
+        source: base.DatasetReader,
+        out: Path,
+        annotations: Mapping[str, Annotation],
+        metadata: Mapping[str, object] | None = None,
+    ) -> None:
+        from s2i.formats.lerobot_write import write_dataset
+
+        if not isinstance(source, LeRobotReader):
+            raise FormatError("the LeRobot writer writes an annotated copy of a LeRobot dataset; open one with this format")
+        write_dataset(source, Path(out), annotations, metadata)
+
+
+base.register(LeRobotFormat())
+
+__all__ = ["LeRobotFormat", "LeRobotReader", "ACTION", "ACTION_ORIGINAL", "EP_DEMO_QUALITY", "EP_RELABELED",
+           "column_to_numpy", "dim_names"]

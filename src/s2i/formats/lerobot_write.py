@@ -1,0 +1,366 @@
+"""Writing an annotated LeRobot v3.0 dataset (from a v2.x or v3.0 source).
+
+Episodes stream from the source one at a time into data files of at most
+``data_files_size_in_mb`` (LeRobot's own limit, default 100 MiB). Per frame, s2i adds the
+features below (LeRobot naming: one name per feature, shape (1,) for scalars)::
+
+    action               relabeled actions (section III-D); the input's where not optimized
+    s2i_action_original  the input's actions (same dtype, shape and names as ``action``)
+    s2i_segment_index    int32 (1,)   segment of the frame; -1 in episodes s2i did not annotate
+    s2i_quality          int8 (1,)    1 high, 0 low, -1 unlabeled
+    s2i_score            float32 (1,) weighted positive share of the segment's kNN vote
+    s2i_kept             bool (1,)    the frame lies on the optimized path tau'
+    s2i_weight           float32 (1,) per-frame weight for weighted BC
+
+and per episode, in ``meta/episodes``, ``s2i_demo_quality`` (1 high, 0 low, -1 none) and
+``s2i_relabeled``. Stats (per episode and in ``meta/stats.json``) are recomputed for the features
+whose values changed and added for the new ones; everything else (videos, tasks, other
+features' stats) is carried over unchanged. The run's configuration goes to ``meta/s2i.json``.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import shutil
+import warnings
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+from s2i.episode import Annotation
+from s2i.errors import DataError
+from s2i.formats import base, columns
+from s2i.formats.lerobot import (
+    ACTION, ACTION_ORIGINAL, DEFAULT_CHUNK_SIZE, EP_DEMO_QUALITY, EP_RELABELED, WRITE_VERSION, LeRobotReader,
+    _pa, column_to_numpy,
+)
+from s2i.io import atomic_path
+
+DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
+EPISODES_PATH = "meta/episodes/chunk-000/file-000.parquet"
+QUANTILES = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
+SCALAR_FEATURES = {
+    base.SEGMENT_INDEX: "int32", base.QUALITY: "int8", base.SCORE: "float32", base.KEPT: "bool", base.WEIGHT: "float32",
+}
+
+
+# -- stats ---------------------------------------------------------------------------------------
+def feature_stats(values: np.ndarray) -> dict[str, list]:
+    """LeRobot per-episode stats of (T,) or (T, D) values: min/max/mean/std/count and quantiles.
+
+    NaN (unscored segments) is ignored; a column with no finite value gets 0 so the JSON stays
+    valid for strict parsers.
+    """
+    v = np.asarray(values, dtype=np.float64)
+    v = v.reshape(v.shape[0], -1)
+    finite = np.isfinite(v)
+    out: dict[str, list] = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns: replaced by 0 below
+        stats = {
+            "min": np.nanmin(v, axis=0), "max": np.nanmax(v, axis=0),
+            "mean": np.nanmean(v, axis=0), "std": np.nanstd(v, axis=0),
+            **{k: np.nanquantile(v, q, axis=0) for k, q in QUANTILES.items()},
+        }
+    for k, s in stats.items():
+        out[k] = np.where(finite.any(axis=0), s, 0.0).astype(float).tolist()
+    out["count"] = [int(v.shape[0])]
+    return out
+
+
+def aggregate_stats(per_episode: list[dict[str, list]]) -> dict[str, list]:
+    """Dataset stats from per-episode ones: count-weighted means, pooled variance, extreme min/max.
+
+    Quantiles are the count-weighted mean of the episodes' quantiles (an approximation, the one
+    LeRobot's own aggregation makes), so no episode's frames need to be held in memory.
+    """
+    counts = np.array([s["count"][0] for s in per_episode], dtype=np.float64)
+    w = counts / counts.sum()
+
+    def arr(key: str) -> np.ndarray:
+        return np.array([np.asarray(s[key], dtype=np.float64) for s in per_episode])
+
+    mean = np.tensordot(w, arr("mean"), axes=1)
+    var = np.tensordot(w, arr("std") ** 2 + (arr("mean") - mean) ** 2, axes=1)
+    out = {"min": arr("min").min(axis=0).tolist(), "max": arr("max").max(axis=0).tolist(),
+           "mean": mean.tolist(), "std": np.sqrt(var).tolist(), "count": [int(counts.sum())]}
+    for k in QUANTILES:
+        if all(k in s for s in per_episode):
+            out[k] = np.tensordot(w, arr(k), axes=1).tolist()
+    return out
+
+
+# -- schema --------------------------------------------------------------------------------------
+def hf_feature(feature: Mapping) -> dict | None:
+    """The Hugging Face ``datasets`` feature JSON of one LeRobot feature (None for videos)."""
+    dtype, shape = feature["dtype"], list(feature.get("shape", [1]))
+    if dtype == "video":
+        return None
+    if dtype == "image":
+        return {"_type": "Image"}
+    if shape == [1]:
+        return {"dtype": dtype, "_type": "Value"}
+    if len(shape) == 1:
+        return {"feature": {"dtype": dtype, "_type": "Value"}, "length": shape[0], "_type": "List"}
+    return {"shape": shape, "dtype": dtype, "_type": f"Array{len(shape)}D"}
+
+
+def output_features(source: LeRobotReader) -> dict[str, dict]:
+    """The source's features plus s2i's (replacing those of an earlier s2i run)."""
+    feats = copy.deepcopy(source.features)
+    if ACTION not in feats:
+        raise DataError(f"{source.path} has no 'action' feature; features are {', '.join(feats)}")
+    feats[ACTION_ORIGINAL] = copy.deepcopy(feats[ACTION])
+    for key, dtype in SCALAR_FEATURES.items():
+        feats[key] = {"dtype": dtype, "shape": [1], "names": None}
+    if source.version != WRITE_VERSION:  # v2.x -> v3.0: LeRobot's converter adds fps per feature
+        for f in feats.values():
+            if f.get("dtype") != "video":
+                f["fps"] = source.info["fps"]
+    elif "fps" in source.features[ACTION]:
+        for key in SCALAR_FEATURES:
+            feats[key]["fps"] = source.features[ACTION]["fps"]
+    return feats
+
+
+def _like(values: np.ndarray, typ):
+    """A pyarrow array of ``typ`` (a scalar type, or a list / fixed-size list of one) from (T, ...) values."""
+    pa, _ = _pa()
+    v = np.asarray(values)
+    if pa.types.is_fixed_size_list(typ) or pa.types.is_list(typ) or pa.types.is_large_list(typ):
+        t = v.shape[0]
+        width = v.reshape(t, -1).shape[1]
+        flat = pa.array(v.reshape(-1).astype(typ.value_type.to_pandas_dtype(), copy=False), type=typ.value_type)
+        if pa.types.is_fixed_size_list(typ):
+            return pa.FixedSizeListArray.from_arrays(flat, type=typ)
+        offsets = pa.array(np.arange(0, t * width + 1, width, dtype=np.int32))
+        return pa.ListArray.from_arrays(offsets, flat).cast(typ)
+    return pa.array(v.reshape(-1).astype(typ.to_pandas_dtype(), copy=False), type=typ)
+
+
+def _set_column(tbl, name: str, arr):
+    if name in tbl.column_names:
+        return tbl.set_column(tbl.column_names.index(name), name, arr)
+    return tbl.append_column(name, arr)
+
+
+def _floats(x):
+    """Stats values as floats (nested lists kept), so int and float episodes share one column type."""
+    if isinstance(x, (list, tuple)):
+        return [_floats(v) for v in x]
+    return float(x)
+
+
+# -- writing -------------------------------------------------------------------------------------
+class _DataFiles:
+    """Parquet data files rolled over at a size limit; tells where each episode landed."""
+
+    def __init__(self, root: Path, limit_bytes: int, chunks_size: int) -> None:
+        self.root, self.limit, self.chunks_size = root, limit_bytes, chunks_size
+        self.chunk = self.file = 0
+        self.size = 0
+        self.writer = None
+
+    def write(self, tbl) -> tuple[int, int]:
+        _, pq = _pa()
+        if self.writer is not None and self.size and self.size + tbl.nbytes > self.limit:
+            self.writer.close()
+            self.writer, self.size = None, 0
+            self.file += 1
+            if self.file == self.chunks_size:
+                self.chunk, self.file = self.chunk + 1, 0
+        if self.writer is None:
+            path = self.root / DATA_PATH.format(chunk_index=self.chunk, file_index=self.file)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self.writer = pq.ParquetWriter(path, tbl.schema, compression="snappy")
+        self.writer.write_table(tbl)
+        self.size += tbl.nbytes
+        return self.chunk, self.file
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+
+def _annotated_table(source: LeRobotReader, name: str, ann: Annotation | None):
+    """One episode's source rows with relabeled ``action`` and s2i's columns.
+
+    Returns:
+        the table, the per-episode stats of the features whose values this run sets, and
+        whether ``action`` differs from what the source stores.
+    """
+    pa, _ = _pa()
+    tbl = source.table(name)
+    t = tbl.num_rows
+    action_type = tbl.schema.field(ACTION).type
+    had_originals = ACTION_ORIGINAL in tbl.column_names
+    orig = column_to_numpy(tbl.column(ACTION_ORIGINAL if had_originals else ACTION), source.features[ACTION]["shape"])
+    orig = orig.reshape(t, -1)
+    if ann is not None:
+        columns.check_annotation(ann, t, orig.shape[1], f"{source.path}: {name}")
+    new = columns.output_actions(orig, ann)
+    tbl = _set_column(tbl, ACTION, _like(new, action_type))
+    tbl = _set_column(tbl, ACTION_ORIGINAL, _like(orig, action_type))
+    stats = {ACTION_ORIGINAL: feature_stats(orig)}
+    changed = had_originals or (ann is not None and ann.actions is not None)
+    if changed:
+        stats[ACTION] = feature_stats(new)
+    for key, values in columns.step_columns(ann, t).items():
+        tbl = _set_column(tbl, key, _like(values, pa.type_for_alias(SCALAR_FEATURES[key])))
+        stats[key] = feature_stats(values)
+    return tbl, stats, changed
+
+
+def _schema(tbl, features: Mapping[str, dict]):
+    hf = {k: j for k, f in features.items() if (j := hf_feature(f)) is not None}
+    return tbl.schema.with_metadata({b"huggingface": json.dumps({"info": {"features": hf}}).encode()})
+
+
+def _copy_video(src: Path, dst: Path) -> None:
+    if not src.is_file():
+        raise DataError(f"video file {src} is missing")
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(src, dst)  # a copy, never a link: editing the output must not touch the input
+
+
+def _tasks_parquet(source: LeRobotReader, out: Path) -> None:
+    """meta/tasks.parquet: copied from v3.0; built from tasks.jsonl for v2.x (pandas-indexed by task)."""
+    dst = out / "meta" / "tasks.parquet"
+    if source.version == WRITE_VERSION:
+        shutil.copyfile(source.path / "meta" / "tasks.parquet", dst)
+        return
+    pa, pq = _pa()
+    f = source.path / "meta" / "tasks.jsonl"
+    rows = [json.loads(line) for line in f.read_text().splitlines() if line.strip()] if f.is_file() else []
+    rows.sort(key=lambda r: int(r["task_index"]))
+    # LeRobot reads tasks with pandas, indexed by the task string: store that index the way
+    # pandas does (an index column named in the schema's pandas metadata).
+    pandas_meta = {
+        "index_columns": ["__index_level_0__"],
+        "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode", "numpy_type": "object",
+                            "metadata": {"encoding": "UTF-8"}}],
+        "columns": [
+            {"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64", "metadata": None},
+            {"name": None, "field_name": "__index_level_0__", "pandas_type": "unicode", "numpy_type": "object", "metadata": None},
+        ],
+        "creator": {"library": "pyarrow", "version": pa.__version__},
+        "pandas_version": "2.0.0",
+    }
+    tbl = pa.table({"task_index": pa.array([int(r["task_index"]) for r in rows], pa.int64()),
+                    "__index_level_0__": pa.array([str(r["task"]) for r in rows], pa.string())})
+    pq.write_table(tbl.replace_schema_metadata({b"pandas": json.dumps(pandas_meta).encode()}), dst)
+
+
+def _copy_extras(source: LeRobotReader, out: Path) -> None:
+    """Files s2i does not rewrite (README, meta/subtasks.parquet, ...) are copied unchanged."""
+    skip_root = {"data", "videos", "meta", "images"}
+    skip_meta = {"info.json", "stats.json", "episodes", "tasks.parquet", "tasks.jsonl", "episodes.jsonl",
+                 "episodes_stats.jsonl", "s2i.json"}
+    for item in source.path.iterdir():
+        if item.name not in skip_root:
+            (shutil.copytree if item.is_dir() else shutil.copyfile)(item, out / item.name)
+    for item in (source.path / "meta").iterdir():
+        if item.name not in skip_meta:
+            (shutil.copytree if item.is_dir() else shutil.copyfile)(item, out / "meta" / item.name)
+
+
+def write_dataset(
+    source: LeRobotReader,
+    out: Path,
+    annotations: Mapping[str, Annotation],
+    metadata: Mapping[str, object] | None = None,
+) -> None:
+    """Write ``source`` plus ``annotations`` as a new LeRobot v3.0 dataset at ``out`` (atomically)."""
+    pa, pq = _pa()
+    unknown = set(annotations) - set(source.names)
+    if unknown:
+        raise DataError(f"annotations name episodes not in {source.path}: {', '.join(sorted(unknown)[:5])}")
+    feats = output_features(source)
+    info = copy.deepcopy(source.info)
+    chunks_size = int(info.get("chunks_size", DEFAULT_CHUNK_SIZE))
+    info.update(codebase_version=WRITE_VERSION, features=feats, data_path=DATA_PATH, fps=int(source.info["fps"]),
+                video_path=VIDEO_PATH if source.video_keys else None, chunks_size=chunks_size)
+    info.setdefault("data_files_size_in_mb", 100)
+    info.setdefault("video_files_size_in_mb", 200)
+    for legacy in ("total_chunks", "total_videos"):
+        info.pop(legacy, None)
+    src_stats = source.episode_stats()
+    changed_features = {ACTION_ORIGINAL, *SCALAR_FEATURES}
+    with atomic_path(out, directory=True) as tmp:
+        (tmp / "meta").mkdir()
+        files = _DataFiles(tmp, int(info["data_files_size_in_mb"]) << 20, chunks_size)
+        schema = None
+        rows: list[dict] = []
+        per_episode: dict[str, list[dict]] = {}
+        copied_videos: set[Path] = set()
+        frame = 0
+        try:
+            for n, name in enumerate(source.names):  # one episode in memory at a time
+                ep = source.meta(name)
+                ann = annotations.get(name)
+                tbl, stats, changed = _annotated_table(source, name, ann)
+                if changed:
+                    changed_features.add(ACTION)
+                if schema is None:
+                    schema = _schema(tbl, feats)
+                tbl = tbl.select(schema.names).cast(schema)
+                chunk, file = files.write(tbl)
+                t = tbl.num_rows
+                row = {"episode_index": int(ep["episode_index"]), "tasks": list(ep.get("tasks") or []), "length": t,
+                       "data/chunk_index": chunk, "data/file_index": file,
+                       "dataset_from_index": frame, "dataset_to_index": frame + t}
+                frame += t
+                for key in source.video_keys:
+                    src, start = source.video_location(name, key)
+                    if source.version == WRITE_VERSION:  # v3.0: same files, same places
+                        rel = src.relative_to(source.path)
+                        row.update({f"videos/{key}/{k}": ep[f"videos/{key}/{k}"] for k in ("chunk_index", "file_index")})
+                        row[f"videos/{key}/from_timestamp"] = start
+                        row[f"videos/{key}/to_timestamp"] = float(ep[f"videos/{key}/to_timestamp"])
+                    else:  # v2.x: one file per episode, each starting at t = 0
+                        c, f = divmod(n, chunks_size)
+                        rel = Path(VIDEO_PATH.format(video_key=key, chunk_index=c, file_index=f))
+                        row.update({f"videos/{key}/chunk_index": c, f"videos/{key}/file_index": f,
+                                    f"videos/{key}/from_timestamp": 0.0, f"videos/{key}/to_timestamp": t / source.fps})
+                    if rel not in copied_videos:
+                        _copy_video(src, tmp / rel)
+                        copied_videos.add(rel)
+                ep_stats = dict(src_stats.get(int(ep["episode_index"]), {}))
+                ep_stats.update(stats)
+                for key, f in feats.items():  # features the source kept no stats for
+                    if key not in ep_stats and f.get("dtype") not in ("image", "video", "string"):
+                        ep_stats[key] = feature_stats(column_to_numpy(tbl.column(key), f.get("shape", [1])))
+                for key, s in ep_stats.items():
+                    if key not in feats:
+                        continue
+                    per_episode.setdefault(key, []).append(s)
+                    for stat, value in s.items():
+                        row[f"stats/{key}/{stat}"] = [int(c) for c in value] if stat == "count" else _floats(value)
+                row.update({"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0,
+                            EP_DEMO_QUALITY: columns.demo_quality(ann),
+                            EP_RELABELED: bool(ann is not None and ann.actions is not None)})
+                rows.append(row)
+        finally:
+            files.close()
+        keys = list(dict.fromkeys(k for row in rows for k in row))
+        episodes = pa.table({k: [row.get(k) for row in rows] for k in keys})
+        (tmp / EPISODES_PATH).parent.mkdir(parents=True)
+        pq.write_table(episodes, tmp / EPISODES_PATH)
+        stats_path = source.path / "meta" / "stats.json"
+        global_stats = json.loads(stats_path.read_text()) if stats_path.is_file() else {}
+        for key, eps in per_episode.items():
+            if (key in changed_features or key not in global_stats) and len(eps) == len(rows):
+                global_stats[key] = aggregate_stats(eps)
+        (tmp / "meta" / "stats.json").write_text(json.dumps(global_stats, indent=4))
+        info["total_frames"], info["total_episodes"] = frame, len(rows)
+        (tmp / "meta" / "info.json").write_text(json.dumps(info, indent=4))
+        _tasks_parquet(source, tmp)
+        _copy_extras(source, tmp)
+        if metadata is not None:
+            (tmp / "meta" / "s2i.json").write_text(json.dumps(metadata, indent=2, default=str))
+
+
+__all__ = ["write_dataset", "feature_stats", "aggregate_stats", "hf_feature", "output_features", "SCALAR_FEATURES"]
