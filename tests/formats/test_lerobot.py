@@ -1,0 +1,116 @@
+"""LeRobot specifics: v2.1 input, cameras, key names, stats, and LeRobot's own loader on our output."""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from format_helpers import dataset_path, make_dataset  # noqa: F401
+
+from s2i.episode import HIGH, LOW, Annotation
+from s2i.formats import get_format, open_dataset
+from s2i.formats.lerobot import ACTION_ORIGINAL
+from s2i.formats.synthetic import CAMERA, synthetic_episodes
+
+pytest.importorskip("pyarrow")
+os.environ.setdefault("HF_HUB_OFFLINE", "1")  # LeRobot must load local folders without the hub
+CAM = "observation.images.agentview"
+
+
+def _annotation(ep) -> Annotation:
+    t = ep.length
+    return Annotation(boundaries=np.array([0, 4, t]), quality=np.array([HIGH, LOW], np.int8),
+                      score=np.array([0.9, 0.1], np.float32), actions=np.clip(ep.actions * 0.5 + 0.1, -1, 1),
+                      kept=np.arange(t) % 2 == 0)
+
+
+def _write(made, out, relabel: str = "episode_1", images=()):
+    keys = replace(made.keys, images=tuple(images))
+    with open_dataset(made.path, keys=keys) as src:
+        ep = src.load(relabel)
+        ann = _annotation(ep)
+        get_format("lerobot").write(src, out, {relabel: ann}, metadata={"seed": 0})
+    return ep, ann
+
+
+@pytest.mark.parametrize("feature", ["image", "video"])
+@pytest.mark.parametrize("version", ["v2.1", "v3.0"])
+def test_cameras_decode_and_survive_the_rewrite(make_dataset, tmp_path, version, feature):
+    pytest.importorskip("av")
+    made = make_dataset("lerobot", episodes=synthetic_episodes(image_size=16), version=version, image_feature=feature)
+    out = tmp_path / "out"
+    _write(made, out)
+    assert json.loads((out / "meta/info.json").read_text())["codebase_version"] == "v3.0"
+    keys = replace(made.keys, images=(CAM,))
+    with open_dataset(made.path, keys=keys) as a, open_dataset(out, keys=keys) as b:
+        for name, truth in zip(a.names, made.episodes):
+            frames = a.load(name).images[CAM]
+            # PNG is lossless; the test videos are near-lossless and in the right order (frames differ by 8).
+            assert np.abs(frames.astype(int) - truth[CAMERA]).max() <= (0 if feature == "image" else 7)
+            np.testing.assert_array_equal(b.load(name).images[CAM], frames)
+
+
+def test_dimension_names_and_bare_observation_names(make_dataset):
+    made = make_dataset("lerobot")
+    keys = replace(made.keys, eef_pos="observation.state[x,y,z]", gripper="state[finger_l]")
+    with open_dataset(made.path, keys=keys) as r:
+        ep = r.load("episode_0")
+    np.testing.assert_allclose(ep.eef_pos, made.episodes[0]["robot0_eef_pos"].astype(np.float32))
+    assert ep.gripper.shape == (len(ep.actions), 1)
+
+
+def test_stats_and_episode_metadata(make_dataset, tmp_path):
+    made = make_dataset("lerobot")
+    out = tmp_path / "out"
+    ep, ann = _write(made, out)
+    stats = json.loads((out / "meta/stats.json").read_text())
+    src_stats = json.loads((made.path / "meta/stats.json").read_text())
+    assert {ACTION_ORIGINAL, "s2i_quality", "s2i_kept", "s2i_weight", "s2i_score"} <= set(stats)
+    assert stats["observation.state"] == src_stats["observation.state"]  # untouched features keep theirs
+    np.testing.assert_allclose(stats[ACTION_ORIGINAL]["min"], src_stats["action"]["min"], atol=1e-6)
+    assert stats["action"]["min"] != src_stats["action"]["min"]  # relabeled: recomputed
+    info = json.loads((out / "meta/info.json").read_text())
+    assert info["features"][ACTION_ORIGINAL]["shape"] == info["features"]["action"]["shape"]
+    assert (out / "meta/s2i.json").is_file() and (out / "README.md").is_file()
+
+
+def test_lerobot_dataset_loads_our_output(make_dataset, tmp_path):
+    lerobot_dataset = pytest.importorskip("lerobot.datasets.lerobot_dataset")
+    from lerobot.datasets.utils import dataset_to_policy_features
+
+    made = make_dataset("lerobot", episodes=synthetic_episodes(image_size=16), image_feature="image")
+    out = tmp_path / "out"
+    ep, ann = _write(made, out)
+    ds = lerobot_dataset.LeRobotDataset("local/s2i_out", root=out)
+    assert ds.num_episodes == 3 and len(ds) == sum(len(e["actions"]) for e in made.episodes)
+    start = len(made.episodes[0]["actions"])  # episode_1's first frame
+    for t in (0, 5):
+        item = ds[start + t]
+        assert int(item["episode_index"]) == 1
+        np.testing.assert_allclose(item["action"].numpy(), ann.actions[t], atol=1e-6)
+        np.testing.assert_allclose(item[ACTION_ORIGINAL].numpy(), ep.actions[t], atol=1e-6)
+        assert int(item["s2i_quality"]) == (HIGH if t < 4 else LOW) and bool(item["s2i_kept"]) == (t % 2 == 0)
+        assert item[CAM].shape == (3, 16, 16)
+    assert int(ds[0]["s2i_segment_index"]) == -1  # not annotated
+    # s2i's features stay out of what LeRobot policies take as inputs and actions.
+    policy = dataset_to_policy_features(ds.meta.features)
+    assert not any(k.startswith("s2i_") for k in policy) and "action" in policy
+
+
+def test_lerobot_dataset_loads_output_of_v21_video_input(make_dataset, tmp_path):
+    lerobot_dataset = pytest.importorskip("lerobot.datasets.lerobot_dataset")
+    pytest.importorskip("av")
+    made = make_dataset("lerobot", episodes=synthetic_episodes(image_size=16), version="v2.1", image_feature="video")
+    out = tmp_path / "out"
+    _write(made, out)
+    ds = lerobot_dataset.LeRobotDataset("local/s2i_out", root=out)
+    assert ds.num_episodes == 3 and ds.meta.video_keys == [CAM]
+    # Frames decode through LeRobot only with torchcodec or torchvision's VideoReader, neither of
+    # which this environment has: check the table and the video index instead.
+    assert "s2i_quality" in ds.hf_dataset.column_names
+    assert [ds.meta.episodes[i][f"videos/{CAM}/from_timestamp"] for i in range(3)] == [0.0, 0.0, 0.0]
+    for i in range(3):
+        assert (out / ds.meta.get_video_file_path(i, CAM)).is_file()
