@@ -22,19 +22,32 @@ import numpy as np
 #: Offsets shorter than this are "the same point": a stationary point has no direction.
 _EPS = 1e-9
 #: Segments longer than this are optimized point by point instead of through the (L, L) matrix
-#: (which then holds 3 L^2 floats: 24 MB at L = 1000).
+#: (a few L^2 floats: ~40 MB at L = 1000).
 _LONG = 1000
+
+
+def _pairwise(points: np.ndarray, rows: np.ndarray | slice = slice(None)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """|e_{k,j}|, e_{k,j} . e_{T,j} and |e_{T,j}| for waypoints j in ``rows`` and all points k.
+
+    Expanded into matrix products (|a-b|^2 = |a|^2 + |b|^2 - 2 a.b) so no (L, L, 3) tensor is
+    built; ``points`` are centred first, which keeps the expansion's cancellation error far below
+    the scales involved.
+
+    Returns:
+        dist (R, L), dots (R, L), to_end_len (R, 1).
+    """
+    sq = np.einsum("ic,ic->i", points, points)
+    to_end = points[-1] - points[rows]  # (R, 3): e_{T,j}
+    dist = np.sqrt(np.maximum(sq[None, :] + sq[rows, None] - 2.0 * points[rows] @ points.T, 0.0))
+    dots = to_end @ points.T - np.einsum("rc,rc->r", to_end, points[rows])[:, None]
+    return dist, dots, np.sqrt(np.einsum("rc,rc->r", to_end, to_end))[:, None]
 
 
 def _successors(points: np.ndarray, cos_theta: float, delta_s: float) -> np.ndarray:
     """Successor of every point of one segment under Algorithm 1's rule: (L,) int, ``succ[L-1] = L-1``."""
     n = len(points)
-    offsets = points[None, :, :] - points[:, None, :]  # (L, L, 3): [j, k] = e_k - e_j
-    dist = np.sqrt(np.einsum("jkc,jkc->jk", offsets, offsets))
-    to_end = points[-1] - points  # (L, 3): e_{T,j}
-    to_end_len = np.sqrt(np.einsum("jc,jc->j", to_end, to_end))[:, None]
+    dist, dots, to_end_len = _pairwise(points)
     later = np.triu(np.ones((n, n), dtype=bool), k=1)
-    dots = np.einsum("jkc,jc->jk", offsets, to_end)
     # angle(e_kj, e_Tj) <= delta_theta  <=>  e_kj . e_Tj >= cos(delta_theta) |e_kj| |e_Tj|
     in_cone = later & (dist > _EPS) & (to_end_len > _EPS) & (dots >= cos_theta * dist * to_end_len)
     d_cone = np.where(in_cone, dist, np.inf)
@@ -63,6 +76,7 @@ def greedy_waypoints(points: np.ndarray, delta_theta: float = 75.0) -> np.ndarra
     n = len(points)
     if n <= 2:
         return np.arange(n, dtype=np.int64)
+    points = points - points.mean(axis=0)
     if n > _LONG:
         return _greedy_long(points, delta_theta)
     diffs = np.diff(points, axis=0)
@@ -76,25 +90,26 @@ def greedy_waypoints(points: np.ndarray, delta_theta: float = 75.0) -> np.ndarra
 
 
 def _greedy_long(points: np.ndarray, delta_theta: float) -> np.ndarray:
-    """Algorithm 1 for a segment too long for the (L, L) matrix: successors computed lazily."""
+    """Algorithm 1 for a segment too long for the (L, L) matrix: successors computed lazily.
+
+    ``points`` are already centred (see :func:`_pairwise`).
+    """
     n = len(points)
     diffs = np.diff(points, axis=0)
     delta_s = float(np.sqrt(np.einsum("ic,ic->i", diffs, diffs).max()))
     cos_theta = float(np.cos(np.deg2rad(delta_theta)))
-    end = points[-1]
-    # Same rule as _successors, evaluated only for the waypoints the chain visits.
+    cols = np.arange(n)
     kept, j = [0], 0
+    # Same rule as _successors, evaluated only for the waypoints the chain visits.
     while j != n - 1:
-        rest = points[j + 1 :] - points[j]
-        dist = np.sqrt(np.einsum("kc,kc->k", rest, rest))
-        to_end = end - points[j]
-        to_end_len = float(np.sqrt(to_end @ to_end))
-        in_cone = (dist > _EPS) & (to_end_len > _EPS) & (rest @ to_end >= cos_theta * dist * to_end_len)
+        dist, dots, to_end_len = (a[0] for a in _pairwise(points, np.array([j])))
+        later = cols > j
+        in_cone = later & (dist > _EPS) & (to_end_len > _EPS) & (dots >= cos_theta * dist * to_end_len)
         if in_cone.any():
-            j = j + 1 + int(np.where(in_cone, dist, np.inf).argmin())
+            j = int(np.where(in_cone, dist, np.inf).argmin())
         else:
-            far = dist >= delta_s
-            j = j + 1 + int(np.where(far, dist, np.inf).argmin()) if far.any() else n - 1
+            far = later & (dist >= delta_s)
+            j = int(np.where(far, dist, np.inf).argmin()) if far.any() else n - 1
         kept.append(j)
     return np.asarray(kept, dtype=np.int64)
 
