@@ -1,0 +1,354 @@
+"""Generate mixed-quality (MH-like) datasets in parallel: the library entry point of ``s2i sim generate``.
+
+Each demo ID is one job: a worker process records tries of it (``attempt`` 0, 1, ...) until one
+succeeds, as MH kept only successful demos; failed tries are counted per level as discards. Jobs
+are independent and deterministic in (task, seed, ID), so the worker count and the order of
+completion never change the data.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing as mp
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Iterator, Sequence
+
+import numpy as np
+
+import s2i
+from s2i.errors import ConfigError, S2IError
+from s2i.io import atomic_path, check_output_path
+from s2i.sim import env as E
+from s2i.sim.hdf5 import LOW_FRACTION, MHWriter, ground_truth_path
+from s2i.sim.operators import KINDS, LEVELS, OperatorProfile, make_operators
+from s2i.sim.rollout import HOLD_STEPS, ROLE_EXPERT, ROLE_MIXED, EpisodeRecord, EpisodeRunner, demo_seed
+from s2i.sim.subsets import pool_assignment, subset_rule
+
+EXPERT_LEVEL = "expert"
+
+
+class GenerationError(S2IError):
+    """A demo kept failing; the message names it (a bug in an expert, or an impossible setting)."""
+
+
+@dataclass(frozen=True)
+class DemoJob:
+    """One demo to record: ``profile`` None means the bare expert (reference set)."""
+
+    task: str
+    seed: int
+    demo_id: int
+    role: int
+    level: str
+    profile: OperatorProfile | None
+    images: bool
+    max_attempts: int
+
+
+@dataclass
+class DemoResult:
+    name: str
+    job: DemoJob
+    record: EpisodeRecord
+    attempts: int
+    cameras: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+
+@dataclass
+class LevelStats:
+    demos: int = 0
+    discarded: int = 0
+    steps: int = 0
+    flagged: int = 0
+
+    @property
+    def mean_length(self) -> float:
+        return self.steps / self.demos if self.demos else float("nan")
+
+    @property
+    def flagged_share(self) -> float:
+        return self.flagged / self.steps if self.steps else float("nan")
+
+    @property
+    def success_rate(self) -> float:
+        """Share of tries that succeeded (kept / (kept + discarded))."""
+        n = self.demos + self.discarded
+        return self.demos / n if n else float("nan")
+
+
+@dataclass
+class GenerationSummary:
+    """What :func:`generate_dataset` wrote and measured."""
+
+    task: str
+    seed: int
+    path: Path
+    ground_truth: Path
+    demo_names: list[str]
+    levels: dict[str, LevelStats]
+    seconds: float
+    steps: int
+    expert_path: Path | None = None
+    expert_ground_truth: Path | None = None
+    expert_names: list[str] = field(default_factory=list)
+
+    @property
+    def steps_per_s(self) -> float:
+        return self.steps / self.seconds if self.seconds > 0 else float("nan")
+
+    def as_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["levels"] = {
+            k: {**asdict(v), "mean_length": v.mean_length, "flagged_share": v.flagged_share, "success_rate": v.success_rate}
+            for k, v in self.levels.items()
+        }
+        d["steps_per_s"] = self.steps_per_s
+        return {k: (str(v) if isinstance(v, Path) else v) for k, v in d.items()}
+
+
+# --- workers ------------------------------------------------------------------------------------
+
+_RUNNERS: dict[tuple[str, bool], EpisodeRunner] = {}
+
+
+def _runner(task: str, images: bool) -> EpisodeRunner:
+    key = (task, images)
+    if key not in _RUNNERS:
+        _RUNNERS[key] = EpisodeRunner(task, images=images)
+    return _RUNNERS[key]
+
+
+def record_demo(job: DemoJob) -> DemoResult:
+    """Record tries of ``job`` until one succeeds (runs in a worker process or in-process)."""
+    from s2i.sim.cameras import camera_intrinsics
+
+    runner = _runner(job.task, job.images)
+    for attempt in range(job.max_attempts):
+        rec = runner.run(demo_seed(job.task, job.seed, job.demo_id, attempt, job.role), job.profile)
+        if rec.success:
+            cams = {}
+            if job.images:
+                cams = {
+                    c: {"intrinsics": camera_intrinsics(runner.env, c), "height": E.IMAGE_SIZE, "width": E.IMAGE_SIZE,
+                        "fovy_deg": float(runner.env.sim.model.cam_fovy[runner.env.sim.model.camera_name2id(c)])}
+                    for c in E.CAMERA_NAMES
+                }
+            return DemoResult(f"demo_{job.demo_id}", job, rec, attempt + 1, cams)
+    who = job.profile.name if job.profile else "the bare expert"
+    raise GenerationError(
+        f"{job.task} demo_{job.demo_id} ({who}) failed {job.max_attempts} tries in a row; "
+        "raise --max-attempts or report the seed and ID"
+    )
+
+
+@contextlib.contextmanager
+def _job_runner(workers: int, n_jobs: int) -> Iterator[Any]:
+    """A function mapping jobs to results in completion order, in-process or over a process pool.
+
+    The pool is made before any output file is opened, so workers never inherit open HDF5
+    handles. It forks where the platform allows (the parent holds no simulator, and forking
+    skips re-importing robosuite, ~5 s per worker), else spawns.
+    """
+    if workers <= 1 or n_jobs <= 1:
+        yield lambda jobs: map(record_demo, jobs)
+        return
+    method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
+    with mp.get_context(method).Pool(processes=min(workers, n_jobs)) as pool:
+        yield lambda jobs: pool.imap_unordered(record_demo, jobs, chunksize=1)
+
+
+@contextlib.contextmanager
+def _progress(total: int, label: str, enabled: bool) -> Iterator[Any]:
+    if not enabled:
+        yield lambda: None
+        return
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from s2i.cli.common import console
+
+    with Progress(
+        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+        TimeRemainingColumn(), console=console, transient=False,
+    ) as bar:
+        tid = bar.add_task(label, total=total)
+        yield lambda: bar.advance(tid)
+
+
+# --- the API ------------------------------------------------------------------------------------
+
+
+def resolve_demo_ids(task: str | None, num_demos: int | None, subset: str | None) -> tuple[str, np.ndarray]:
+    """The task and the (N,) demo IDs to generate from ``--num-demos`` or ``--subset``."""
+    if subset is not None:
+        rule = subset_rule(subset)
+        if task is not None and E.task_spec(task).key != rule.task:
+            raise ConfigError(f"subset {subset} belongs to task {rule.task}, not {task}; drop --task or fix it")
+        if num_demos is not None and num_demos != len(rule.ids()):
+            raise ConfigError(f"subset {subset} has {len(rule.ids())} demos; drop --num-demos (got {num_demos})")
+        return rule.task, rule.ids()
+    if task is None:
+        raise ConfigError("give --task (lift, can, square) or --subset")
+    E.task_spec(task)
+    if num_demos is None or num_demos < 1:
+        raise ConfigError(f"--num-demos must be a positive integer (got {num_demos}); or give --subset")
+    return task, np.arange(1, num_demos + 1)
+
+
+def expert_output_path(out: Path) -> Path:
+    """Default path of the expert reference set: ``OUT.hdf5`` -> ``OUT_expert.hdf5``."""
+    out = Path(out)
+    return out.with_name(f"{out.stem}_expert{out.suffix or '.hdf5'}")
+
+
+def env_args(task: str, images: bool) -> dict[str, Any]:
+    """robomimic's ``env_args``: ``type`` 1 is robomimic's EnvType.ROBOSUITE_TYPE."""
+    robosuite = E._import_robosuite()
+    return {
+        "env_name": E.task_spec(task).env_name,
+        "type": 1,
+        "env_version": robosuite.__version__,
+        "env_kwargs": E.env_kwargs(task, images),
+    }
+
+
+@dataclass
+class _Output:
+    """One file being written: its jobs' results go to ``writer``."""
+
+    path: Path
+    gt_attrs: dict[str, Any]
+    gen_attrs: dict[str, Any]
+    masks: bool
+    stats: dict[str, LevelStats] = field(default_factory=dict)
+    names: list[str] = field(default_factory=list)
+    steps: int = 0
+
+
+def _write(outputs: list[_Output], jobs: list[tuple[int, DemoJob]], workers: int, progress: bool) -> None:
+    """Run every job once (one pool for all files) and stream each result into its file."""
+    task, images = jobs[0][1].task, jobs[0][1].images
+    args = env_args(task, images)
+    dest = {(j.role, j.demo_id): k for k, j in jobs}
+    with _job_runner(workers, len(jobs)) as run, contextlib.ExitStack() as stack:
+        writers = []
+        for o in outputs:
+            tmp = stack.enter_context(atomic_path(o.path))
+            gt_tmp = stack.enter_context(atomic_path(ground_truth_path(o.path)))
+            writers.append(MHWriter(tmp, gt_tmp, args, o.gt_attrs))
+        try:
+            with _progress(len(jobs), f"{task} demos", progress) as advance:
+                cameras_done = [False] * len(outputs)
+                for res in run([j for _, j in jobs]):
+                    job, rec = res.job, res.record
+                    k = dest[(job.role, job.demo_id)]
+                    o, w = outputs[k], writers[k]
+                    w.add(res.name, rec, job.level, {
+                        "operator_id": job.profile.operator_id if job.profile else -1,
+                        "operator_name": job.profile.name if job.profile else EXPERT_LEVEL,
+                        "demo_id": job.demo_id, "attempts": res.attempts, "regressions": rec.regressions,
+                    })
+                    if res.cameras and not cameras_done[k]:
+                        w.add_cameras(res.cameras)
+                        cameras_done[k] = True
+                    s = o.stats.setdefault(job.level, LevelStats())
+                    s.demos += 1
+                    s.discarded += res.attempts - 1
+                    s.steps += rec.length
+                    s.flagged += int(rec.flags.sum())
+                    o.steps += rec.length
+                    o.names.append(res.name)
+                    advance()
+            for o, w in zip(outputs, writers):
+                w.close({**o.gen_attrs, "ground_truth": ground_truth_path(o.path).name}, masks=o.masks)
+        except BaseException:
+            for w in writers:
+                w.abort()
+            raise
+    for o in outputs:
+        o.names.sort(key=lambda n: int(n.rsplit("_", 1)[1]))
+        o.stats = {lv: o.stats[lv] for lv in (*LEVELS, EXPERT_LEVEL) if lv in o.stats}
+
+
+def generate_dataset(
+    task: str | None,
+    num_demos: int | None = None,
+    seed: int = 0,
+    out: Path | str = "sim.hdf5",
+    *,
+    subset: str | None = None,
+    expert_demos: int = 0,
+    expert_out: Path | str | None = None,
+    images: bool = False,
+    workers: int = 2,
+    max_attempts: int = 20,
+    overwrite: bool = False,
+    progress: bool = False,
+) -> GenerationSummary:
+    """Generate an MH-like dataset (and optionally an expert reference set); see :mod:`s2i.sim.hdf5`.
+
+    Args:
+        task: ``lift``, ``can`` or ``square`` (implied by ``subset``).
+        num_demos: demos ``demo_1 .. demo_N``; levels/operators come from the MH-like pool.
+        seed: dataset seed; with (task, ID) it fixes each demo.
+        out: the dataset path; its ground truth goes to ``OUT.gt.hdf5``.
+        subset: one of the paper's subsets (``lift-10``, ``can-30``, ...): only its IDs are made.
+        expert_demos: number of pure expert demos for the reference set (the paper uses 3); their
+            start states come from a separate seed stream, disjoint from the mixed set's.
+        expert_out: the reference set's path (default ``OUT_expert.hdf5``).
+        images: also render ``agentview_image`` and ``robot0_eye_in_hand_image`` (slow on a CPU).
+        workers: processes (each holds its own simulator).
+        max_attempts: tries per demo before giving up.
+        overwrite: replace existing outputs.
+        progress: show a progress bar on stderr.
+    """
+    task, ids = resolve_demo_ids(task, num_demos, subset)
+    if workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {workers}")
+    if expert_demos < 0:
+        raise ConfigError(f"--expert-demos must be >= 0, got {expert_demos}")
+    if max_attempts < 1:
+        raise ConfigError(f"--max-attempts must be >= 1, got {max_attempts}")
+    out = check_output_path(Path(out), overwrite=overwrite)
+    check_output_path(ground_truth_path(out), overwrite=overwrite)
+    exp_path: Path | None = None
+    if expert_demos:
+        exp_path = check_output_path(Path(expert_out) if expert_out else expert_output_path(out), overwrite=overwrite)
+        if exp_path == out:
+            raise ConfigError("--expert-out must differ from the dataset path")
+        check_output_path(ground_truth_path(exp_path), overwrite=overwrite)
+
+    operators = make_operators(np.random.SeedSequence([E.TASK_CODES[task], int(seed), 6]))
+    levels, op_ids = pool_assignment(task, ids)
+    jobs = [
+        DemoJob(task, int(seed), int(i), ROLE_MIXED, LEVELS[lv], operators[op], images, max_attempts)
+        for i, lv, op in zip(ids, levels, op_ids)
+    ]
+    common = {
+        "task": task, "seed": int(seed), "kinds": list(KINDS), "levels": list(LEVELS), "hold_steps": HOLD_STEPS,
+        "low_fraction": LOW_FRACTION, "s2i_version": s2i.__version__,
+    }
+    t0 = time.perf_counter()
+    from s2i.sim.experts import EXPERTS
+
+    phases = list(EXPERTS[task].phases)
+    gt_attrs = {**common, "phases": phases, "operators": [asdict(o) for o in operators]}
+    gen_attrs = {"task": task, "seed": int(seed), "subset": subset, "num_demos": len(ids), "images": images,
+                 "hold_steps": HOLD_STEPS, "s2i_version": s2i.__version__, "role": "mixed"}
+    outputs = [_Output(out, gt_attrs, gen_attrs, masks=True)]
+    all_jobs = [(0, j) for j in jobs]
+    if exp_path is not None:
+        outputs.append(_Output(exp_path, {**gt_attrs, "operators": []},
+                               {**gen_attrs, "num_demos": expert_demos, "subset": None, "role": "expert"}, masks=False))
+        all_jobs += [(1, DemoJob(task, int(seed), i, ROLE_EXPERT, EXPERT_LEVEL, None, images, max_attempts))
+                     for i in range(1, expert_demos + 1)]
+    _write(outputs, all_jobs, workers, progress)
+    mixed = outputs[0]
+    summary = GenerationSummary(task, int(seed), out, ground_truth_path(out), mixed.names, dict(mixed.stats),
+                                time.perf_counter() - t0, sum(o.steps for o in outputs))
+    if exp_path is not None:
+        summary.levels[EXPERT_LEVEL] = outputs[1].stats[EXPERT_LEVEL]
+        summary.expert_path, summary.expert_ground_truth = exp_path, ground_truth_path(exp_path)
+        summary.expert_names = outputs[1].names
+    return summary
