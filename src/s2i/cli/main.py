@@ -18,6 +18,7 @@ app = typer.Typer(
 from s2i.cli import core  # noqa: E402
 
 core.register(app)
+from s2i.cli import report as _report; _report.register(app)  # noqa: E402,E702
 from s2i.cli import sim as _sim; app.add_typer(_sim.app, name="sim")  # noqa: E402,E702
 
 
