@@ -8,7 +8,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from format_helpers import dataset_path, make_dataset  # noqa: F401
+from format_helpers import make_dataset  # noqa: F401
 
 from s2i.episode import HIGH, LOW, Annotation
 from s2i.formats import get_format, open_dataset
