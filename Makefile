@@ -18,6 +18,10 @@ $(STAMP): pyproject.toml
 	# torch/torchvision first, pinned: unpinned they would pull a several-GB CUDA build.
 	$(BIN)/python -m pip install -q torch==2.14.1 torchvision==0.29.1
 	$(BIN)/python -m pip install -q -e ".[all]"
+	# lerobot 0.4.4 declares torch<2.11 and numpy>=2 (through rerun-sdk), which robosuite's numpy<2
+	# excludes; its dataset code works here, so it is installed without its declared dependencies
+	# (the [lerobot] extra brings the ones its dataset code needs).
+	$(BIN)/python -m pip install -q --no-deps lerobot==0.4.4
 	touch $(STAMP)
 
 demo: install

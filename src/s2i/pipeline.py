@@ -234,6 +234,7 @@ def run(
         timings["write"] = time.perf_counter() - t0
 
     summary = _summary(mixed, out, fmt.name, expert_path, ex_names, config, annotations, timings, action_type)
+    summary["keys"] = asdict(keys)
     with atomic_path(run_dir, directory=True) as tmp:
         _write_json(tmp / "summary.json", summary)
         _write_demo_scores(tmp / "demo_scores.csv", annotations)

@@ -140,4 +140,4 @@ def test_failure_mid_write_leaves_no_output(tmp_path, tiny_hdf5, monkeypatch):
 def test_missing_key_error(tmp_path):
     path = make_robomimic(tmp_path / "d.hdf5", n=1)
     r = invoke("segment", path, "-o", tmp_path / "o.hdf5", "--eef-pos-key", "nope")
-    assert r.exit_code == 2 and "no obs key 'nope'" in r.output
+    assert r.exit_code == 2 and "no key 'nope'" in r.output

@@ -22,6 +22,7 @@ import numpy as np
 from s2i.episode import HIGH, UNLABELED, Annotation, Episode, KeyMap
 from s2i.errors import DataError, FormatError
 from s2i.formats import base
+from s2i.formats.keys import DictSource, load_pose
 from s2i.io import atomic_path
 
 
@@ -89,28 +90,13 @@ class RobomimicReader(base.DatasetReader):
                     "every per-step array must have the same length"
                 )
 
-        def get(key: str | None, required: bool, what: str) -> np.ndarray | None:
-            if key is None:
-                return None
-            if key not in obs:
-                if required:
-                    raise DataError(
-                        f"{where}: no obs key {key!r} for the {what}; available: {', '.join(sorted(obs))}. "
-                        f"Name the right key (e.g. --{what.replace(' ', '-')}-key)"
-                    )
-                return None
-            return obs[key][()]
-
-        eef_pos = get(self.keys.eef_pos, True, "eef pos")
-        images = {k: get(k, True, "image") for k in self.keys.images}
+        # Key specs (slices, dimension names, fk(...)) work as in every other format; obs arrays
+        # are read only when a spec asks for them.
+        source = DictSource({key: (lambda ds=ds: ds[()]) for key, ds in obs.items()})
+        eef_pos, eef_quat, gripper, images = load_pose(source, self.keys, where)
         return Episode(
-            name=name,
-            actions=actions,
-            eef_pos=np.asarray(eef_pos, dtype=np.float64),
-            eef_quat=None if (q := get(self.keys.eef_quat, False, "eef quat")) is None else q.astype(np.float64),
-            gripper=None if (g := get(self.keys.gripper, False, "gripper")) is None else g.astype(np.float64),
-            images=images,
-            attrs=dict(demo.attrs),
+            name=name, actions=actions, eef_pos=eef_pos, eef_quat=eef_quat, gripper=gripper,
+            images=images, attrs=dict(demo.attrs),
         )
 
     def annotation(self, name: str) -> Annotation | None:
