@@ -7,6 +7,7 @@ the mixed-quality episodes one at a time after the segment model is fit on the e
 from __future__ import annotations
 
 import csv
+from contextlib import nullcontext
 import json
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -174,8 +175,9 @@ def run(
             ``expert`` (or ``mixed``); None = every demo of ``expert``.
         config: stage options; ``config.selection`` None means the selection defaults.
         demos: restrict processing to these demos of ``mixed`` (names or a filter key).
-        checkpoint: where the trained segment model is saved (default ``<run dir>/model.pt``); an
-            existing file there is loaded instead of training, after checking its configuration.
+        checkpoint: a segment model file to reuse: loaded instead of training if it exists (its
+            configuration must equal ``config.selection``), else the trained model is also saved
+            there. The model is always saved as ``<run dir>/model.pt`` too.
 
     Returns:
         The run summary (also written to ``<run dir>/summary.json``).
@@ -197,7 +199,7 @@ def run(
         t0 = time.perf_counter()
         if expert is None and expert_demos is None:
             raise ConfigError("give the expert demos: a separate dataset (--expert) or their names / filter key")
-        with (open_dataset(expert_path, None, keys) if expert is not None else _borrow(reader)) as ex_reader:
+        with (open_dataset(expert_path, None, keys) if expert is not None else nullcontext(reader)) as ex_reader:
             ex_names = ex_reader.resolve_names(expert_demos)
             if not ex_names:
                 raise DataError("the expert set is empty; name at least one expert demo")
@@ -248,19 +250,6 @@ def run(
 
         write_report(run_dir)
     return summary
-
-
-class _borrow:
-    """Use an already open reader in a ``with`` block without closing it."""
-
-    def __init__(self, reader: DatasetReader) -> None:
-        self.reader = reader
-
-    def __enter__(self) -> DatasetReader:
-        return self.reader
-
-    def __exit__(self, *exc: object) -> None:
-        pass
 
 
 def _version() -> str:
