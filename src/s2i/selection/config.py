@@ -19,7 +19,10 @@ from s2i.errors import ConfigError
 
 BACKBONES = ("small", "resnet18", "resnet50")
 VIEWS = ("top", "front", "side")
-NOISE_KINDS = ("point_noise", "jitter_burst", "loop", "detour", "hesitation")
+NOISE_KINDS = (
+    "point_noise", "jitter_burst", "loop", "detour", "hesitation", "overshoot", "wobble", "uneven_speed",
+    "gripper_flicker", "truncate",
+)
 COLOR_MODES = ("feature", "gradient", "solid")
 
 RGB = tuple[float, float, float]
@@ -76,7 +79,9 @@ class SelectionConfig:
         delta_c: a segment is high quality iff its weighted positive share >= delta_c [paper: 0.5].
         n_positive_per_demo / n_negative_per_demo: augmented samples per expert demo [paper: 500
             each]; a demo's budget is split evenly over its segments (remainder to the first ones).
-        lr: SGD learning rate [paper: 0.005]. momentum, weight_decay: SGD's other knobs (ours).
+        lr: SGD learning rate [paper: 0.005]. momentum, weight_decay: SGD's other knobs (ours;
+            plain SGD by default, as the paper says). With the paper's loss normalisation the
+            gradient is ~B times SupCon's, so lr 0.005 here is like SupCon's lr ~0.3.
         temperature: t of the contrastive loss (ours: 0.1, SupCon's usual value).
         loss_reduction: ``"paper"`` is the equation of section III-C as printed (each class's sum
             over anchor-positive pairs divided by the class size); ``"supcon"`` divides each
@@ -87,10 +92,11 @@ class SelectionConfig:
             into both branches; None trains from scratch. Nothing is ever downloaded.
         image_size: side in pixels of every branch input (square).
         line_width: path thickness in pixels.
-        color_mode: how the path is coloured. ``"feature"`` (default): per point R = time along the
-            segment, G = speed, B = acceleration (both divided by expert reference values), each
+        color_mode: how the path is coloured. ``"feature"`` (default): R = time along the segment
+            (per point), G = dwell (log of the number of steps spent on the pixel, saturating at
+            16), B = acceleration (second difference / twice the experts' 95th percentile), each
             mapped to [0, 0.8] so the path never fades into a white background -- this is what
-            makes hesitation (G ~ 0 mid-path) and sub-pixel jitter (B saturated) visible.
+            makes hesitation (bright G) and sub-pixel jitter (saturated B) visible.
             ``"gradient"``: path_colors[0] at the start to path_colors[1] at the end.
             ``"solid"``: path_colors[0] (the official release's red line).
         path_colors: two RGB colours in [0, 1] for the gradient / solid modes.
@@ -99,6 +105,10 @@ class SelectionConfig:
             along -y. Two orthogonal views keep the 3D shape of the path.
         virtual_camera: ``"orthographic"`` (default: the path's metric scale is the same anywhere in
             the workspace) or ``"pinhole"`` for the virtual views.
+        profile_view: add three channels to the start input with the segment's speed, distance
+            to its end point and gripper opening drawn over time (ours, see
+            ``render.profile_view``): the virtual views show where the hand went, this shows how
+            (hesitation, jitter, corrections, grasps) at any pace.
         workspace: fixed world box ((xmin, ymin, zmin), (xmax, ymax, zmax)) the virtual cameras
             frame; None = the expert paths' bounding box grown by ``workspace_margin`` on each side.
             It is fitted once and never per segment, so absolute position and scale survive.
@@ -109,10 +119,12 @@ class SelectionConfig:
             ``{"K": 3x3, "camera_pose": 4x4}`` (camera-to-world, OpenCV axes: x right, y down, z
             forward); K is for the dataset's image resolution. Keys without calibration get the
             virtual views drawn over their start image (not aligned with the scene).
-        chord_rotation_deg, view_rotation_deg, view_shift: positive augmentations. A positive is
-            the path rotated about its start-end chord by up to chord_rotation_deg, seen from a
-            camera turned by up to view_rotation_deg about the path's start and shifted by up to
-            view_shift x the workspace half-extent.
+        chord_rotation_deg, view_rotation_deg, view_scale, view_shift: positive augmentations. A
+            positive is the path rotated about its start-end chord by up to chord_rotation_deg,
+            seen from a camera turned by up to view_rotation_deg about the path's start, moved
+            nearer/farther (scale within 1 -+ view_scale) and shifted by up to view_shift x the
+            workspace half-extent. Wide enough that other good segments of the same task
+            (objects elsewhere, another pace) fall among the positives.
         time_scale: positives are also replayed uniformly faster or slower by up to this fraction
             (ours: a calm expert at another pace is still an expert; hesitation is local).
         noise_kinds: trajectory noises for negatives; each negative draws 1..max_compose distinct
@@ -131,7 +143,7 @@ class SelectionConfig:
     n_positive_per_demo: int = 500
     n_negative_per_demo: int = 500
     lr: float = 0.005
-    momentum: float = 0.9
+    momentum: float = 0.0
     weight_decay: float = 1e-4
     temperature: float = 0.1
     loss_reduction: str = "paper"
@@ -145,14 +157,16 @@ class SelectionConfig:
     path_colors: tuple[RGB, RGB] = ((0.85, 0.1, 0.1), (0.1, 0.1, 0.85))
     views: tuple[str, ...] = ("top", "front")
     virtual_camera: str = "orthographic"
+    profile_view: bool = True
     workspace: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
     workspace_margin: float = 0.25
     image_keys: tuple[str, ...] = ()
     camera_calibration: Any = field(default=())
     chord_rotation_deg: float = 20.0
-    view_rotation_deg: float = 8.0
-    view_shift: float = 0.05
-    time_scale: float = 0.2
+    view_rotation_deg: float = 20.0
+    view_scale: float = 0.15
+    view_shift: float = 0.3
+    time_scale: float = 0.3
     noise_kinds: tuple[str, ...] = NOISE_KINDS
     max_compose: int = 3
     noise_scale: float = 1.0
@@ -190,11 +204,12 @@ class SelectionConfig:
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
         for name in ("momentum", "weight_decay", "workspace_margin", "chord_rotation_deg", "view_rotation_deg",
-                     "view_shift", "time_scale"):
+                     "view_shift", "time_scale", "view_scale"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
-        if self.time_scale >= 0.9:
-            raise ConfigError(f"time_scale must be < 0.9, got {self.time_scale}")
+        for name in ("time_scale", "view_scale"):
+            if getattr(self, name) >= 0.9:
+                raise ConfigError(f"{name} must be < 0.9, got {getattr(self, name)}")
         if not 0.0 <= self.mismatch_fraction <= 1.0:
             raise ConfigError(f"mismatch_fraction must lie in [0, 1], got {self.mismatch_fraction}")
         if self.image_size < 32:

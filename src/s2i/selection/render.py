@@ -115,6 +115,9 @@ class RenderFrame:
         ref_step: reference per-step displacement (95th percentile of the experts' steps).
         ref_accel: reference second difference (95th percentile of the experts').
         ref_length: median expert segment path length (scales the detour/loop noises).
+        ref_duration: steps spanned by the profile view's time axis (1.25 x the longest expert
+            segment); longer segments are compressed to fit.
+        grip_lo, grip_hi: range of the experts' gripper opening (profile view), 0..1 if absent.
     """
 
     center: tuple[float, float, float]
@@ -122,11 +125,16 @@ class RenderFrame:
     ref_step: float
     ref_accel: float
     ref_length: float
+    ref_duration: float = 100.0
+    grip_lo: float = 0.0
+    grip_hi: float = 1.0
 
     @classmethod
     def fit(cls, paths: list[np.ndarray], config: SelectionConfig) -> "RenderFrame":
-        """Frame from expert paths, list of (L_i, 3)."""
-        allp = np.concatenate(paths)
+        """Frame from expert paths, list of (L_i, D): positions in columns 0..2, then the
+        gripper opening if D > 3."""
+        xyz = [np.asarray(p)[:, :3] for p in paths]
+        allp = np.concatenate(xyz)
         if config.workspace is not None:
             lo, hi = (np.asarray(b, dtype=np.float64) for b in config.workspace)
             half = float((hi - lo).max() / 2)
@@ -134,23 +142,30 @@ class RenderFrame:
             lo, hi = allp.min(0), allp.max(0)
             half = float(max((hi - lo).max() / 2, 1e-3))
             half *= 1.0 + 2.0 * config.workspace_margin
-        steps = np.concatenate([np.linalg.norm(np.diff(p, axis=0), axis=1) for p in paths if len(p) > 1] or [np.zeros(1)])
-        accs = np.concatenate([np.linalg.norm(np.diff(p, 2, axis=0), axis=1) for p in paths if len(p) > 2] or [np.zeros(1)])
-        lengths = np.array([np.linalg.norm(np.diff(p, axis=0), axis=1).sum() if len(p) > 1 else 0.0 for p in paths])
+        steps = np.concatenate([np.linalg.norm(np.diff(p, axis=0), axis=1) for p in xyz if len(p) > 1] or [np.zeros(1)])
+        accs = np.concatenate([np.linalg.norm(np.diff(p, 2, axis=0), axis=1) for p in xyz if len(p) > 2] or [np.zeros(1)])
+        lengths = np.array([np.linalg.norm(np.diff(p, axis=0), axis=1).sum() if len(p) > 1 else 0.0 for p in xyz])
         # Floors keep the normalisation finite for experts that barely move (a pure grasp).
         ref_step = float(max(np.percentile(steps, 95), 1e-3 * half))
         ref_accel = float(max(np.percentile(accs, 95), 1e-4 * half))
         ref_length = float(max(np.median(lengths), 10 * ref_step))
-        return cls(tuple(float(c) for c in (lo + hi) / 2), half, ref_step, ref_accel, ref_length)
+        duration = float(max(1.25 * max(len(p) for p in xyz), 8.0))
+        grip = np.concatenate([np.asarray(p)[:, 3] for p in paths]) if np.asarray(paths[0]).shape[1] > 3 else np.zeros(1)
+        g_lo, g_hi = float(grip.min()), float(grip.max())
+        if g_hi - g_lo < 1e-9:
+            g_lo, g_hi = g_lo - 0.5, g_lo + 0.5
+        return cls(tuple(float(c) for c in (lo + hi) / 2), half, ref_step, ref_accel, ref_length, duration, g_lo, g_hi)
 
     def to_dict(self) -> dict[str, object]:
         return {"center": list(self.center), "half_extent": self.half_extent, "ref_step": self.ref_step,
-                "ref_accel": self.ref_accel, "ref_length": self.ref_length}
+                "ref_accel": self.ref_accel, "ref_length": self.ref_length, "ref_duration": self.ref_duration,
+                "grip_lo": self.grip_lo, "grip_hi": self.grip_hi}
 
     @classmethod
     def from_dict(cls, d: dict) -> "RenderFrame":
         return cls(tuple(float(c) for c in d["center"]), float(d["half_extent"]), float(d["ref_step"]),
-                   float(d["ref_accel"]), float(d["ref_length"]))
+                   float(d["ref_accel"]), float(d["ref_length"]), float(d["ref_duration"]), float(d["grip_lo"]),
+                   float(d["grip_hi"]))
 
 
 def virtual_cameras(frame: RenderFrame, config: SelectionConfig) -> list[Camera]:
@@ -189,23 +204,61 @@ def path_colors(points: np.ndarray, frame: RenderFrame, config: SelectionConfig)
     if config.color_mode == "gradient":
         a, b = (np.asarray(c, dtype=np.float64) for c in config.path_colors)
         return a + time[:, None] * (b - a)
-    # Speed at a point: mean of its two adjacent steps; acceleration: second difference (zero at
-    # the ends, where it is undefined).
-    step = np.linalg.norm(np.diff(points, axis=0), axis=1) if n > 1 else np.zeros(0)
-    speed = np.zeros(n)
-    if n > 1:
-        speed[:-1] += step
-        speed[1:] += step
-        speed[1:-1] /= 2
+    # G (dwell) is filled per pixel by the renderer from step counts (see ``dwell_map``); here 0.
+    # B: acceleration, the second difference, zero at the ends where it is undefined.
     accel = np.zeros(n)
     if n > 2:
         accel[1:-1] = np.linalg.norm(np.diff(points, 2, axis=0), axis=1)
-    g = np.clip(speed / frame.ref_step, 0.0, 1.0)
     b = np.clip(accel / (2.0 * frame.ref_accel), 0.0, 1.0)
-    return _FEATURE_MAX * np.stack([time, g, b], axis=1)
+    return _FEATURE_MAX * np.stack([time, np.zeros(n), b], axis=1)
 
 
-def draw_polyline(canvas: np.ndarray, uv: np.ndarray, colors: np.ndarray, width: float, valid: np.ndarray | None = None) -> np.ndarray:
+def _stamp(pos: np.ndarray, width: float, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels covered by a disc of diameter ``width`` around each position.
+
+    Args:
+        pos: (S, 2) pixel coordinates (u, v).
+
+    Returns:
+        lin: (K,) linear pixel indices ``row * w + col`` inside the image.
+        owner: (K,) index into ``pos`` of the disc that covers each.
+    """
+    r = width / 2.0
+    span = int(np.ceil(r))
+    dy, dx = np.mgrid[-span : span + 1, -span : span + 1]
+    # Offsets relative to the position's pixel; a width below 1 still covers one pixel.
+    disc = (dx**2 + dy**2) <= max(r, 0.5) ** 2
+    rows = (np.floor(pos[:, 1])[:, None] + dy[disc][None, :]).astype(np.int64)  # (S, P)
+    cols = (np.floor(pos[:, 0])[:, None] + dx[disc][None, :]).astype(np.int64)
+    owner = np.broadcast_to(np.arange(len(pos))[:, None], rows.shape)
+    inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+    return (rows * w + cols)[inside], owner[inside]
+
+
+def dwell_map(uv: np.ndarray, width: float, h: int, w: int, valid: np.ndarray | None = None,
+              saturation: float = 16.0) -> np.ndarray:
+    """How long the path stays at each pixel, in [0, 1].
+
+    Counts the time steps whose disc covers each pixel and maps ``log(1 + count)`` so that
+    ``saturation`` steps (a pause) give 1. Passing at the experts' speed gives ~0.2, so a
+    hesitation is a bright spot wherever it happens -- also at a segment's first point, where
+    the path drawn afterwards would hide it from a last-wins colour.
+
+    Args:
+        uv: (L, 2) pixel coordinates of the path's points.
+
+    Returns:
+        (H * W,) float dwell value per pixel.
+    """
+    uv = np.asarray(uv, dtype=np.float64)
+    keep = np.isfinite(uv).all(1) if valid is None else np.isfinite(uv).all(1) & valid
+    lin, _ = _stamp(uv[keep], width, h, w)
+    counts = np.bincount(lin, minlength=h * w).astype(np.float64)
+    return np.minimum(np.log1p(counts) / np.log1p(saturation), 1.0)
+
+
+def draw_polyline(canvas: np.ndarray, uv: np.ndarray, colors: np.ndarray, width: float, valid: np.ndarray | None = None,
+                  painted: np.ndarray | None = None) -> np.ndarray:
     """Draw a thick polyline into ``canvas`` in place (later points paint over earlier ones).
 
     The polyline is sampled every 1/2 pixel; each sample stamps a disc of diameter ``width``.
@@ -218,6 +271,7 @@ def draw_polyline(canvas: np.ndarray, uv: np.ndarray, colors: np.ndarray, width:
         colors: (L, 3) per-point colours, interpolated along each piece.
         width: line thickness in pixels.
         valid: (L,) bool; pieces touching an invalid point are skipped.
+        painted: optional (H * W,) bool, set True at the pixels drawn.
 
     Returns:
         ``canvas``.
@@ -246,27 +300,58 @@ def draw_polyline(canvas: np.ndarray, uv: np.ndarray, colors: np.ndarray, width:
         frac = idx / np.maximum(n_sub[piece] - 1, 1)
         pos = a[piece] + frac[:, None] * (b - a)[piece]
         col = colors[:-1][piece] + frac[:, None] * (colors[1:] - colors[:-1])[piece]
-    r = width / 2.0
-    span = int(np.ceil(r))
-    dy, dx = np.mgrid[-span : span + 1, -span : span + 1]
-    # Disc offsets relative to the sample's pixel centre; a width below 1 still paints one pixel.
-    disc = (dx**2 + dy**2) <= max(r, 0.5) ** 2
-    off = np.stack([dy[disc], dx[disc]], axis=1)  # (P, 2) row, col
-    rows = (np.floor(pos[:, 1])[:, None] + off[None, :, 0]).astype(np.int64)  # (S, P)
-    cols = (np.floor(pos[:, 0])[:, None] + off[None, :, 1]).astype(np.int64)
-    sample = np.broadcast_to(np.arange(len(pos))[:, None], rows.shape)
-    inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
-    lin = (rows * w + cols)[inside]
-    sample = sample[inside]
+    lin, sample = _stamp(pos, width, h, w)
     if lin.size == 0:
         return canvas
     # Last sample per pixel: unique over the reversed order returns first occurrences there.
-    rev_lin = lin[::-1]
-    uniq, first_rev = np.unique(rev_lin, return_index=True)
+    uniq, first_rev = np.unique(lin[::-1], return_index=True)
     last_sample = sample[::-1][first_rev]
     flat = canvas.reshape(h * w, -1)
     flat[uniq] = col[last_sample]
+    if painted is not None:
+        painted[uniq] = True
     return canvas
+
+
+def profile_view(points: np.ndarray, frame: RenderFrame, size: int, width: float) -> np.ndarray:
+    """The segment's time profile drawn as three curves over time, one per colour plane.
+
+    The horizontal axis is time in steps (``frame.ref_duration`` steps across, longer segments
+    compressed), so duration is visible. Each curve is drawn dark in its own plane on white:
+
+    * R plane: speed (step length / 2 reference steps) -- a bell for a clean move, a gap to
+      zero for a hesitation, a saw for jitter, two bells for an overshoot and its correction;
+    * G plane: distance to the segment's end point (/ the workspace's full side) -- falls
+      steadily for a clean move, rises for a detour or overshoot, plateaus for a hesitation;
+    * B plane: gripper opening (expert range -> 0..1), separating a grasp (the gripper closes
+      while the hand rests) from a hesitation (it does not).
+
+    Args:
+        points: (L, D) path; column 3 is the gripper opening when D > 3.
+
+    Returns:
+        (size, size, 3) float image in [0, 1].
+    """
+    p = np.asarray(points, dtype=np.float64)
+    n = len(p)
+    xyz = p[:, :3]
+    span = max(n - 1, frame.ref_duration)
+    u = (np.arange(n) + 0.5) * (size - 1) / span
+    step = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
+    speed = np.concatenate([step[:1], (step[1:] + step[:-1]) / 2, step[-1:]]) if n > 1 else np.zeros(1)
+    curves = [
+        np.clip(speed / (2.0 * frame.ref_step), 0.0, 1.0),
+        np.clip(np.linalg.norm(xyz - xyz[-1], axis=1) / (2.0 * frame.half_extent), 0.0, 1.0),
+        np.clip((p[:, 3] - frame.grip_lo) / (frame.grip_hi - frame.grip_lo), 0.0, 1.0) if p.shape[1] > 3 else np.full(n, 0.5),
+    ]
+    img = blank(size)
+    margin = 2.0  # keep curves at 0 and 1 off the border
+    for c, values in enumerate(curves):
+        v = (size - margin) - values * (size - 2 * margin)
+        plane = np.ones((size, size, 1))
+        draw_polyline(plane, np.stack([u, v], axis=1), np.zeros((n, 1)), width)
+        img[..., c] = plane[..., 0]
+    return img
 
 
 def blank(size: int, channels: int = 3) -> np.ndarray:
@@ -301,8 +386,8 @@ class SegmentRenderer:
     """Turns a path (and, for image data, start/end frames) into the two branch inputs.
 
     State-based (``config.image_keys`` empty): start = the path drawn from each virtual view on
-    white, stacked to (3 V, S, S); end = None, meaning one white (3, S, S) image shared by all
-    segments (the model computes its features once).
+    white, stacked to (3 V, S, S), plus the 3-plane profile view (``profile_view``); end = None,
+    meaning one white (3, S, S) image shared by all segments (the model computes it once).
 
     Image data: for each key, the start frame resized to S with the path drawn through the key's
     calibrated camera (or, without calibration, the virtual views drawn over it), and the end
@@ -316,31 +401,43 @@ class SegmentRenderer:
 
     @property
     def start_channels(self) -> int:
-        return 3 * (len(self.config.views) if self.config.state_based else len(self.config.image_keys))
+        base = len(self.config.views) if self.config.state_based else len(self.config.image_keys)
+        return 3 * (base + int(self.config.profile_view))
 
     @property
     def end_channels(self) -> int:
         return 3 * max(1, len(self.config.image_keys))
 
     def _draw(self, canvas: np.ndarray, camera: Camera, points: np.ndarray, colors: np.ndarray) -> np.ndarray:
-        uv, valid = camera.project(points)
-        return draw_polyline(canvas, uv, colors, self.config.line_width, valid)
+        uv, valid = camera.project(points[:, :3])
+        if self.config.color_mode != "feature":
+            return draw_polyline(canvas, uv, colors, self.config.line_width, valid)
+        h, w = canvas.shape[:2]
+        painted = np.zeros(h * w, dtype=bool)
+        draw_polyline(canvas, uv, colors, self.config.line_width, valid, painted)
+        # G channel: dwell time per pixel, on the path's pixels only.
+        dwell = dwell_map(uv, self.config.line_width, h, w, valid)
+        canvas.reshape(h * w, -1)[painted, 1] = _FEATURE_MAX * dwell[painted]
+        return canvas
 
     def render_start(self, points: np.ndarray, start_frames: list[np.ndarray] | None = None) -> np.ndarray:
         """Start-branch input.
 
         Args:
-            points: (L, 3) path in world coordinates.
+            points: (L, D) path: world positions in columns 0..2, the gripper opening in column 3
+                when D > 3 (used by the profile view only).
             start_frames: per image key, the (H, W, 3) uint8 start frame; None for state-based.
 
         Returns:
-            (C_start, S, S) uint8.
+            (C_start, S, S) uint8: the views (or keys), then the profile view if enabled.
         """
         cfg, size = self.config, self.config.image_size
-        colors = path_colors(points, self.frame, cfg)
+        points = np.asarray(points, dtype=np.float64)
+        colors = path_colors(points[:, :3], self.frame, cfg)
+        extra = [to_uint8_chw(profile_view(points, self.frame, size, cfg.line_width))] if cfg.profile_view else []
         if cfg.state_based:
             views = [self._draw(blank(size), cam, points, colors) for cam in self.virtual]
-            return np.concatenate([to_uint8_chw(v) for v in views], axis=0)
+            return np.concatenate([to_uint8_chw(v) for v in views] + extra, axis=0)
         out = []
         for key, frame in zip(cfg.image_keys, start_frames or []):
             canvas = resize_image(frame, size)
@@ -353,7 +450,7 @@ class SegmentRenderer:
                 for cam in self.virtual:
                     self._draw(canvas, cam, points, colors)
             out.append(to_uint8_chw(canvas))
-        return np.concatenate(out, axis=0)
+        return np.concatenate(out + extra, axis=0)
 
     def render_end(self, end_frames: list[np.ndarray] | None = None) -> np.ndarray | None:
         """End-branch input: (C_end, S, S) uint8, or None for state-based data (shared white)."""

@@ -52,6 +52,23 @@ def _check_segments(segments: Sequence[Segment], config: SelectionConfig, what: 
     return segs
 
 
+def segment_path(segment: Segment) -> np.ndarray:
+    """(L, 4) float64 path of a segment: end-effector position, then the gripper opening.
+
+    The opening is the spread of the gripper joints (first minus last, as the segmentation
+    does), or the gripper command (last action dimension) when the episode has no gripper
+    state.
+    """
+    ep = segment.episode
+    pos = np.asarray(segment.eef_pos, dtype=np.float64)
+    if ep.gripper is not None and np.asarray(ep.gripper).ndim == 2:
+        g = np.asarray(ep.gripper[segment.start : segment.stop], dtype=np.float64)
+        opening = g[:, 0] - g[:, -1] if g.shape[1] > 1 else g[:, 0]
+    else:
+        opening = np.asarray(segment.actions[:, -1], dtype=np.float64)
+    return np.concatenate([pos, opening[:, None]], axis=1)
+
+
 def _fingerprint(segments: Sequence[Segment]) -> str:
     """Hash of the expert paths (and their episodes' names): identifies a training set."""
     h = hashlib.sha256()
@@ -100,7 +117,7 @@ class SegmentSelector:
             raise DataError("no expert segments: segment selection needs at least one expert demo with one segment "
                             "(check the expert filter key / demo list you passed)")
         t0 = time.perf_counter()
-        paths = [np.asarray(s.eef_pos, dtype=np.float64) for s in segs]
+        paths = [segment_path(s) for s in segs]
         self.frame_ = RenderFrame.fit(paths, cfg)
         renderer = SegmentRenderer(cfg, self.frame_)
         # Demo identity: the episode object (names may repeat across datasets).
@@ -155,7 +172,7 @@ class SegmentSelector:
         renderer = SegmentRenderer(self.config, self.frame_)
         keys = self.config.image_keys
         cs, size = renderer.start_channels, self.config.image_size
-        start = np.stack([renderer.render_start(s.eef_pos, [s.image(k, 0) for k in keys] if keys else None)
+        start = np.stack([renderer.render_start(segment_path(s), [s.image(k, 0) for k in keys] if keys else None)
                           for s in segs]) if segs else np.zeros((0, cs, size, size), np.uint8)
         end = None
         if keys:

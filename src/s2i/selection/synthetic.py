@@ -4,8 +4,9 @@ No simulator: end-effector paths of a Lift-like task (approach above the cube, d
 gripper, lift) or a Can-like task (pick, carry to a bin, release), built from minimum-jerk moves
 between waypoints, at a per-demo pace. A low-quality demo gets operator errors on some of its
 phases -- wobble (a slow sinusoidal sway), detour (a via point off the straight line), hesitation
-(a stop with drift), jitter (tremor bursts), overshoot (past the target and back) -- and every
-step they touch is marked in a per-step ground-truth mask.
+(a stop with drift), jitter (tremor bursts), overshoot (past the target and back) -- and the
+steps that actually deviate (the pause, the overshoot and its return, the stretch of a detour
+more than 6 mm off, ...) are marked in a per-step ground-truth mask.
 
 The perturbations here are deliberately *not* the functions of ``augment.py`` (different shapes
 and magnitudes, in metres), so the benchmark does not grade the selector on its own training
@@ -56,8 +57,14 @@ def _waypoints(task: str, rng: np.random.Generator) -> tuple[list[np.ndarray], l
     return pts, closed
 
 
-def _perturb(seg: np.ndarray, kind: str, rng: np.random.Generator) -> np.ndarray:
-    """One operator error on a move (n, 3); may change its length."""
+def _perturb(seg: np.ndarray, kind: str, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """One operator error on a move (n, 3).
+
+    Returns:
+        The perturbed move (n', 3) and a (n',) bool mask of the steps that deviate: only those
+        count as low quality (a clean stretch of a perturbed move stays clean, since keyframe
+        segmentation may cut it off into a segment of its own).
+    """
     n = len(seg)
     chord = seg[-1] - seg[0]
     dist = np.linalg.norm(chord)
@@ -68,17 +75,20 @@ def _perturb(seg: np.ndarray, kind: str, rng: np.random.Generator) -> np.ndarray
     if kind == "wobble":
         cycles = rng.uniform(1.5, 3.0)
         amp = rng.uniform(0.01, 0.025)
-        return seg + amp * np.sin(2 * np.pi * cycles * s) * np.sin(np.pi * s) * perp
+        off = amp * np.sin(2 * np.pi * cycles * s) * np.sin(np.pi * s)
+        return seg + off * perp, np.abs(off[:, 0]) >= 0.004
     if kind == "detour":
         amp = rng.uniform(0.04, 0.08)
         c = rng.uniform(0.3, 0.7)
         bump = np.exp(-((s - c) ** 2) / (2 * 0.15**2)) * np.sin(np.pi * s)
-        return seg + amp * bump * perp
+        return seg + amp * bump * perp, amp * bump[:, 0] >= 0.006
     if kind == "hesitation":
         i = int(rng.integers(n // 4, max(n // 4 + 1, 3 * n // 4)))
         m = int(rng.integers(12, 30))
         stop = seg[i] + np.cumsum(rng.normal(scale=0.0008, size=(m, 3)), axis=0)
-        return np.concatenate([seg[: i + 1], stop, seg[i + 1 :] + (stop[-1] - seg[i])])
+        mask = np.zeros(n + m, dtype=bool)
+        mask[i + 1 : i + 1 + m] = True
+        return np.concatenate([seg[: i + 1], stop, seg[i + 1 :] + (stop[-1] - seg[i])]), mask
     if kind == "jitter":
         out = seg.copy()
         a = int(rng.integers(0, max(1, n - n // 2)))
@@ -86,11 +96,19 @@ def _perturb(seg: np.ndarray, kind: str, rng: np.random.Generator) -> np.ndarray
         # Tremor: noise smoothed over 2 steps, a few millimetres.
         noise = rng.normal(scale=rng.uniform(0.004, 0.008), size=(b - a + 1, 3))
         out[a:b] += 0.5 * (noise[1:] + noise[:-1])
-        return out
+        mask = np.zeros(n, dtype=bool)
+        mask[a:b] = True
+        return out, mask
     if kind == "overshoot":
-        over = seg[-1] + d * rng.uniform(0.03, 0.06) + perp * rng.uniform(0.0, 0.02)
-        k = max(4, n // 3)
-        return np.concatenate([seg, min_jerk(seg[-1], over, k)[1:], min_jerk(over, seg[-1], k)[1:]])
+        # Past the target, mostly sideways (a table stops overshoots downwards), and back.
+        lateral = np.array([d[0], d[1], 0.0])
+        lateral = lateral / np.linalg.norm(lateral) if np.linalg.norm(lateral) > 0.3 else np.array([*perp[:2], 0.0])
+        lateral /= max(np.linalg.norm(lateral), 1e-9)
+        over = seg[-1] + lateral * rng.uniform(0.03, 0.06) + [0, 0, rng.uniform(0.0, 0.02)]
+        k = max(5, n // 3)
+        extra = np.concatenate([min_jerk(seg[-1], over, k)[1:], min_jerk(over, seg[-1], k)[1:]])
+        mask = np.concatenate([np.zeros(n, dtype=bool), np.ones(len(extra), dtype=bool)])
+        return np.concatenate([seg, extra]), mask
     raise ValueError(kind)
 
 
@@ -115,13 +133,14 @@ def make_demo(task: str, rng: np.random.Generator, name: str, errors: tuple[str,
         # Min-jerk peak speed is 1.875 x the mean; a still move is the gripper closing/opening.
         n = int(np.ceil(1.875 * dist / speed)) + 1 if dist > 1e-6 else int(rng.integers(8, 14))
         seg = min_jerk(a, b, n)
+        mask = np.zeros(len(seg), dtype=bool)
         if chosen[i]:
             kind = str(rng.choice(errors))
             used.append(kind)
-            seg = _perturb(seg, kind, rng)
+            seg, mask = _perturb(seg, kind, rng)
         moves.append(seg[1:])
         grip += [closed[i + 1]] * (len(seg) - 1)
-        low += [bool(chosen[i])] * (len(seg) - 1)
+        low += mask[1:].tolist()
     eef = np.concatenate(moves)
     eef = eef + rng.normal(scale=0.0003, size=eef.shape)  # sensor noise, on every demo
     t = len(eef)
@@ -145,10 +164,14 @@ def mixed_dataset(task: str, n_demos: int, low_fraction: float, seed: int,
     return [make_demo(task, rng, f"demo_{i}", errors if f else ()) for i, f in enumerate(flags)]
 
 
-def segment_ground_truth(low_steps: np.ndarray, boundaries: np.ndarray, min_fraction: float = 0.1,
-                         min_steps: int = 3) -> np.ndarray:
+def segment_ground_truth(low_steps: np.ndarray, boundaries: np.ndarray, min_fraction: float = 0.2,
+                         min_steps: int = 5) -> np.ndarray:
     """(S,) int8 per-segment truth: LOW iff at least max(min_steps, min_fraction x length) of its
-    steps are marked low, else HIGH."""
+    steps are marked low, else HIGH.
+
+    The floor of 5 steps is there because a clean minimum-jerk move already spends 3-5 steps
+    nearly at rest at each end: a segment that caught 3 steps of a pause is not worse than that.
+    """
     low = np.asarray(low_steps, dtype=np.int64)
     csum = np.concatenate([[0], np.cumsum(low)])
     b = np.asarray(boundaries)

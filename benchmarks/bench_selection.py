@@ -1,0 +1,182 @@
+"""Segment selection (paper, section III-C) against known per-segment ground truth.
+
+For each backbone and each number of expert demos (default 1, 3, 5): fit a ``SegmentSelector`` on
+the expert demos' segments, label every segment of the mixed-quality dataset, and report
+segment-level accuracy, and precision / recall / F1 of the *low-quality* class (the class S2I
+sends to trajectory optimization), plus the seconds of each stage.
+
+Sources (``--source``):
+
+* ``synthetic`` (default, no simulator): ``s2i.selection.synthetic`` -- Lift- or Can-like paths
+  from minimum-jerk moves, half of the demos with operator errors (wobble, detour, hesitation,
+  jitter, overshoot); ground truth = the steps that deviate, a segment is low quality when at
+  least max(5, 20 %) of its steps do. The experts are separate clean demos.
+* ``sim``: a dataset written by ``s2i sim generate ... --expert-demos M`` (robosuite operators);
+  ``--data X.hdf5`` with ``X.gt.hdf5`` beside it, experts from ``X_expert.hdf5`` (or
+  ``--experts-data``). Ground truth: ``s2i.sim.segment_ground_truth`` (> 20 % of steps flagged).
+
+Segments come from ``s2i.segmentation`` with its defaults, as the pipeline does. Torch runs on
+``--threads`` threads (default 2). Times are wall-clock seconds (other jobs on the machine inflate
+them).
+
+Usage:
+    python benchmarks/bench_selection.py [--source synthetic|sim] [--task lift|can]
+        [--experts 1 3 5] [--backbones small] [--epochs N] [--out benchmarks/results/bench_selection.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import sys
+import time
+from datetime import date
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def load_synthetic(task: str, n_demos: int, low_fraction: float, max_experts: int, seed: int):
+    """(expert episodes, mixed episodes, per-mixed-episode function boundaries -> (S,) bool low)."""
+    from s2i.selection.synthetic import make_demo, mixed_dataset, segment_ground_truth
+
+    rng = np.random.default_rng(seed + 10_000)  # experts from a stream disjoint from the mixed set's
+    experts = [make_demo(task, rng, f"expert_{i}").episode for i in range(max_experts)]
+    mixed = mixed_dataset(task, n_demos, low_fraction, seed)
+    truth = {d.episode.name: (lambda b, d=d: segment_ground_truth(d.low_steps, b) == 0) for d in mixed}
+    return experts, [d.episode for d in mixed], truth
+
+
+def load_sim(data: Path, experts_data: Path | None, max_experts: int):
+    from s2i.formats import open_dataset
+    from s2i.sim import load_ground_truth, segment_ground_truth
+
+    experts_data = experts_data or data.with_name(data.stem + "_expert.hdf5")
+    gt = load_ground_truth(data.with_suffix(".gt.hdf5"))
+    with open_dataset(experts_data) as r:
+        experts = list(r.episodes(r.names[:max_experts]))
+    with open_dataset(data) as r:
+        mixed = list(r.episodes())
+    truth = {ep.name: (lambda b, name=ep.name: segment_ground_truth(gt, name, b)) for ep in mixed}
+    return experts, mixed, truth
+
+
+def metrics(pred_low: np.ndarray, true_low: np.ndarray) -> dict[str, float]:
+    """Accuracy, and precision / recall / F1 of the low-quality class."""
+    tp = int((pred_low & true_low).sum())
+    fp = int((pred_low & ~true_low).sum())
+    fn = int((~pred_low & true_low).sum())
+    p = tp / (tp + fp) if tp + fp else 0.0
+    r = tp / (tp + fn) if tp + fn else 0.0
+    f1 = 2 * p * r / (p + r) if p + r else 0.0
+    return {"accuracy": float((pred_low == true_low).mean()), "precision": p, "recall": r, "f1": f1,
+            "tp": tp, "fp": fp, "fn": fn, "tn": int((~pred_low & ~true_low).sum())}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--source", choices=("synthetic", "sim"), default="synthetic")
+    ap.add_argument("--task", choices=("lift", "can"), default="lift", help="synthetic task")
+    ap.add_argument("--demos", type=int, default=30, help="synthetic: mixed demos")
+    ap.add_argument("--low-fraction", type=float, default=0.5, help="synthetic: share of demos with errors")
+    ap.add_argument("--data", type=Path, help="sim: the mixed dataset (X.hdf5, with X.gt.hdf5)")
+    ap.add_argument("--experts-data", type=Path, help="sim: the expert dataset (default X_expert.hdf5)")
+    ap.add_argument("--experts", type=int, nargs="+", default=[1, 3, 5], help="numbers of expert demos")
+    ap.add_argument("--backbones", nargs="+", default=["small"], choices=("small", "resnet18", "resnet50"))
+    ap.add_argument("--epochs", type=int, default=None, help="override SelectionConfig.epochs")
+    ap.add_argument("--image-size", type=int, default=None, help="override SelectionConfig.image_size")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "bench_selection.json")
+    args = ap.parse_args(argv)
+
+    import torch
+
+    torch.set_num_threads(args.threads)
+    from s2i.segmentation import segment_episode, segments_of
+    from s2i.selection import SegmentSelector, SelectionConfig
+
+    t0 = time.perf_counter()
+    if args.source == "sim":
+        if args.data is None:
+            ap.error("--source sim needs --data X.hdf5 (s2i sim generate ... --expert-demos 5 -o X.hdf5)")
+        experts, mixed, truth = load_sim(args.data, args.experts_data, max(args.experts))
+        label = f"sim {args.data.name}"
+    else:
+        experts, mixed, truth = load_synthetic(args.task, args.demos, args.low_fraction, max(args.experts), args.seed)
+        label = f"synthetic {args.task}-{args.demos} ({args.low_fraction:.0%} of demos with errors)"
+    if len(experts) < max(args.experts):
+        ap.error(f"only {len(experts)} expert demos available, asked for {max(args.experts)}")
+    t_load = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    queries, true_low = [], []
+    for ep in mixed:
+        b = segment_episode(ep)
+        queries += segments_of(ep, b)
+        true_low.append(np.asarray(truth[ep.name](b), dtype=bool))
+    true_low = np.concatenate(true_low)
+    expert_segs = [segments_of(ep, segment_episode(ep)) for ep in experts]
+    t_segment = time.perf_counter() - t0
+    print(f"data: {label}; {len(mixed)} mixed demos, {len(queries)} segments, {int(true_low.sum())} low quality; "
+          f"load {t_load:.1f} s, segmentation {t_segment:.2f} s", flush=True)
+
+    rows = []
+    for backbone in args.backbones:
+        for n_exp in args.experts:
+            overrides = {"backbone": backbone, "seed": args.seed}
+            if args.epochs is not None:
+                overrides["epochs"] = args.epochs
+            if args.image_size is not None:
+                overrides["image_size"] = args.image_size
+            cfg = SelectionConfig(**overrides)
+            segs = [s for demo in expert_segs[:n_exp] for s in demo]
+            t0 = time.perf_counter()
+            sel = SegmentSelector(cfg).fit(segs)
+            t_fit = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            scores = sel.score(queries)
+            t_score = time.perf_counter() - t0
+            pred_low = scores < cfg.delta_c
+            m = metrics(pred_low, true_low)
+            row = {"backbone": backbone, "experts": n_exp, "expert_segments": len(segs),
+                   "labeled": int(len(sel.labeled_kinds_)), **m, "fit_s": t_fit, "score_s": t_score,
+                   "stages_s": dict(sel.timings_), "train_losses": [float(x) for x in sel.train_losses_]}
+            rows.append(row)
+            print(f"{backbone:>8} experts={n_exp} acc={m['accuracy']:.3f} P={m['precision']:.3f} R={m['recall']:.3f} "
+                  f"F1={m['f1']:.3f} fit={t_fit:.1f}s score={t_score:.1f}s "
+                  + " ".join(f"{k}={v:.1f}" for k, v in sel.timings_.items()), flush=True)
+
+    header = ("| backbone | expert demos | accuracy | low precision | low recall | low F1 | augment s | render s "
+              "| train s | embed labeled s | embed queries s | vote s | fit+score s |")
+    lines = [header, "|" + "---|" * 13]
+    for r in rows:
+        st = r["stages_s"]
+        lines.append(
+            f"| {r['backbone']} | {r['experts']} | {r['accuracy']:.3f} | {r['precision']:.3f} | {r['recall']:.3f} "
+            f"| {r['f1']:.3f} | {st['augment_s']:.1f} | {st['render_s']:.1f} | {st['train_s']:.1f} "
+            f"| {st['embed_labeled_s']:.1f} | {st['embed_s']:.1f} | {st['vote_s']:.2f} | {r['fit_s'] + r['score_s']:.1f} |"
+        )
+    table = "\n".join(lines)
+    print(table)
+    result = {
+        "benchmark": "bench_selection", "date": date.today().isoformat(), "command": " ".join([Path(sys.argv[0]).name, *(argv or sys.argv[1:])]),
+        "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "torch_threads": args.threads,
+                    "gpu": torch.cuda.is_available()},
+        "data": {"label": label, "demos": len(mixed), "segments": len(queries), "low_segments": int(true_low.sum()),
+                 "load_s": t_load, "segmentation_s": t_segment},
+        "config": dataclasses.asdict(SelectionConfig()), "rows": rows, "table": table,
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2, default=str))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
