@@ -119,3 +119,24 @@ def test_other_tasks_generate(task: str, tmp_path: Path) -> None:
     assert s.demo_names == ["demo_1", "demo_2"]
     with h5py.File(s.path, "r") as f:
         assert all(f["data"][n]["rewards"][-1] == 1.0 for n in s.demo_names)
+
+
+def test_images_and_camera_models(tmp_path: Path) -> None:
+    from s2i.sim import generate_dataset
+    from s2i.sim.cameras import load_camera, project_points
+
+    s = generate_dataset("lift", 1, seed=2, out=tmp_path / "img.hdf5", images=True, workers=1)
+    with h5py.File(s.path, "r") as f:
+        d = f["data/demo_1"]
+        t = d.attrs["num_samples"]
+        for cam in ("agentview", "robot0_eye_in_hand"):
+            assert d[f"obs/{cam}_image"].shape == (t, 84, 84, 3) and d[f"obs/{cam}_image"].dtype == np.uint8
+            assert d[f"camera_extrinsics/{cam}"].shape == (t, 4, 4)
+        eef = d["obs/robot0_eef_pos"][()]
+        frame = d["obs/agentview_image"][0]
+    k, ext = load_camera(s.path, "demo_1", "agentview")
+    uv, front = project_points(eef, k, ext[0])
+    assert front.all() and np.all((uv > 0) & (uv < 84))
+    # The gripper is dark grey on a light table: its first projected pixel is darker than the table.
+    u, v = np.clip(uv[0].astype(int), 0, 83)
+    assert frame[v, u].mean() < frame[70:80, 5:15].mean()

@@ -56,6 +56,9 @@ def task_spec(task: str) -> TaskSpec:
 
 
 def _import_robosuite() -> Any:
+    # robosuite picks its GL backend when imported; EGL (Mesa) works headless on a CPU-only
+    # machine. Only offscreen rendering (--images) uses it.
+    os.environ.setdefault("MUJOCO_GL", "egl")
     try:
         # robosuite logs warnings about optional robot models on import; they are not actionable here.
         logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
@@ -103,9 +106,6 @@ def make_env(task: str, images: bool = False, kwargs: Mapping[str, Any] | None =
     """A robosuite environment for ``task`` built from :func:`env_kwargs` (or the given ``kwargs``)."""
     spec = task_spec(task)
     robosuite = _import_robosuite()
-    if images:
-        # Offscreen rendering on a CPU-only machine needs EGL (Mesa) or OSMesa; EGL is the default.
-        os.environ.setdefault("MUJOCO_GL", "egl")
     kw = dict(kwargs) if kwargs is not None else env_kwargs(task, images)
     with contextlib.redirect_stdout(io.StringIO()):
         env = robosuite.make(spec.env_name, **kw)

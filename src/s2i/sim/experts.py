@@ -52,17 +52,25 @@ def servo(
     target_mat: np.ndarray,
     gripper: float,
     max_speed: float = 1.0,
+    z_speed: float | None = None,
 ) -> np.ndarray:
     """(7,) proportional action steering the grip site at ``pos``/``mat`` to ``target``/``target_mat``.
 
     The position part is scaled as a vector (not clipped per axis) so the motion stays on the
-    straight line to the target, as a careful operator would move.
+    straight line to the target, as a careful operator would move. With ``z_speed`` the vertical
+    part is limited on its own, so that a long descent does not starve a horizontal correction.
     """
     a = np.zeros(7)
     dp = POS_GAIN * (np.asarray(target) - pos)
-    n = np.linalg.norm(dp)
-    if n > max_speed:
-        dp *= max_speed / n
+    if z_speed is not None:
+        dp[2] = np.clip(dp[2], -z_speed, z_speed)
+        n = np.linalg.norm(dp[:2])
+        if n > max_speed:
+            dp[:2] *= max_speed / n
+    else:
+        n = np.linalg.norm(dp)
+        if n > max_speed:
+            dp *= max_speed / n
     a[:3] = dp
     a[3:6] = np.clip(ROT_GAIN * E.rotation_error(target_mat, mat), -1.0, 1.0)
     a[6] = gripper
@@ -121,6 +129,11 @@ class ScriptedExpert(abc.ABC):
             self.steps_in_phase += 1
         action, target = self._control()
         return ExpertCommand(np.clip(action, -1.0, 1.0), np.asarray(target, dtype=float), self.phase)
+
+    def _released(self) -> bool:
+        """The fingers have opened (or tried long enough): ``release_steps`` then >= 6 cm apart."""
+        opened = E.gripper_opening(self.env) > 0.06
+        return self.steps_in_phase >= self.release_steps and (opened or self.steps_in_phase >= 3 * self.release_steps)
 
     def miss_offset(self, rng: np.random.Generator) -> np.ndarray:
         """(3,) offset from the grasp target at which closing the gripper grasps nothing.
@@ -247,7 +260,7 @@ class CanExpert(ScriptedExpert):
             elif name == "lower" and p[2] < self.goal[2] + 0.15:
                 self._goto("release")
         elif name == "release":
-            if self.steps_in_phase >= self.release_steps:
+            if self._released():
                 self._goto("retreat")
         elif name == "retreat":
             # The can fell outside its bin (or bounced out): pick it up again.
@@ -311,9 +324,9 @@ class SquareExpert(ScriptedExpert):
     The fingers close across the handle (closing axis along the nut's local y). In ``align`` the
     site is servoed so the *nut's* centre (not the grip site) lies over the peg and the nut's yaw
     is a multiple of 90 deg (the square hole leaves ~7 mm of clearance per side when square to the
-    peg, well under a millimetre when not). The side of the handle to grasp from (two grasps, 180
-    deg apart) is chosen so the total wrist rotation, grasp plus alignment, stays small: the Panda's
-    last joint would otherwise reach its limit on some start states.
+    peg, well under a millimetre when not). Which side of the handle to grasp and which of the
+    four square yaws to place at are planned once per grasp (:meth:`_plan`): the wrist joint's
+    range and the arm's reach rule some combinations out on some start states.
     """
 
     phases = ("approach", "descend", "grasp", "lift", "align", "lower", "release", "retreat")
@@ -330,7 +343,9 @@ class SquareExpert(ScriptedExpert):
         self.peg_id = env.peg1_body_id if env.nut_id == 0 else env.peg2_body_id
         self.table_z = float(env.table_offset[2])
         self.grasp_offset: int | None = None  # 0 or 1: which of the two handle grasps
-        self._stuck = 0
+        self.place_yaw = 0.0  # planned yaw of the nut on the peg (a multiple of 90 deg)
+        self._stuck = 0  # consecutive steps the nut has not moved down while resting high
+        self._last_z = 0.0
 
     def _handle(self) -> np.ndarray:
         return np.array(self.env.sim.data.site_xpos[self.handle_site])
@@ -338,20 +353,45 @@ class SquareExpert(ScriptedExpert):
     def _nut_yaw(self) -> float:
         return E.body_yaw(self.env, self.nut_id)
 
-    def _grasp_yaw(self) -> float:
-        base = self._nut_yaw() + np.pi / 2
+    def _plan(self) -> None:
+        """Choose the handle grasp (2 sides) and the nut's final yaw (a multiple of 90 deg).
+
+        Costs: the Panda's last joint must stay inside its +-2.9 rad range through the grasp
+        and the alignment (it turns ~1.2 rad per rad of site yaw, opposite in sign); the handle
+        should not point away from the robot at the peg (the grip would be ~0.85 m from the
+        base, beyond the arm's reach at carrying height); then the least total rotation.
+        """
+        nut_yaw = self._nut_yaw()
         current = E.closing_yaw(E.eef_mat(self.env))
+        q7 = float(self.env.sim.data.qpos[self.env.robots[0]._ref_joint_pos_indexes[-1]])
+        best, best_cost = (0, 0.0), np.inf
+        for side in (0, 1):
+            d_grasp = float(E.wrap_angle(nut_yaw + np.pi / 2 + side * np.pi - current))
+            for k in (-1, 0, 1):
+                d_place = float(E.wrap_angle(-nut_yaw, np.pi / 2)) + k * np.pi / 2
+                q_mid, q_end = q7 - 1.2 * d_grasp, q7 - 1.2 * (d_grasp + d_place)
+                handle_yaw = nut_yaw + d_place
+                cost = 10.0 * max(0.0, max(abs(q_mid), abs(q_end)) - 2.5)
+                cost += (1.0 + np.cos(handle_yaw))  # 0 towards the robot, 1 sideways, 2 away
+                cost += 0.3 * (abs(d_grasp) + abs(d_place))
+                if cost < best_cost:
+                    best, best_cost = (side, nut_yaw + d_place), cost
+        self.grasp_offset, self.place_yaw = best
+
+    def _grasp_yaw(self) -> float:
         if self.grasp_offset is None:
-            # Rotation still needed after the grasp to square the nut: wrap(-nut_yaw) in +-45 deg.
-            later = float(E.wrap_angle(-self._nut_yaw(), np.pi / 2))
-            options = base + np.array([0.0, np.pi])
-            total = np.abs(E.wrap_angle(options - current) + later)
-            self.grasp_offset = int(np.argmin(total))
-        return float(current + E.wrap_angle(base + self.grasp_offset * np.pi - current))
+            self._plan()
+        base = self._nut_yaw() + np.pi / 2 + self.grasp_offset * np.pi
+        current = E.closing_yaw(E.eef_mat(self.env))
+        return float(current + E.wrap_angle(base - current))
+
+    def _place_error(self) -> float:
+        """Rotation (rad) still needed to bring the held nut to its planned yaw."""
+        return float(E.wrap_angle(self.place_yaw - self._nut_yaw()))
 
     def _align_yaw(self) -> float:
-        """Site yaw that brings the held nut's yaw to the nearest multiple of 90 deg."""
-        return E.closing_yaw(E.eef_mat(self.env)) + float(E.wrap_angle(-self._nut_yaw(), np.pi / 2))
+        """Site yaw that brings the held nut to its planned yaw."""
+        return E.closing_yaw(E.eef_mat(self.env)) + self._place_error()
 
     def miss_offset(self, rng: np.random.Generator) -> np.ndarray:
         """Too high (the handle is 2 cm thick) and 1 cm further out along the handle: air."""
@@ -368,6 +408,7 @@ class SquareExpert(ScriptedExpert):
         p, h = E.eef_pos(env), self._handle()
         nut, peg = E.body_pos(env, self.nut_id), E.body_pos(env, self.peg_id)
         xy = np.linalg.norm(p[:2] - h[:2])
+        held = self._held(p)
         name = self.phase_name
         if name == "approach":
             yaw_err = abs(E.wrap_angle(self._grasp_yaw() - E.closing_yaw(E.eef_mat(env))))
@@ -383,8 +424,8 @@ class SquareExpert(ScriptedExpert):
                 self._goto("lift")
         elif name in ("lift", "align", "lower"):
             off = np.linalg.norm(nut[:2] - peg[:2])
-            yaw_err = abs(float(E.wrap_angle(self._nut_yaw(), np.pi / 2)))
-            if not self._held(p):
+            yaw_err = abs(self._place_error())
+            if not held:
                 self.grasp_offset = None
                 self._goto("approach")
             elif name == "lift" and nut[2] > self.carry_z - 0.02:
@@ -405,14 +446,15 @@ class SquareExpert(ScriptedExpert):
                         self._goto("lift")
             self._last_z = p[2]
         elif name == "release":
-            if self.steps_in_phase >= self.release_steps:
+            if self._released():
                 self._goto("retreat")
         elif name == "retreat":
-            if not self.env.on_peg(nut, self.env.nut_id) and np.linalg.norm(p - h) > 0.1:
+            if held and nut[2] > self.table_z + 0.04:
+                # The nut came up with the fingers (jammed against the peg): let go again.
+                self._goto("release")
+            elif not self.env.on_peg(nut, self.env.nut_id) and np.linalg.norm(p - h) > 0.1:
                 self.grasp_offset = None
                 self._goto("approach")
-
-    _last_z = 0.0
 
     def _control(self) -> tuple[np.ndarray, np.ndarray]:
         env = self.env
@@ -439,8 +481,10 @@ class SquareExpert(ScriptedExpert):
             z = p[2] + (self.carry_z - nut[2]) if name == "align" else p[2] + (self.table_z - 0.01 - nut[2])
             target = p + shift
             target[2] = z
-            speed = 0.8 if name == "align" else 0.35
-            return servo(p, m, target, E.grip_down_matrix(self._align_yaw()), CLOSE, max_speed=speed), target
+            rot = E.grip_down_matrix(self._align_yaw())
+            if name == "align":
+                return servo(p, m, target, rot, CLOSE, max_speed=0.8), target
+            return servo(p, m, target, rot, CLOSE, max_speed=0.6, z_speed=0.3), target
         if name == "release":
             return servo(p, m, p, hold, OPEN), p
         target = np.array([p[0], p[1], self.carry_z + 0.08])

@@ -179,8 +179,19 @@ def _progress(total: int, label: str, enabled: bool) -> Iterator[Any]:
 # --- the API ------------------------------------------------------------------------------------
 
 
-def resolve_demo_ids(task: str | None, num_demos: int | None, subset: str | None) -> tuple[str, np.ndarray]:
-    """The task and the (N,) demo IDs to generate from ``--num-demos`` or ``--subset``."""
+def resolve_demo_ids(
+    task: str | None, num_demos: int | None, subset: str | None, demo_ids: Sequence[int] | None = None
+) -> tuple[str, np.ndarray]:
+    """The task and the (N,) demo IDs to generate from ``--num-demos``, ``--subset`` or explicit IDs."""
+    if demo_ids is not None:
+        if subset is not None or num_demos is not None:
+            raise ConfigError("give demo IDs, a subset or a number of demos, not several")
+        if task is None:
+            raise ConfigError("give the task of the demo IDs")
+        ids = np.asarray(sorted(set(int(i) for i in demo_ids)), dtype=np.int64)
+        if ids.size == 0 or ids.min() < 1:
+            raise ConfigError("demo IDs must be positive integers (demo_1 is the first)")
+        return E.task_spec(task).key, ids
     if subset is not None:
         rule = subset_rule(subset)
         if task is not None and E.task_spec(task).key != rule.task:
@@ -278,6 +289,7 @@ def generate_dataset(
     out: Path | str = "sim.hdf5",
     *,
     subset: str | None = None,
+    demo_ids: Sequence[int] | None = None,
     expert_demos: int = 0,
     expert_out: Path | str | None = None,
     images: bool = False,
@@ -294,6 +306,7 @@ def generate_dataset(
         seed: dataset seed; with (task, ID) it fixes each demo.
         out: the dataset path; its ground truth goes to ``OUT.gt.hdf5``.
         subset: one of the paper's subsets (``lift-10``, ``can-30``, ...): only its IDs are made.
+        demo_ids: explicit demo IDs instead of ``num_demos``/``subset``.
         expert_demos: number of pure expert demos for the reference set (the paper uses 3); their
             start states come from a separate seed stream, disjoint from the mixed set's.
         expert_out: the reference set's path (default ``OUT_expert.hdf5``).
@@ -303,7 +316,7 @@ def generate_dataset(
         overwrite: replace existing outputs.
         progress: show a progress bar on stderr.
     """
-    task, ids = resolve_demo_ids(task, num_demos, subset)
+    task, ids = resolve_demo_ids(task, num_demos, subset, demo_ids)
     if workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}")
     if expert_demos < 0:

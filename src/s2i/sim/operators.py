@@ -11,7 +11,8 @@ closed-loop, so after (and during) an event it steers back from wherever the rob
 Event kinds (codes in :data:`KINDS`, stored per step in the ground truth):
 
 - ``wobble``: correlated low-frequency noise added to the motion (15-40 steps).
-- ``detour``: the operator swerves through a via point 6-15 cm off the straight path.
+- ``detour``: the operator swerves through a via point off the straight path (7-20 cm, further
+  on long moves).
 - ``overshoot``: near the phase's target the operator keeps going 4-9 steps, then corrects.
 - ``hesitation``: the operator stops following the task and the arm drifts slowly (8-30 steps).
 - ``jitter``: a burst of high-frequency noise (5-14 steps).
@@ -48,12 +49,12 @@ LEVEL_HABITS: dict[str, dict[str, object]] = {
         "tremor": (0.01, 0.02), "kinds": (3.0, 0.4, 1.0, 2.0, 0.4, 0.2, 2.0),
     },
     "okay": {
-        "p_phase": (0.30, 0.45), "max_events": 2, "amplitude": (0.8, 1.0), "speed": (0.85, 0.97),
-        "tremor": (0.02, 0.03), "kinds": (2.0, 1.0, 1.5, 2.0, 1.0, 0.6, 1.5),
+        "p_phase": (0.35, 0.5), "max_events": 2, "amplitude": (0.85, 1.05), "speed": (0.85, 0.97),
+        "tremor": (0.02, 0.03), "kinds": (2.0, 1.5, 1.5, 2.0, 1.2, 0.6, 1.2),
     },
     "worse": {
-        "p_phase": (0.65, 0.85), "max_events": 3, "amplitude": (1.1, 1.4), "speed": (0.8, 0.92),
-        "tremor": (0.03, 0.04), "kinds": (1.5, 2.0, 1.5, 2.0, 2.0, 1.5, 1.2),
+        "p_phase": (0.8, 0.95), "max_events": 3, "amplitude": (1.2, 1.5), "speed": (0.8, 0.92),
+        "tremor": (0.03, 0.04), "kinds": (2.0, 2.5, 1.5, 1.5, 2.0, 1.5, 1.0),
     },
 }
 #: Scale of every event's size in phases close to objects (descend, lower, align).
@@ -193,7 +194,7 @@ class Wobble(Event):
         super().__init__(rng, scale)
         self.steps = int(rng.integers(15, 41))
         self.noise = smooth_noise(rng, self.steps, 6, rng.uniform(5, 10))
-        self.noise[:, :3] *= 0.45 * scale
+        self.noise[:, :3] *= 0.6 * scale
         self.noise[:, 3:] *= 0.12 * scale
 
     def apply(self, a: np.ndarray, ctx: StepContext) -> np.ndarray:
@@ -256,7 +257,7 @@ class Detour(Event):
     def __init__(self, rng: np.random.Generator, scale: float) -> None:
         super().__init__(rng, scale)
         self.steps = 30  # upper bound; ends early once the via point is reached
-        self.size = float(np.clip(rng.uniform(0.06, 0.11) * scale, 0.03, 0.15))
+        self.size = float(rng.uniform(0.07, 0.13))  # scaled up on long moves at the first step
         self.side = float(rng.choice([-1.0, 1.0]))
         self.up = float(rng.uniform(0.0, 0.5))
         self.via: np.ndarray | None = None
@@ -264,6 +265,8 @@ class Detour(Event):
     def apply(self, a: np.ndarray, ctx: StepContext) -> np.ndarray:
         if self.via is None:
             d = ctx.target - ctx.eef_pos
+            # People swerve further on long moves: at least 30% of the remaining distance.
+            self.size = float(np.clip(max(self.size, 0.3 * np.linalg.norm(d)) * self.scale, 0.03, 0.2))
             horiz = np.r_[d[:2], 0.0]
             if np.linalg.norm(horiz) < 0.02:  # vertical motion: swerve in a random horizontal direction
                 ang = self.rng.uniform(0, 2 * np.pi)
@@ -405,13 +408,12 @@ class OperatorModel:
         n = int(self.rng.integers(1, p.max_events + 1))
         scale = p.amplitude * (DELICATE_SCALE if delicate else 1.0)
         for i in range(n):
+            if w.sum() <= 0:
+                break
             kind = str(self.rng.choice(kinds, p=w / w.sum()))
             gap = int(self.rng.integers(0, 7)) if i == 0 else int(self.rng.integers(3, 11))
-            # A failed grasp is a big event: at most one per phase visit.
             if kind == "failed_grasp":
-                w = np.where(kinds == "failed_grasp", 0.0, w)
-                if w.sum() <= 0 and i < n - 1:
-                    n = i + 1
+                w = np.where(kinds == "failed_grasp", 0.0, w)  # a big event: at most one per phase visit
             self._queue.append((gap, EVENT_TYPES[kind](self.rng, scale if kind != "failed_grasp" else p.amplitude)))
         self._wait = self._queue[0][0] if self._queue else 0
 
