@@ -20,6 +20,7 @@ from s2i.cli import core  # noqa: E402
 core.register(app)
 from s2i.cli import report as _report; _report.register(app)  # noqa: E402,E702
 from s2i.cli import sim as _sim; app.add_typer(_sim.app, name="sim")  # noqa: E402,E702
+from s2i.cli import bench as _bench; app.add_typer(_bench.app, name="bench")  # noqa: E402,E702
 
 
 def main() -> None:  # pragma: no cover - console script

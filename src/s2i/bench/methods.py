@@ -1,0 +1,377 @@
+"""The benchmark's methods, each a dataset transform: robomimic HDF5 in, new robomimic HDF5 out.
+
+Every method writes the demos a policy trains on, and reports its *dataset utilization*: the
+share of the original steps that are still trained on (kept steps / original steps; a relabeled
+step counts as kept). Steps discarded inside a demo are handled the way robomimic's
+``SequenceDataset`` can train on them:
+
+* a segment removed whole splits its demo: the runs of consecutive surviving segments become
+  separate demos (no sequence spans the hole);
+* inside an optimized segment, the non-kept steps are dropped and the waypoints ``tau'`` stay
+  in order, as one trajectory (Algorithm 1's output is a path, not a set of isolated states).
+
+Methods (paper, Tab. III/V and appendix B):
+
+==================  =========  ============  ==========  ===============================
+name                selection  optimization  relabeling  what is trained on
+==================  =========  ============  ==========  ===============================
+original            -          -             -           the mixed dataset
+opt_all             -          yes           yes         every segment optimized + relabeled
+opt_all_norelabel   -          yes           no          every segment's waypoints only
+demo_discard        demo       -             -           the high-quality demos
+demo_opt            demo       yes           yes         low demos optimized + relabeled
+demo_opt_norelabel  demo       yes           no          low demos' waypoints only
+seg_discard         segment    -             -           the high-quality segments
+s2i_norelabel       segment    yes           no          high segments + low waypoints
+s2i                 segment    yes           yes         S2I: low segments relabeled
+l2d_oracle          labels     -             -           ``mask/better`` and ``mask/okay`` demos
+pubc                demo (PU)  -             -           demos a PU classifier ensemble accepts
+awe                 -          AWE DP        yes         AWE waypoints, every step relabeled
+==================  =========  ============  ==========  ===============================
+
+The S2I family reads one annotated file written by :func:`s2i.pipeline.run` (boundaries and
+segment labels), so all its variants share one segmentation and one selection; demo-level
+quality is the length-weighted share of high segments (>= 0.5), as in the paper's section IV-C.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable, Mapping
+
+import h5py
+import numpy as np
+
+from s2i.episode import HIGH, LOW, Annotation, Episode
+from s2i.errors import ConfigError, DataError
+from s2i.formats.robomimic import RobomimicReader
+from s2i.io import atomic_path
+from s2i.optimization import OptimizationConfig, guess_action_type, optimize_episode
+
+
+@dataclass(frozen=True)
+class Piece:
+    """One output demo: steps ``indices`` of source demo ``source`` with these actions.
+
+    Attributes:
+        source: source demo name.
+        indices: (n,) increasing int64 step indices into the source demo.
+        actions: (n, Da) actions to train on (relabeled or original).
+    """
+
+    source: str
+    indices: np.ndarray
+    actions: np.ndarray
+
+
+@dataclass(frozen=True)
+class MethodResult:
+    """What a transform wrote: the path, its utilization and counts."""
+
+    method: str
+    path: str
+    utilization: float
+    demos_in: int
+    demos_out: int
+    steps_in: int
+    steps_out: int
+    seconds: float
+    info: Mapping[str, object] = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """A method: its table label, whether it needs an S2I annotation, and its transform."""
+
+    name: str
+    label: str
+    needs_annotation: bool
+    build: Callable[["TransformContext"], list[Piece]]
+    group: str = "baseline"  # "reference", "baseline", "ablation" or "ours" (table sections)
+    needs_expert: bool = False
+
+
+@dataclass
+class TransformContext:
+    """Inputs of a transform: the mixed dataset and, for the S2I family, its annotated copy."""
+
+    reader: RobomimicReader
+    annotations: Mapping[str, Annotation] | None = None
+    expert: Path | None = None
+    optimization: OptimizationConfig = field(default_factory=OptimizationConfig)
+    action_type: str = "auto"
+
+    def resolved_action_type(self) -> str:
+        if self.action_type != "auto":
+            return self.action_type
+        ep = self.reader.load(self.reader.names[0])
+        return guess_action_type(ep.actions, ep.eef_pos, self.optimization.pos_dims)
+
+    def annotation(self, name: str) -> Annotation:
+        if self.annotations is None or name not in self.annotations:
+            raise DataError(f"no S2I annotation for demo {name!r}; run the S2I pipeline on this dataset first")
+        return self.annotations[name]
+
+
+# --------------------------------------------------------------------------------------------
+# Pieces from per-step decisions
+
+
+def pieces_of(name: str, actions: np.ndarray, boundaries: np.ndarray, keep: np.ndarray) -> list[Piece]:
+    """Split one demo into training pieces.
+
+    Args:
+        actions: (T, Da) actions to train on.
+        boundaries: (S+1,) segment offsets.
+        keep: (T,) bool, the steps kept.
+
+    Returns:
+        One piece per run of consecutive segments that keep at least one step; a segment that
+        keeps nothing splits the demo there.
+    """
+    keep = np.asarray(keep, dtype=bool)
+    seg_alive = np.add.reduceat(keep.astype(np.int64), boundaries[:-1]) > 0
+    out: list[Piece] = []
+    run: list[np.ndarray] = []
+    for s, alive in enumerate(seg_alive):
+        if alive:
+            a, b = boundaries[s], boundaries[s + 1]
+            run.append(a + np.flatnonzero(keep[a:b]))
+        elif run:
+            idx = np.concatenate(run)
+            out.append(Piece(name, idx, actions[idx]))
+            run = []
+    if run:
+        idx = np.concatenate(run)
+        out.append(Piece(name, idx, actions[idx]))
+    return out
+
+
+def whole(ep: Episode, actions: np.ndarray | None = None) -> Piece:
+    return Piece(ep.name, np.arange(ep.length), ep.actions if actions is None else actions)
+
+
+# --------------------------------------------------------------------------------------------
+# The transforms
+
+
+def _original(ctx: TransformContext) -> list[Piece]:
+    return [whole(ctx.reader.load(n)) for n in ctx.reader.names]
+
+
+def _l2d_oracle(ctx: TransformContext) -> list[Piece]:
+    masks = ctx.reader.masks
+    if "better" not in masks or "okay" not in masks:
+        raise DataError(
+            f"{ctx.reader.path}: L2D (oracle) needs the quality labels mask/better and mask/okay "
+            f"(robomimic MH layout); filter keys here: {', '.join(masks) or 'none'}"
+        )
+    keep = set(masks["better"]) | set(masks["okay"])
+    return [whole(ctx.reader.load(n)) for n in ctx.reader.names if n in keep]
+
+
+def _awe(ctx: TransformContext) -> list[Piece]:
+    from s2i.bench.awe import awe_episode
+
+    kind = ctx.resolved_action_type()
+    out = []
+    for n in ctx.reader.names:
+        ep = ctx.reader.load(n)
+        actions, _ = awe_episode(ep, action_type=kind, config=ctx.optimization)
+        out.append(whole(ep, actions))
+    return out
+
+
+def _pair_features(path: Path, names: list[str] | None = None) -> tuple[list[str], list[np.ndarray]]:
+    """Per demo (T, D) features: the policy's low-dim observations concatenated with the action."""
+    from s2i.bench.policies import OBS_KEYS
+
+    with h5py.File(path, "r") as f:
+        names = names if names is not None else list(f["data"])
+        feats = []
+        for n in names:
+            g = f["data"][n]
+            missing = [k for k in OBS_KEYS if f"obs/{k}" not in g]
+            if missing:
+                raise DataError(f"{path}: {n} lacks obs keys {', '.join(missing)} that PUBC classifies on")
+            feats.append(np.concatenate([g[f"obs/{k}"][()] for k in OBS_KEYS] + [g["actions"][()]], axis=1))
+    return names, feats
+
+
+def _pubc(ctx: TransformContext) -> list[Piece]:
+    from s2i.bench.pubc import PUBCConfig, pubc_select
+
+    if ctx.expert is None:
+        raise ConfigError("PUBC needs the expert demos D* as its seed positive set (pass expert=...)")
+    _, ex = _pair_features(ctx.expert)
+    names = list(ctx.reader.names)
+    _, mixed = _pair_features(ctx.reader.path, names)
+    env = ctx.reader.env_args.get("env_name", "")
+    # the paper's appendix: fitting degree 8 for Lift, 10 for Can and Square
+    keep, _ = pubc_select(np.concatenate(ex), mixed, PUBCConfig(fit_degree=8 if env == "Lift" else 10))
+    return [whole(ctx.reader.load(n)) for n, k in zip(names, keep) if k]
+
+
+def _s2i_family(level: str, optimize: bool, relabel: bool) -> Callable[[TransformContext], list[Piece]]:
+    """A variant of S2I's selection level x optimization x relabeling (paper, Tab. V)."""
+
+    def build(ctx: TransformContext) -> list[Piece]:
+        kind = ctx.resolved_action_type()
+        out: list[Piece] = []
+        for n in ctx.reader.names:
+            ep = ctx.reader.load(n)
+            ann = ctx.annotation(n)
+            if level == "none":
+                low = np.ones(ann.num_segments, dtype=bool)
+            elif level == "demo":
+                low = np.full(ann.num_segments, ann.demo_score() < 0.5)
+            else:
+                low = ann.quality == LOW
+            if not low.any():
+                out.append(whole(ep))
+                continue
+            if not optimize:
+                out.extend(pieces_of(n, ep.actions, ann.boundaries, ~ann.per_step(low)))
+                continue
+            actions, kept = optimize_episode(ep, ann.boundaries, low, ctx.optimization, kind)
+            if relabel:
+                out.append(whole(ep, actions))
+            else:
+                # Algorithm 1's tau' holds (o_k, a_k) pairs: the waypoints with their recorded actions.
+                out.extend(pieces_of(n, ep.actions, ann.boundaries, kept))
+        return out
+
+    return build
+
+
+METHODS: dict[str, MethodSpec] = {
+    m.name: m
+    for m in (
+        MethodSpec("original", "Original", False, _original, "reference"),
+        MethodSpec("l2d_oracle", "L2D (Oracle)", False, _l2d_oracle, "baseline"),
+        MethodSpec("pubc", "PUBC", False, _pubc, "baseline", needs_expert=True),
+        MethodSpec("awe", "AWE", False, _awe, "baseline"),
+        MethodSpec("opt_all", "Optimization w/o selection", True, _s2i_family("none", True, True), "ablation"),
+        MethodSpec("opt_all_norelabel", "Optimization w/o selection, w/o relabeling", True, _s2i_family("none", True, False), "ablation"),
+        MethodSpec("demo_discard", "Demo-level selection", True, _s2i_family("demo", False, False), "ablation"),
+        MethodSpec("demo_opt", "Demo-level selection + optimization", True, _s2i_family("demo", True, True), "ablation"),
+        MethodSpec("demo_opt_norelabel", "Demo-level selection + optimization, w/o relabeling", True, _s2i_family("demo", True, False), "ablation"),
+        MethodSpec("seg_discard", "Segment-level selection (discard low)", True, _s2i_family("segment", False, False), "ablation"),
+        MethodSpec("s2i_norelabel", "S2I w/o relabeling", True, _s2i_family("segment", True, False), "ablation"),
+        MethodSpec("s2i", "S2I (ours)", True, _s2i_family("segment", True, True), "ours"),
+    )
+}
+
+
+def method_spec(name: str) -> MethodSpec:
+    if name not in METHODS:
+        raise ConfigError(f"unknown method {name!r}; choose from {', '.join(METHODS)}")
+    return METHODS[name]
+
+
+# --------------------------------------------------------------------------------------------
+# Writing
+
+
+def _low_dim(group: h5py.Group) -> list[str]:
+    """Keys of a demo's obs group worth copying: per-step low-dim arrays (no images)."""
+    return [k for k, ds in group.items() if isinstance(ds, h5py.Dataset) and ds.ndim <= 2]
+
+
+def write_pieces(source: Path, out: Path, pieces: Iterable[Piece], metadata: Mapping[str, object]) -> tuple[int, int]:
+    """Write ``pieces`` as ``demo_0 .. demo_{n-1}`` of a new robomimic file at ``out`` (atomically).
+
+    Per-step datasets (``obs/*``, ``next_obs/*``, ``states``, ``rewards``, ``dones``) are indexed
+    from the source demo; ``actions`` are the piece's. Each demo's ``source_demo`` attribute names
+    where it came from. Returns ``(demos, steps)`` written.
+    """
+    pieces = list(pieces)
+    if not pieces:
+        raise DataError(f"the method kept no steps of {source}; nothing to train on")
+    with h5py.File(source, "r") as src, atomic_path(Path(out)) as tmp, h5py.File(tmp, "w") as dst:
+        sdata, data = src["data"], dst.create_group("data")
+        for k, v in sdata.attrs.items():
+            data.attrs[k] = v
+        total = 0
+        for i, p in enumerate(pieces):
+            s, g = sdata[p.source], data.create_group(f"demo_{i}")
+            idx = np.asarray(p.indices, dtype=np.int64)
+            for k, v in s.attrs.items():
+                g.attrs[k] = v
+            g.attrs["num_samples"] = len(idx)
+            g.attrs["source_demo"] = p.source
+            g.create_dataset("actions", data=np.asarray(p.actions, dtype=s["actions"].dtype))
+            for key in ("states", "rewards", "dones"):
+                if key in s:
+                    g.create_dataset(key, data=s[key][()][idx])
+            for grp in ("obs", "next_obs"):
+                if grp in s:
+                    for key in _low_dim(s[grp]):
+                        g.create_dataset(f"{grp}/{key}", data=s[grp][key][()][idx])
+            total += len(idx)
+        data.attrs["total"] = total
+        data.attrs["s2i_bench"] = json.dumps(metadata, default=str)
+    return len(pieces), total
+
+
+def annotations_of(annotated: Path) -> tuple[dict[str, Annotation], OptimizationConfig, str]:
+    """Boundaries + labels per demo of an S2I output, with the optimization config it ran with."""
+    with RobomimicReader(annotated) as r:
+        anns = {}
+        for n in r.names:
+            a = r.annotation(n)
+            if a is None:
+                raise DataError(f"{annotated}: demo {n} has no S2I annotation; is it an `s2i run` output?")
+            anns[n] = a
+        with h5py.File(annotated, "r") as f:
+            meta = json.loads(f["data"].attrs.get("s2i", "{}"))
+    opt = meta.get("config", {}).get("optimization", {})
+    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in opt.items() if k in OptimizationConfig.__dataclass_fields__}
+    return anns, OptimizationConfig(**{**fields, "relabel": True}), str(meta.get("action_type", "auto"))
+
+
+def apply_method(
+    name: str, mixed: Path, out: Path, annotated: Path | None = None, action_type: str = "auto",
+    expert: Path | None = None,
+) -> MethodResult:
+    """Transform ``mixed`` with method ``name`` into ``out``.
+
+    Args:
+        annotated: the S2I pipeline's output for ``mixed`` (needed by the S2I family).
+        expert: the expert demos D* (needed by PUBC).
+        action_type: ``relative``, ``absolute`` or ``auto`` (the annotated file's, else a guess).
+    """
+    spec = method_spec(name)
+    t0 = time.perf_counter()
+    anns, opt, kind = None, OptimizationConfig(), action_type
+    if spec.needs_annotation:
+        if annotated is None:
+            raise ConfigError(f"method {name!r} needs the S2I annotation of {mixed} (pass annotated=...)")
+        anns, opt, ann_kind = annotations_of(Path(annotated))
+        if kind == "auto":
+            kind = ann_kind
+    with h5py.File(mixed, "r") as f:
+        steps_in = int(sum(f["data"][n]["actions"].shape[0] for n in f["data"]))
+    with RobomimicReader(Path(mixed)) as reader:
+        if anns is not None and set(anns) != set(reader.names):
+            raise DataError(f"{annotated} annotates other demos than {mixed} holds; was it made from this dataset?")
+        ctx = TransformContext(reader, anns, expert=Path(expert) if expert else None, optimization=opt, action_type=kind)
+        pieces = spec.build(ctx)
+        demos, steps = write_pieces(Path(mixed), Path(out), pieces, {"method": name, "source": str(mixed)})
+        n_in = len(reader.names)
+    return MethodResult(
+        method=name, path=str(out), utilization=steps / steps_in, demos_in=n_in, demos_out=demos,
+        steps_in=steps_in, steps_out=steps, seconds=time.perf_counter() - t0,
+        info={"high_share": _high_share(anns)} if anns else {},
+    )
+
+
+def _high_share(anns: Mapping[str, Annotation]) -> float:
+    q = np.concatenate([a.quality for a in anns.values()])
+    return float((q == HIGH).mean()) if len(q) else float("nan")

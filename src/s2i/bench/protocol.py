@@ -1,0 +1,454 @@
+"""The experiment of the paper's section IV: profiles, data preparation, resumable cells.
+
+A *cell* is one (setting, method, seed): train a policy on the method's processed dataset for a
+fixed number of iterations, and at every checkpoint roll it out from the seed's fixed start
+states. Each finished cell is one JSON file (written atomically), so an interrupted run resumes
+where it stopped and never recomputes a finished cell. Cells run in ``workers`` processes (one
+torch thread each), so training and rollouts use both cores of a 2-core machine.
+
+Output folder layout::
+
+    OUT/profile.json                      the resolved profile (a rerun must match it)
+    OUT/data/<setting>/mixed.hdf5         mixed-quality dataset (s2i sim, or --dataset)
+    OUT/data/<setting>/mixed_expert.hdf5  the 3 expert demos D*
+    OUT/data/<setting>/s2i.hdf5           S2I pipeline output (annotations for the S2I family)
+    OUT/data/<setting>/<method>.hdf5      each method's training set, and <method>.json (utilization)
+    OUT/cells/<setting>/<method>/seed_<s>.json
+    OUT/results.csv, summary.json, table.md, success.png   (see :mod:`s2i.bench.tables`)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing
+import os
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Callable, Mapping, Sequence
+
+from s2i.bench.methods import METHODS, MethodResult, apply_method, method_spec
+from s2i.bench.policies import BCRNNConfig, checkpoints_of
+from s2i.errors import ConfigError, DataError
+from s2i.io import atomic_path
+
+#: The paper's seeds (appendix A).
+PAPER_SEEDS = (1, 42, 233, 3407, 9989)
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One task setting, e.g. ``lift-10``: a simulated subset and its rollout horizon."""
+
+    name: str
+    task: str  # s2i.sim task: lift, can, square
+    env_name: str  # robosuite env
+    horizon: int
+
+
+SETTINGS: dict[str, Setting] = {
+    s.name: s
+    for s in (
+        Setting("lift-10", "lift", "Lift", 200),
+        Setting("lift-30", "lift", "Lift", 200),
+        Setting("can-30", "can", "PickPlaceCan", 400),
+        Setting("can-100", "can", "PickPlaceCan", 400),
+        Setting("square-50", "square", "NutAssemblySquare", 400),
+        Setting("square-150", "square", "NutAssemblySquare", 400),
+    )
+}
+
+MAIN_METHODS = ("original", "l2d_oracle", "awe", "s2i")
+ALL_METHODS = tuple(METHODS)
+
+
+@dataclass(frozen=True)
+class Profile:
+    """What one benchmark run trains and evaluates.
+
+    Attributes:
+        settings, methods, seeds: the grid of cells.
+        iterations, checkpoint_every: training length and checkpoint spacing, in iterations
+            (batches), the same for every method whatever its dataset's size.
+        learning_rate, batch_size: BC-RNN's Adam learning rate and batch size (robomimic: 1e-4, 100).
+        episodes: start states rolled out per checkpoint and seed (the paper: 50).
+        last_n: checkpoints averaged for the "last-N" figure (the paper: 10).
+        data_seed: seed of the simulated datasets and of the S2I pipeline.
+        expert_demos: size of the expert reference set D* (the paper: 3).
+        workers: processes running cells in parallel.
+    """
+
+    name: str
+    settings: tuple[str, ...]
+    methods: tuple[str, ...]
+    seeds: tuple[int, ...]
+    iterations: int
+    checkpoint_every: int
+    episodes: int
+    last_n: int
+    learning_rate: float = 1e-4
+    batch_size: int = 100
+    data_seed: int = 0
+    expert_demos: int = 3
+    workers: int = 2
+    policy: str = "bc_rnn"
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        for s in self.settings:
+            if s not in SETTINGS:
+                raise ConfigError(f"unknown setting {s!r}; choose from {', '.join(SETTINGS)}")
+        for m in self.methods:
+            method_spec(m)
+        if "original" not in self.methods:
+            raise ConfigError("the methods must include 'original': gains are relative to it")
+        if not self.seeds or not self.settings:
+            raise ConfigError("a profile needs at least one setting and one seed")
+        n_ckpt = len(checkpoints_of(self.iterations, self.checkpoint_every))
+        if not 1 <= self.last_n <= n_ckpt:
+            raise ConfigError(f"last_n ({self.last_n}) must be between 1 and the number of checkpoints ({n_ckpt})")
+        if self.episodes < 1 or self.workers < 1 or self.batch_size < 1:
+            raise ConfigError("episodes, workers and batch_size must be >= 1")
+        if not self.learning_rate > 0:
+            raise ConfigError(f"learning_rate must be > 0, got {self.learning_rate}")
+        if self.policy != "bc_rnn":
+            raise ConfigError(f"unknown policy {self.policy!r}; available: bc_rnn")
+
+    def bc_rnn(self) -> BCRNNConfig:
+        return BCRNNConfig(
+            iterations=self.iterations, checkpoint_every=self.checkpoint_every,
+            learning_rate=self.learning_rate, batch_size=self.batch_size,
+        )
+
+    @property
+    def checkpoints(self) -> list[int]:
+        return checkpoints_of(self.iterations, self.checkpoint_every)
+
+    def cells(self) -> list["Cell"]:
+        """Every cell, seed-major so that a partial run holds complete seeds for all methods."""
+        return [Cell(st, m, sd) for sd in self.seeds for st in self.settings for m in self.methods]
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def fingerprint(self) -> str:
+        """Hash of everything that changes a cell's result (not the grid or worker count)."""
+        keys = ("iterations", "checkpoint_every", "learning_rate", "batch_size", "episodes", "data_seed", "expert_demos", "policy")
+        blob = json.dumps({k: getattr(self, k) for k in keys}, sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+
+PROFILES: dict[str, Profile] = {
+    "quick": Profile(
+        name="quick",
+        settings=("lift-10", "can-30"),
+        methods=MAIN_METHODS,
+        seeds=(1, 42),
+        iterations=3000,
+        checkpoint_every=1000,
+        episodes=20,
+        last_n=2,
+        learning_rate=1e-3,
+        batch_size=32,
+        description="about 50 min on a 2-core CPU: Lift-10 and Can-30; Original, L2D (oracle), AWE, S2I; "
+        "seeds 1 and 42; BC-RNN 3000 iterations of batch 32 at lr 1e-3; 20 start states at 1k, 2k, 3k; last 2",
+    ),
+    "full": Profile(
+        name="full",
+        settings=tuple(SETTINGS),
+        methods=ALL_METHODS,
+        seeds=PAPER_SEEDS,
+        iterations=200_000,
+        checkpoint_every=10_000,
+        episodes=50,
+        last_n=10,
+        learning_rate=1e-4,
+        workers=16,
+        description="the paper's protocol: six settings, five seeds, every method and ablation, "
+        "200k iterations (2000 epochs x 100), a checkpoint every 10k, 50 start states, last 10",
+    ),
+}
+
+
+def get_profile(name: str, **overrides: object) -> Profile:
+    """A named profile with some fields replaced (None values are ignored)."""
+    if name not in PROFILES:
+        raise ConfigError(f"unknown profile {name!r}; choose from {', '.join(PROFILES)}")
+    return replace(PROFILES[name], **{k: v for k, v in overrides.items() if v is not None})
+
+
+# --------------------------------------------------------------------------------------------
+# Cost estimate
+
+#: Per-process speeds on this project's 2-core CPU (one torch thread; docs/results.md): a BC-RNN
+#: iteration costs ``train_s_fixed + train_s_per_sample * batch`` seconds (14.5 it/s at batch 32,
+#: 6.2 it/s at batch 100), an env step with policy inference ``1 / env_steps_per_s``.
+SPEEDS = {"train_s_fixed": 0.0257, "train_s_per_sample": 0.00135, "env_steps_per_s": 135.0, "reset_s": 0.05}
+
+
+def estimate_seconds(profile: Profile, speeds: Mapping[str, float] = SPEEDS, mean_episode_share: float = 0.75) -> dict[str, float]:
+    """Rough cost of a profile's cells: training + rollouts, episodes lasting ``mean_episode_share`` of the horizon.
+
+    Data preparation (simulation, the S2I pipeline) is not included: minutes per setting.
+    """
+    n_ckpt = len(profile.checkpoints)
+    per_it = speeds["train_s_fixed"] + speeds["train_s_per_sample"] * profile.batch_size
+    train = eval_ = 0.0
+    n = len(profile.methods) * len(profile.seeds)
+    for s in profile.settings:
+        steps = n_ckpt * profile.episodes * SETTINGS[s].horizon * mean_episode_share
+        train += n * profile.iterations * per_it
+        eval_ += n * (steps / speeds["env_steps_per_s"] + n_ckpt * profile.episodes * speeds["reset_s"])
+    total = train + eval_
+    return {"train_core_s": train, "eval_core_s": eval_, "core_s": total, "wall_s": total / profile.workers}
+
+
+# --------------------------------------------------------------------------------------------
+# Data
+
+
+@dataclass(frozen=True)
+class DataSource:
+    """A setting's inputs: the mixed dataset and the expert reference set."""
+
+    mixed: Path
+    expert: Path
+
+
+def _log(msg: str) -> None:
+    print(time.strftime("%H:%M:%S"), msg, flush=True)
+
+
+def prepare_setting(
+    setting: str, profile: Profile, out: Path, source: DataSource | None = None, progress: bool = True
+) -> dict[str, MethodResult]:
+    """Make (or reuse) a setting's mixed data, its S2I annotation and every method's training set."""
+    d = out / "data" / setting
+    d.mkdir(parents=True, exist_ok=True)
+    if source is None:
+        mixed, expert = d / "mixed.hdf5", d / "mixed_expert.hdf5"
+        if not (mixed.exists() and expert.exists()):
+            from s2i.sim import generate_dataset
+
+            _log(f"{setting}: generating the mixed dataset and {profile.expert_demos} expert demos (s2i sim)")
+            generate_dataset(
+                None, subset=setting, seed=profile.data_seed, out=mixed, expert_demos=profile.expert_demos,
+                expert_out=expert, workers=min(2, profile.workers), overwrite=True, progress=progress,
+            )
+    else:
+        mixed, expert = Path(source.mixed), Path(source.expert)
+        for p in (mixed, expert):
+            if not p.exists():
+                raise DataError(f"{setting}: dataset {p} does not exist")
+    annotated = d / "s2i.hdf5"
+    needs_s2i = any(method_spec(m).needs_annotation for m in profile.methods)
+    if needs_s2i and not annotated.exists():
+        from s2i.pipeline import RunConfig, run
+        from s2i.selection import SelectionConfig
+
+        _log(f"{setting}: running the S2I pipeline (segment, select, optimize)")
+        config = RunConfig(selection=SelectionConfig(seed=profile.data_seed))
+        run(mixed, annotated, expert=expert, config=config, overwrite=True, report=False, progress=progress)
+    results = {}
+    for m in profile.methods:
+        path, meta = d / f"{m}.hdf5", d / f"{m}.json"
+        if path.exists() and meta.exists():
+            results[m] = MethodResult(**json.loads(meta.read_text()))
+            continue
+        res = apply_method(m, mixed, path, annotated if needs_s2i else None, expert=expert)
+        with atomic_path(meta) as tmp:
+            tmp.write_text(json.dumps(res.to_dict(), indent=1))
+        _log(f"{setting}: {m}: {res.demos_out} demos, {res.steps_out} steps, utilization {100 * res.utilization:.1f}%")
+        results[m] = res
+    return results
+
+
+# --------------------------------------------------------------------------------------------
+# Cells
+
+
+@dataclass(frozen=True)
+class Cell:
+    setting: str
+    method: str
+    seed: int
+
+    @property
+    def label(self) -> str:
+        return f"{self.setting} {self.method} seed {self.seed}"
+
+    def path(self, out: Path) -> Path:
+        return out / "cells" / self.setting / self.method / f"seed_{self.seed}.json"
+
+
+@dataclass(frozen=True)
+class CellJob:
+    """Everything a worker process needs to run one cell (picklable)."""
+
+    cell: Cell
+    dataset: str
+    result_path: str
+    profile: Profile
+    utilization: float
+
+
+def run_cell(job: CellJob) -> dict:
+    """Train, evaluate every checkpoint, write the cell's JSON; return it. Runs in a worker."""
+    import torch
+
+    from s2i.bench import rollout
+    from s2i.bench.policies import BCRNNTrainer
+
+    cell, prof = job.cell, job.profile
+    setting = SETTINGS[cell.setting]
+    env = rollout.make_env(rollout.read_env_args(Path(job.dataset)))
+    trainer = BCRNNTrainer(prof.bc_rnn())
+    checkpoints = []
+    t_train = t_eval = 0.0
+    t0 = time.perf_counter()
+    for it, policy in trainer.train(Path(job.dataset), cell.seed):
+        t1 = time.perf_counter()
+        t_train += t1 - t0
+        rng_state = torch.get_rng_state()  # rollouts reseed torch per episode; training must not notice
+        res = rollout.evaluate(env, policy, cell.seed, prof.episodes, setting.horizon)
+        torch.set_rng_state(rng_state)
+        t0 = time.perf_counter()
+        t_eval += t0 - t1
+        sr = sum(r.success for r in res) / len(res)
+        checkpoints.append({
+            "iteration": it, "success_rate": sr, "successes": int(sum(r.success for r in res)),
+            "episodes": len(res), "mean_steps": float(sum(r.steps for r in res) / len(res)),
+            "success": [bool(r.success) for r in res],
+        })
+        _log(f"  {cell.label}: iteration {it}: success {sr:.2f} (train {t_train:.0f} s, eval {t_eval:.0f} s)")
+    env.close()
+    record = {
+        **asdict(cell), "policy": prof.policy, "fingerprint": prof.fingerprint(), "utilization": job.utilization,
+        "checkpoints": checkpoints, "train_s": round(t_train, 1), "eval_s": round(t_eval, 1),
+        "horizon": setting.horizon, "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
+    }
+    with atomic_path(Path(job.result_path)) as tmp:
+        tmp.write_text(json.dumps(record, indent=1))
+    return record
+
+
+def _worker_init() -> None:
+    # One core per worker: torch's and BLAS's own thread pools would fight over the 2 cores.
+    os.environ["OMP_NUM_THREADS"] = "1"
+    import torch
+
+    torch.set_num_threads(1)
+    import logging
+
+    logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
+
+
+def load_cell(path: Path, fingerprint: str) -> dict | None:
+    """A finished cell's record, or None; raises if it was made under another configuration."""
+    if not path.exists():
+        return None
+    rec = json.loads(path.read_text())
+    if rec.get("fingerprint") != fingerprint:
+        raise ConfigError(
+            f"{path} was computed with another profile configuration (fingerprint {rec.get('fingerprint')} != "
+            f"{fingerprint}); use a new output folder or remove the old cells"
+        )
+    return rec
+
+
+def check_profile_file(out: Path, profile: Profile) -> None:
+    """Record the profile in ``OUT/profile.json``; refuse to mix configurations in one folder."""
+    path = out / "profile.json"
+    if path.exists():
+        old = json.loads(path.read_text())
+        if old.get("fingerprint") != profile.fingerprint():
+            raise ConfigError(
+                f"{out} holds results of another configuration ({old.get('name')}, fingerprint "
+                f"{old.get('fingerprint')}); choose a new output folder"
+            )
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps({**profile.to_dict(), "fingerprint": profile.fingerprint()}, indent=1))
+
+
+def run_profile(
+    profile: Profile,
+    out: Path,
+    sources: Mapping[str, DataSource] | None = None,
+    progress: bool = True,
+    on_cell: Callable[[dict], None] | None = None,
+    runner: Callable[[CellJob], dict] = run_cell,
+) -> list[dict]:
+    """Run (or resume) every cell of ``profile`` into ``out``; return all cell records.
+
+    With ``profile.workers == 1`` cells run in this process (and ``runner`` may be any callable,
+    e.g. a stub in tests); otherwise in a pool of spawned worker processes running ``runner``.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    check_profile_file(out, profile)
+    t_start = time.perf_counter()
+    prepared = {s: prepare_setting(s, profile, out, (sources or {}).get(s), progress) for s in profile.settings}
+    _log(f"data ready in {time.perf_counter() - t_start:.0f} s")
+    fp = profile.fingerprint()
+    records, jobs = [], []
+    for cell in profile.cells():
+        rec = load_cell(cell.path(out), fp)
+        if rec is not None:
+            records.append(rec)
+            continue
+        res = prepared[cell.setting][cell.method]
+        jobs.append(CellJob(cell, res.path, str(cell.path(out)), profile, res.utilization))
+        cell.path(out).parent.mkdir(parents=True, exist_ok=True)
+    _log(f"{len(records)} cells already finished, {len(jobs)} to run on {profile.workers} worker(s)")
+    if not jobs:
+        return records
+    t_cells = time.perf_counter()
+    done = 0
+
+    def finished(job: CellJob, rec: dict) -> None:
+        nonlocal done
+        records.append(rec)
+        done += 1
+        elapsed = time.perf_counter() - t_cells
+        eta = elapsed / done * (len(jobs) - done)
+        srs = [c["success_rate"] for c in rec["checkpoints"]]
+        _log(f"[{done}/{len(jobs)}] {job.cell.label}: best {max(srs):.2f}, last {srs[-1]:.2f} "
+             f"(elapsed {elapsed / 60:.1f} min, ETA {eta / 60:.1f} min)")
+        if on_cell is not None:
+            on_cell(rec)
+
+    if profile.workers == 1:
+        for job in jobs:
+            finished(job, runner(job))
+        return records
+    ctx = multiprocessing.get_context("spawn")  # fork after torch/MuJoCo initialisation is unsafe
+    with ProcessPoolExecutor(max_workers=min(profile.workers, len(jobs)), mp_context=ctx, initializer=_worker_init) as pool:
+        pending = {pool.submit(runner, j): j for j in jobs}
+        try:
+            while pending:
+                ready, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in ready:
+                    finished(pending.pop(fut), fut.result())
+        except BaseException:
+            for fut in pending:
+                fut.cancel()
+            raise
+    return records
+
+
+def cell_records(out: Path) -> list[dict]:
+    """Every finished cell under ``out`` (whatever the profile), for tables."""
+    return [json.loads(p.read_text()) for p in sorted((Path(out) / "cells").glob("*/*/seed_*.json"))]
+
+
+def parse_source(spec: str) -> tuple[str, DataSource]:
+    """``SETTING=MIXED.hdf5:EXPERT.hdf5`` -> (setting, DataSource)."""
+    if "=" not in spec or ":" not in spec.split("=", 1)[1]:
+        raise ConfigError(f"--dataset must look like SETTING=MIXED.hdf5:EXPERT.hdf5, got {spec!r}")
+    name, paths = spec.split("=", 1)
+    mixed, expert = paths.rsplit(":", 1)
+    if name not in SETTINGS:
+        raise ConfigError(f"unknown setting {name!r} in --dataset; choose from {', '.join(SETTINGS)}")
+    return name, DataSource(Path(mixed), Path(expert))

@@ -1,0 +1,222 @@
+"""Aggregate finished cells into the paper's tables: CSV, JSON, Markdown and a plot.
+
+Per (method, setting), over seeds (paper, Tab. IV and appendix):
+
+* **best**: the mean over seeds of each seed's best checkpoint success rate;
+* **last-N**: the mean over seeds of the mean of the last N checkpoints;
+* **gain**: ``(SR - SR_orig) / SR_orig`` per setting, with SR_orig from the same seeds, then
+  averaged over settings; **improved**: settings with a positive gain (best checkpoint);
+* **utilization**: kept steps / original steps, averaged over settings.
+
+A gain against an Original success rate of 0 is undefined and reported as NaN (not counted).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Mapping, Sequence
+
+import numpy as np
+
+from s2i.bench.methods import METHODS
+from s2i.errors import DataError
+from s2i.io import atomic_path
+
+GROUP_ORDER = ("reference", "baseline", "ablation", "ours")
+
+
+@dataclass
+class Aggregate:
+    """One (method, setting) over its seeds."""
+
+    method: str
+    setting: str
+    seeds: list[int]
+    best: float
+    last: float
+    best_std: float
+    last_std: float
+    utilization: float
+    curve_iterations: list[int] = field(default_factory=list)
+    curve: list[float] = field(default_factory=list)  # mean success over seeds per checkpoint
+
+
+def _gain(sr: float, ref: float) -> float:
+    return (sr - ref) / ref if ref > 0 else float("nan")
+
+
+def aggregate(records: Iterable[Mapping], last_n: int) -> dict[tuple[str, str], Aggregate]:
+    """Group cell records by (method, setting) and compute best / last-N over seeds."""
+    groups: dict[tuple[str, str], list[Mapping]] = {}
+    for r in records:
+        groups.setdefault((r["method"], r["setting"]), []).append(r)
+    out = {}
+    for key, recs in groups.items():
+        recs = sorted(recs, key=lambda r: r["seed"])
+        srs = np.array([[c["success_rate"] for c in r["checkpoints"]] for r in recs], dtype=np.float64)  # (seeds, ckpts)
+        if srs.ndim != 2:
+            raise DataError(f"cells of {key} have different numbers of checkpoints; were they made by one profile?")
+        best = srs.max(axis=1)
+        last = srs[:, -last_n:].mean(axis=1)
+        out[key] = Aggregate(
+            method=key[0], setting=key[1], seeds=[int(r["seed"]) for r in recs],
+            best=float(best.mean()), last=float(last.mean()), best_std=float(best.std()), last_std=float(last.std()),
+            utilization=float(np.mean([r["utilization"] for r in recs])),
+            curve_iterations=[int(c["iteration"]) for c in recs[0]["checkpoints"]], curve=srs.mean(axis=0).tolist(),
+        )
+    return out
+
+
+def summarize(records: Sequence[Mapping], last_n: int, methods: Sequence[str] | None = None, settings: Sequence[str] | None = None) -> dict:
+    """The summary: per-method rows with per-setting figures, gains and counts (JSON-ready)."""
+    agg = aggregate(records, last_n)
+    methods = list(methods or _ordered({m for m, _ in agg}))
+    settings = list(settings or sorted({s for _, s in agg}, key=_setting_key))
+    rows = []
+    for m in methods:
+        per = {}
+        gains_b, gains_l, utils = [], [], []
+        for s in settings:
+            a, ref = agg.get((m, s)), agg.get(("original", s))
+            if a is None:
+                continue
+            gb = gl = float("nan")
+            if ref is not None:
+                # Compare on the seeds both have, so a partial run still gives a fair gain.
+                common = sorted(set(a.seeds) & set(ref.seeds))
+                if common:
+                    a_b, a_l = _on_seeds(records, m, s, common, last_n)
+                    r_b, r_l = _on_seeds(records, "original", s, common, last_n)
+                    gb, gl = _gain(a_b, r_b), _gain(a_l, r_l)
+            per[s] = {"best": a.best, "last": a.last, "best_std": a.best_std, "last_std": a.last_std,
+                      "gain_best": gb, "gain_last": gl, "utilization": a.utilization, "seeds": a.seeds,
+                      "curve_iterations": a.curve_iterations, "curve": a.curve}
+            gains_b.append(gb)
+            gains_l.append(gl)
+            utils.append(a.utilization)
+        fin_b = [g for g in gains_b if math.isfinite(g)]
+        fin_l = [g for g in gains_l if math.isfinite(g)]
+        rows.append({
+            "method": m, "label": METHODS[m].label if m in METHODS else m, "settings": per,
+            "avg_gain_best": float(np.mean(fin_b)) if fin_b else float("nan"),
+            "avg_gain_last": float(np.mean(fin_l)) if fin_l else float("nan"),
+            "improved_best": int(sum(g > 0 for g in fin_b)), "improved_last": int(sum(g > 0 for g in fin_l)),
+            "n_settings": len(per), "utilization": float(np.mean(utils)) if utils else float("nan"),
+        })
+    return {"last_n": last_n, "settings": settings, "methods": methods, "rows": rows}
+
+
+def _on_seeds(records: Sequence[Mapping], method: str, setting: str, seeds: Sequence[int], last_n: int) -> tuple[float, float]:
+    rs = [r for r in records if r["method"] == method and r["setting"] == setting and r["seed"] in set(seeds)]
+    srs = np.array([[c["success_rate"] for c in r["checkpoints"]] for r in rs], dtype=np.float64)
+    return float(srs.max(axis=1).mean()), float(srs[:, -last_n:].mean(axis=1).mean())
+
+
+def _ordered(methods: set[str]) -> list[str]:
+    names = list(METHODS)
+    def key(m: str) -> tuple[int, int]:
+        g = METHODS[m].group if m in METHODS else "ablation"
+        return GROUP_ORDER.index(g), names.index(m) if m in names else len(names)
+    return sorted(methods, key=key)
+
+
+def _setting_key(s: str) -> tuple[int, int]:
+    order = {"lift": 0, "can": 1, "square": 2}
+    task, _, n = s.partition("-")
+    return order.get(task, 9), int(n) if n.isdigit() else 0
+
+
+def _pct(x: float) -> str:
+    return "n/a" if not math.isfinite(x) else f"{100 * x:+.2f}%"
+
+
+def markdown(summary: Mapping, title: str | None = None) -> str:
+    """Methods x settings, "best / last-N" success rates, then average gains and utilization."""
+    n = summary["last_n"]
+    settings = summary["settings"]
+    head = ["Method", *[_setting_label(s) for s in settings], f"Avg gain (best / last-{n})", "Improved", "Utilization"]
+    lines = [f"### {title}", ""] if title else []
+    lines += ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] + [":-:"] * (len(head) - 1)) + "|"]
+    best_of = {s: max((r["settings"][s]["best"] for r in summary["rows"] if s in r["settings"]), default=float("nan")) for s in settings}
+    last_of = {s: max((r["settings"][s]["last"] for r in summary["rows"] if s in r["settings"]), default=float("nan")) for s in settings}
+    for r in summary["rows"]:
+        cells = [r["label"]]
+        for s in settings:
+            c = r["settings"].get(s)
+            if c is None:
+                cells.append("-")
+                continue
+            b = f"**{c['best']:.3f}**" if c["best"] == best_of[s] else f"{c['best']:.3f}"
+            l = f"**{c['last']:.3f}**" if c["last"] == last_of[s] else f"{c['last']:.3f}"
+            cells.append(f"{b} / {l}")
+        if r["method"] == "original":
+            cells += ["0.00% / 0.00%", "-"]
+        else:
+            cells += [f"{_pct(r['avg_gain_best'])} / {_pct(r['avg_gain_last'])}", f"{r['improved_best']} / {r['n_settings']}"]
+        cells.append(f"{100 * r['utilization']:.2f}%")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _setting_label(s: str) -> str:
+    task, _, n = s.partition("-")
+    return f"{task.capitalize()}-{n}" if n else task.capitalize()
+
+
+def write_csv(records: Sequence[Mapping], path: Path) -> None:
+    """Long format: one row per (setting, method, seed, checkpoint)."""
+    with atomic_path(path) as tmp, tmp.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["setting", "method", "seed", "iteration", "success_rate", "successes", "episodes", "mean_steps", "utilization"])
+        for r in sorted(records, key=lambda r: (r["setting"], r["method"], r["seed"])):
+            for c in r["checkpoints"]:
+                w.writerow([r["setting"], r["method"], r["seed"], c["iteration"], f"{c['success_rate']:.4f}",
+                            c["successes"], c["episodes"], f"{c['mean_steps']:.1f}", f"{r['utilization']:.4f}"])
+
+
+def plot(summary: Mapping, path: Path) -> None:
+    """Success rate (mean over seeds) against training iterations, one panel per setting."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    settings = summary["settings"]
+    fig, axes = plt.subplots(1, len(settings), figsize=(4.2 * len(settings), 3.4), squeeze=False)
+    for ax, s in zip(axes[0], settings):
+        for r in summary["rows"]:
+            c = r["settings"].get(s)
+            if c is None:
+                continue
+            style = {"lw": 2.4, "color": "C3"} if r["method"] == "s2i" else ({"lw": 1.8, "color": "k"} if r["method"] == "original" else {"lw": 1.2})
+            ax.plot(c["curve_iterations"], c["curve"], marker="o", ms=3, label=r["label"], **style)
+        ax.set_title(_setting_label(s))
+        ax.set_xlabel("training iterations")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("success rate (mean over seeds)")
+    axes[0][-1].legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120, format="png")
+    plt.close(fig)
+
+
+def write_all(records: Sequence[Mapping], out: Path, last_n: int, title: str | None = None,
+              methods: Sequence[str] | None = None, settings: Sequence[str] | None = None) -> dict:
+    """Write ``results.csv``, ``summary.json``, ``table.md`` and ``success.png`` into ``out``."""
+    if not records:
+        raise DataError(f"no finished cells under {out}; run the benchmark first")
+    out = Path(out)
+    summary = summarize(records, last_n, methods, settings)
+    write_csv(records, out / "results.csv")
+    with atomic_path(out / "summary.json") as tmp:
+        tmp.write_text(json.dumps(summary, indent=1, allow_nan=True))
+    with atomic_path(out / "table.md") as tmp:
+        tmp.write_text(markdown(summary, title))
+    plot(summary, out / "success.png")
+    return summary

@@ -1,0 +1,133 @@
+"""Profiles, resumable cells and the tables, with a stub in place of training (fast)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from s2i.bench import protocol, tables
+from s2i.bench.protocol import Cell, CellJob, DataSource, Profile, get_profile, run_profile
+from s2i.errors import ConfigError
+
+
+def test_profiles_are_valid_and_the_full_one_is_the_papers() -> None:
+    full = protocol.PROFILES["full"]
+    assert full.seeds == (1, 42, 233, 3407, 9989) and full.episodes == 50 and full.last_n == 10
+    assert len(full.settings) == 6 and set(full.methods) == set(protocol.ALL_METHODS)
+    assert full.iterations == 200_000 and len(full.checkpoints) == 20
+    quick = protocol.PROFILES["quick"]
+    assert set(quick.settings) == {"lift-10", "can-30"} and len(quick.seeds) >= 2
+    assert {"original", "s2i"} <= set(quick.methods)
+    est = protocol.estimate_seconds(quick)
+    assert est["wall_s"] < 50 * 60 < protocol.estimate_seconds(full)["wall_s"]
+
+
+def test_profile_validation() -> None:
+    with pytest.raises(ConfigError, match="original"):
+        get_profile("quick", methods=("s2i",))
+    with pytest.raises(ConfigError, match="setting"):
+        get_profile("quick", settings=("lift-11",))
+    with pytest.raises(ConfigError, match="multiple"):
+        get_profile("quick", iterations=1500, checkpoint_every=1000)
+    with pytest.raises(ConfigError, match="last_n"):
+        get_profile("quick", last_n=9)
+    with pytest.raises(ConfigError, match="unknown profile"):
+        get_profile("slow")
+
+
+def test_cells_are_seed_major_and_fingerprint_ignores_the_grid() -> None:
+    p = get_profile("quick")
+    cells = p.cells()
+    assert len(cells) == len(p.seeds) * len(p.settings) * len(p.methods)
+    assert [c.seed for c in cells[: len(p.settings) * len(p.methods)]] == [p.seeds[0]] * (len(p.settings) * len(p.methods))
+    assert get_profile("quick", seeds=(5,), workers=1).fingerprint() == p.fingerprint()
+    assert get_profile("quick", episodes=7).fingerprint() != p.fingerprint()
+
+
+def _fake_runner(calls: list[Cell]):
+    def run(job: CellJob) -> dict:
+        calls.append(job.cell)
+        rng = np.random.default_rng([job.cell.seed, len(job.cell.method)])
+        base = 0.5 if job.cell.method == "original" else 0.6
+        srs = np.clip(base + rng.normal(0, 0.05, 3), 0, 1)
+        rec = {
+            "setting": job.cell.setting, "method": job.cell.method, "seed": job.cell.seed, "policy": "bc_rnn",
+            "fingerprint": job.profile.fingerprint(), "utilization": job.utilization,
+            "checkpoints": [{"iteration": 1000 * (i + 1), "success_rate": float(s), "successes": int(20 * s),
+                             "episodes": 20, "mean_steps": 50.0, "success": []} for i, s in enumerate(srs)],
+        }
+        Path(job.result_path).write_text(json.dumps(rec))
+        return rec
+
+    return run
+
+
+def test_run_profile_resumes_without_recomputing_finished_cells(mixed_h5: Path, tmp_path: Path) -> None:
+    prof = get_profile("quick", settings=("lift-10",), methods=("original", "l2d_oracle", "awe"), seeds=(1, 2), workers=1)
+    src = {"lift-10": DataSource(mixed_h5, mixed_h5)}
+    out = tmp_path / "res"
+    calls: list[Cell] = []
+    recs = run_profile(prof, out, src, progress=False, runner=_fake_runner(calls))
+    assert len(recs) == len(calls) == 6
+    assert (out / "data" / "lift-10" / "awe.hdf5").exists()
+    assert json.loads((out / "data" / "lift-10" / "l2d_oracle.json").read_text())["utilization"] < 1
+    # interrupted run: one cell lost -> only that one is recomputed
+    Cell("lift-10", "awe", 2).path(out).unlink()
+    calls.clear()
+    recs = run_profile(prof, out, src, progress=False, runner=_fake_runner(calls))
+    assert calls == [Cell("lift-10", "awe", 2)] and len(recs) == 6
+    # another configuration in the same folder is refused
+    with pytest.raises(ConfigError, match="another configuration"):
+        run_profile(get_profile("quick", settings=("lift-10",), episodes=3, workers=1), out, src, runner=_fake_runner([]))
+
+
+def test_tables_gain_best_last_and_outputs(tmp_path: Path) -> None:
+    def rec(method: str, setting: str, seed: int, srs: list[float], util: float = 1.0) -> dict:
+        return {"method": method, "setting": setting, "seed": seed, "utilization": util,
+                "checkpoints": [{"iteration": 100 * (i + 1), "success_rate": s, "successes": 0, "episodes": 10,
+                                 "mean_steps": 1.0} for i, s in enumerate(srs)]}
+
+    records = [
+        rec("original", "lift-10", 1, [0.2, 0.4, 0.4]), rec("original", "lift-10", 2, [0.4, 0.6, 0.2]),
+        rec("s2i", "lift-10", 1, [0.6, 0.6, 0.4]), rec("s2i", "lift-10", 2, [0.2, 0.8, 0.6]),
+        rec("original", "can-30", 1, [0.5, 0.5, 0.5]), rec("s2i", "can-30", 1, [0.2, 0.4, 0.4]),
+        rec("l2d_oracle", "lift-10", 1, [0.1, 0.1, 0.1], 0.5),
+    ]
+    s = tables.summarize(records, last_n=2)
+    assert s["settings"] == ["lift-10", "can-30"] and s["methods"] == ["original", "l2d_oracle", "s2i"]
+    row = {r["method"]: r for r in s["rows"]}
+    o, x = row["original"]["settings"]["lift-10"], row["s2i"]["settings"]["lift-10"]
+    assert o["best"] == pytest.approx(0.5) and o["last"] == pytest.approx(0.4)
+    assert x["best"] == pytest.approx(0.7) and x["last"] == pytest.approx(0.6)
+    assert x["gain_best"] == pytest.approx(0.4)
+    assert row["s2i"]["settings"]["can-30"]["gain_best"] == pytest.approx(-0.2)
+    assert row["s2i"]["avg_gain_best"] == pytest.approx(0.1) and row["s2i"]["improved_best"] == 1
+    # l2d only has seed 1: its gain is against Original's seed 1 (best 0.4)
+    assert row["l2d_oracle"]["settings"]["lift-10"]["gain_best"] == pytest.approx(-0.75)
+    assert row["l2d_oracle"]["utilization"] == 0.5
+    summary = tables.write_all(records, tmp_path, last_n=2, title="t")
+    md = (tmp_path / "table.md").read_text()
+    assert "| Method | Lift-10 | Can-30 |" in md and "**0.700** / **0.600**" in md and "+10.00%" in md
+    assert (tmp_path / "success.png").stat().st_size > 1000
+    assert (tmp_path / "results.csv").read_text().count("\n") == 1 + 3 * len(records)
+    assert json.loads((tmp_path / "summary.json").read_text())["rows"][0]["method"] == summary["rows"][0]["method"]
+
+
+def test_gain_against_zero_success_is_nan_not_counted() -> None:
+    recs = [{"method": m, "setting": "lift-10", "seed": 1, "utilization": 1.0,
+             "checkpoints": [{"iteration": 1, "success_rate": v, "successes": 0, "episodes": 1, "mean_steps": 1}]}
+            for m, v in (("original", 0.0), ("s2i", 0.5))]
+    row = tables.summarize(recs, 1)["rows"][1]
+    assert np.isnan(row["avg_gain_best"]) and row["improved_best"] == 0
+
+
+def test_parse_source() -> None:
+    name, src = protocol.parse_source("can-30=/a/b.hdf5:/c/d.hdf5")
+    assert name == "can-30" and src.mixed == Path("/a/b.hdf5") and src.expert == Path("/c/d.hdf5")
+    with pytest.raises(ConfigError):
+        protocol.parse_source("can-30=/a/b.hdf5")
+    with pytest.raises(ConfigError):
+        protocol.parse_source("cup-3=/a:/b")
