@@ -306,8 +306,8 @@ def draw_polyline(canvas: np.ndarray, uv: np.ndarray, colors: np.ndarray, width:
     # Last sample per pixel: unique over the reversed order returns first occurrences there.
     uniq, first_rev = np.unique(lin[::-1], return_index=True)
     last_sample = sample[::-1][first_rev]
-    flat = canvas.reshape(h * w, -1)
-    flat[uniq] = col[last_sample]
+    # Row/column indexing, not a reshaped view: a reshape of a non-contiguous canvas is a copy.
+    canvas[uniq // w, uniq % w] = col[last_sample]
     if painted is not None:
         painted[uniq] = True
     return canvas
@@ -374,7 +374,7 @@ def resize_image(image: np.ndarray, size: int) -> np.ndarray:
         return img.reshape(size, fh, size, fw, -1).mean(axis=(1, 3))
     ri = np.minimum(((np.arange(size) + 0.5) * h / size).astype(np.int64), h - 1)
     ci = np.minimum(((np.arange(size) + 0.5) * w / size).astype(np.int64), w - 1)
-    return img[ri][:, ci]
+    return np.ascontiguousarray(img[ri][:, ci])
 
 
 def to_uint8_chw(img: np.ndarray) -> np.ndarray:
@@ -417,7 +417,8 @@ class SegmentRenderer:
         draw_polyline(canvas, uv, colors, self.config.line_width, valid, painted)
         # G channel: dwell time per pixel, on the path's pixels only.
         dwell = dwell_map(uv, self.config.line_width, h, w, valid)
-        canvas.reshape(h * w, -1)[painted, 1] = _FEATURE_MAX * dwell[painted]
+        idx = np.flatnonzero(painted)
+        canvas[idx // w, idx % w, 1] = _FEATURE_MAX * dwell[idx]
         return canvas
 
     def render_start(self, points: np.ndarray, start_frames: list[np.ndarray] | None = None) -> np.ndarray:

@@ -1,0 +1,103 @@
+"""Augmentations: requested counts and labels, seeded, and noises that compose."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from s2i.selection import SelectionConfig
+from s2i.selection.augment import (
+    NOISES, Scale, augment, compose_noise, detour, hesitation, point_noise, positive_view, split_budget,
+)
+from s2i.selection.render import RenderFrame
+
+FRAME = RenderFrame(center=(0.0, 0.0, 1.0), half_extent=0.3, ref_step=0.01, ref_accel=0.002, ref_length=0.2)
+SCALE = Scale.of(FRAME)
+
+
+def _path(n: int = 40, grip: bool = True) -> np.ndarray:
+    s = np.linspace(0, 1, n)
+    h = 10 * s**3 - 15 * s**4 + 6 * s**5
+    xyz = np.stack([0.2 * h, 0.05 * np.sin(np.pi * s), 1.0 + 0.1 * h], axis=1)
+    return np.concatenate([xyz, np.where(s < 0.5, 0.04, 0.0)[:, None]], axis=1) if grip else xyz
+
+
+def test_split_budget() -> None:
+    assert split_budget(500, 3).tolist() == [167, 167, 166]
+    assert split_budget(10, 4).sum() == 10
+
+
+def test_counts_and_labels_per_demo() -> None:
+    cfg = SelectionConfig(n_positive_per_demo=10, n_negative_per_demo=7)
+    paths = [_path(30 + i) for i in range(5)]
+    demo_of = np.array([0, 0, 0, 1, 1])  # demo 0 has 3 segments, demo 1 has 2
+    samples = augment(paths, demo_of, cfg, FRAME, np.random.default_rng(0))
+    kinds = np.array([s.kind for s in samples])
+    assert (kinds == "expert").sum() == 5 and (kinds == "positive").sum() == 20 and (kinds == "negative").sum() == 14
+    pos_per_seg = np.bincount([s.source for s in samples if s.kind == "positive"], minlength=5)
+    neg_per_seg = np.bincount([s.source for s in samples if s.kind == "negative"], minlength=5)
+    assert pos_per_seg.tolist() == [4, 3, 3, 5, 5] and neg_per_seg.tolist() == [3, 2, 2, 4, 3]
+    assert all(s.positive == (s.kind != "negative") for s in samples)
+    # State-based data: no mismatched-end negatives (both end images would be white).
+    assert all(s.end_source == s.source and s.noises != ("mismatch",) for s in samples)
+    # Seeded: the same rng seed gives the same set.
+    again = augment(paths, demo_of, cfg, FRAME, np.random.default_rng(0))
+    assert all(np.array_equal(a.points, b.points) and a.noises == b.noises for a, b in zip(samples, again))
+
+
+def test_mismatched_end_negatives_for_image_data() -> None:
+    cfg = SelectionConfig(n_positive_per_demo=8, n_negative_per_demo=8, image_keys=("cam",), mismatch_fraction=0.5)
+    samples = augment([_path(), _path(35)], np.array([0, 1]), cfg, FRAME, np.random.default_rng(1))
+    mism = [s for s in samples if s.noises == ("mismatch",)]
+    assert len(mism) == 8 and all(s.end_source != s.source and not s.positive for s in mism)
+
+
+def test_noises_compose_instead_of_overwriting() -> None:
+    p = _path(60)
+    rng = lambda: np.random.default_rng(3)  # noqa: E731
+    both = compose_noise(p, ("detour", "point_noise"), rng(), SCALE)
+    r = rng()
+    manual = point_noise(detour(p, r, SCALE), r, SCALE)
+    np.testing.assert_array_equal(both, manual)
+    dev = both[:, :3] - p[:, :3]
+    # The detour survives as a smooth bump of >= 3 cm, the point noise as step-to-step roughness.
+    smooth = np.convolve(np.linalg.norm(dev, axis=1), np.ones(7) / 7, mode="same")
+    assert smooth.max() > 0.02
+    rough = np.linalg.norm(np.diff(dev, 2, axis=0), axis=1)
+    only_detour = detour(p, rng(), SCALE)[:, :3] - p[:, :3]
+    assert rough.mean() > 5 * np.linalg.norm(np.diff(only_detour, 2, axis=0), axis=1).mean()
+    # And a third kind on top of both (a pause inserts steps) keeps the other two.
+    three = compose_noise(p, ("detour", "point_noise", "hesitation"), rng(), SCALE)
+    assert len(three) > len(p)
+
+
+@pytest.mark.parametrize("kind", sorted(NOISES))
+def test_every_noise_changes_the_path_and_keeps_columns(kind: str) -> None:
+    p = _path(40)
+    out = NOISES[kind](p, np.random.default_rng(0), SCALE)
+    assert out.ndim == 2 and out.shape[1] == 4 and np.isfinite(out).all()
+    assert out.shape != p.shape or not np.allclose(out, p)
+    if kind not in ("gripper_flicker",):
+        # Only positions move: gripper values stay within the path's own ones.
+        assert set(np.round(out[:, 3], 6)) <= set(np.round(p[:, 3], 6)) or kind in ("uneven_speed", "hesitation")
+
+
+def test_hesitation_inserts_a_stop_or_a_crawl() -> None:
+    p = _path(30, grip=False)
+    stops = 0
+    for seed in range(10):
+        out = hesitation(p, np.random.default_rng(seed), SCALE)
+        speed = np.linalg.norm(np.diff(out, axis=0), axis=1)
+        # Same way, more time: the mean speed drops.
+        assert len(out) > len(p) and speed.mean() < 0.8 * np.linalg.norm(np.diff(p, axis=0), axis=1).mean()
+        stops += (speed < 0.2 * SCALE.step).sum() >= 3
+    assert 0 < stops < 10  # both the dead stop and the slow crawl occur
+
+
+def test_positive_view_keeps_shape() -> None:
+    cfg = SelectionConfig(time_scale=0.0, view_shift=0.0, view_scale=0.0)
+    p = _path(40, grip=False)
+    q = positive_view(p, np.random.default_rng(0), cfg, FRAME)
+    # Rotations only: step lengths (hence speed profile) are preserved exactly.
+    np.testing.assert_allclose(np.linalg.norm(np.diff(q, axis=0), axis=1), np.linalg.norm(np.diff(p, axis=0), axis=1))
+    np.testing.assert_allclose(q[0], p[0])
