@@ -148,13 +148,14 @@ def _job_runner(workers: int, n_jobs: int) -> Iterator[Any]:
     """A function mapping jobs to results in completion order, in-process or over a process pool.
 
     The pool is made before any output file is opened, so workers never inherit open HDF5
-    handles. It forks where the platform allows (the parent holds no simulator, and forking
-    skips re-importing robosuite, ~5 s per worker), else spawns.
+    handles. It forks where the platform allows (forking skips re-importing robosuite, ~5 s per
+    worker), except after this process rendered (a GL context must not be forked), then spawns.
     """
     if workers <= 1 or n_jobs <= 1:
         yield lambda jobs: map(record_demo, jobs)
         return
-    method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
+    rendered = any(images for _, images in _RUNNERS)
+    method = "fork" if "fork" in mp.get_all_start_methods() and not rendered else "spawn"
     with mp.get_context(method).Pool(processes=min(workers, n_jobs)) as pool:
         yield lambda jobs: pool.imap_unordered(record_demo, jobs, chunksize=1)
 

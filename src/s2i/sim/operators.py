@@ -287,6 +287,12 @@ class Overshoot(Event):
 
     kind, tail = "overshoot", 6
 
+    @property
+    def bound(self) -> bool:  # type: ignore[override]
+        # An overshoot happens as the target is reached, i.e. when the phase usually ends: once
+        # triggered it outlives the phase change.
+        return not self.triggered
+
     def __init__(self, rng: np.random.Generator, scale: float) -> None:
         super().__init__(rng, scale)
         self.triggered = False
