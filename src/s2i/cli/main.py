@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from s2i.cli import common
+from s2i.cli import bench, common, core, report, sim
 
 app = typer.Typer(
     name="s2i",
@@ -14,13 +14,10 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-# Sub-command groups register here, one line each.
-from s2i.cli import core  # noqa: E402
-
 core.register(app)
-from s2i.cli import report as _report; _report.register(app)  # noqa: E402,E702
-from s2i.cli import sim as _sim; app.add_typer(_sim.app, name="sim")  # noqa: E402,E702
-from s2i.cli import bench as _bench; app.add_typer(_bench.app, name="bench")  # noqa: E402,E702
+report.register(app)
+app.add_typer(sim.app, name="sim")
+app.add_typer(bench.app, name="bench")
 
 
 def main() -> None:  # pragma: no cover - console script
