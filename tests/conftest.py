@@ -1,14 +1,10 @@
-import hashlib
 import sys
 from pathlib import Path
 
 import pytest
 
+# Helper modules beside the tests (factories.py, */..._helpers.py) import by name.
 sys.path.insert(0, str(Path(__file__).parent))
-
-
-def sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 @pytest.fixture

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -9,6 +10,11 @@ import h5py
 import numpy as np
 
 ENV_ARGS = {"env_name": "Lift", "type": 1, "env_kwargs": {"robots": ["Panda"], "control_freq": 20}}
+
+
+def sha256(path: Path) -> str:
+    """Checksum of a file, to show that s2i never modified its input."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def synthetic_demo(rng: np.random.Generator, length: int = 60, noisy: bool = False) -> dict[str, np.ndarray]:

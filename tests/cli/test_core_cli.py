@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from conftest import sha256
-from factories import make_robomimic, synthetic_demo, write_robomimic
+from factories import make_robomimic, sha256, synthetic_demo, write_robomimic
 from s2i.cli.main import app
 
 runner = CliRunner()

@@ -2,8 +2,7 @@ import h5py
 import numpy as np
 import pytest
 
-from conftest import sha256
-from factories import make_robomimic, synthetic_demo, write_robomimic
+from factories import make_robomimic, sha256, synthetic_demo, write_robomimic
 from s2i.episode import Annotation
 from s2i.errors import DataError, FormatError
 from s2i.formats import ORIGINAL_ACTIONS, QUALITY, get_format, open_dataset

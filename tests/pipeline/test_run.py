@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from conftest import sha256
-from factories import make_robomimic
+from factories import make_robomimic, sha256
 from s2i.cli.main import app
 
 pytest.importorskip("torch")
