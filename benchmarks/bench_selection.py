@@ -78,6 +78,52 @@ def metrics(pred_low: np.ndarray, true_low: np.ndarray) -> dict[str, float]:
             "tp": tp, "fp": fp, "fn": fn, "tn": int((~pred_low & ~true_low).sum())}
 
 
+def step_times(args: argparse.Namespace) -> int:
+    """Seconds per training step (forward + backward + SGD step) of each backbone, state-based
+    inputs (2 views + profile = 9 start channels, shared white end image), 3 timed steps after
+    one warm-up step."""
+    import torch
+
+    from s2i.selection import SelectionConfig
+    from s2i.selection.model import SegmentEncoder
+    from s2i.selection.train import supcon_two_class_loss
+
+    rows = []
+    for backbone in ("small", "resnet18", "resnet50"):
+        for size, batch in ((64, 64), (128, 32)):
+            cfg = SelectionConfig(backbone=backbone, image_size=size, batch_size=batch)
+            torch.manual_seed(0)
+            model = SegmentEncoder(cfg, 9, 3)
+            opt = torch.optim.SGD(model.parameters(), lr=cfg.lr)
+            x = torch.randint(0, 256, (batch, 9, size, size), dtype=torch.uint8)
+            y = torch.arange(batch) % 2 == 0
+            wall, cpu = [], []
+            for i in range(4):
+                t0, c0 = time.perf_counter(), time.process_time()
+                loss = supcon_two_class_loss(model(x), y, cfg.temperature)
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+                if i:
+                    wall.append(time.perf_counter() - t0)
+                    cpu.append(time.process_time() - c0)
+            # CPU seconds (all threads) are less sensitive to other jobs on the machine than wall
+            # seconds; on an idle machine wall ~ cpu / threads.
+            per_step, cpu_step = float(np.median(wall)), float(np.median(cpu))
+            # One fit = epochs x (3 demos x 1,000 samples / batch) steps.
+            steps = cfg.epochs * (3000 // batch)
+            rows.append({"backbone": backbone, "image_size": size, "batch": batch, "wall_s_per_step": per_step,
+                         "cpu_s_per_step": cpu_step, "train_steps_3_demos": steps,
+                         "train_wall_s_3_demos": per_step * steps, "train_cpu_s_3_demos": cpu_step * steps})
+            print(f"{backbone:>8} {size:>3} px batch {batch:>2}: {per_step:.2f} s/step wall, {cpu_step:.2f} CPU-s/step; "
+                  f"{steps} steps (3 demos, {cfg.epochs} epochs) ~ {per_step * steps:.0f} s wall", flush=True)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps({"benchmark": "bench_selection --step-times", "date": date.today().isoformat(),
+                                    "threads": args.threads, "rows": rows}, indent=2))
+    print(f"wrote {args.out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--source", choices=("synthetic", "sim"), default="synthetic")
@@ -92,6 +138,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--image-size", type=int, default=None, help="override SelectionConfig.image_size")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--step-times", action="store_true",
+                    help="only time a few training steps of every backbone (fwd + bwd of both branches)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "bench_selection.json")
     args = ap.parse_args(argv)
 
@@ -101,6 +149,8 @@ def main(argv: list[str] | None = None) -> int:
     from s2i.segmentation import segment_episode, segments_of
     from s2i.selection import SegmentSelector, SelectionConfig
 
+    if args.step_times:
+        return step_times(args)
     t0 = time.perf_counter()
     if args.source == "sim":
         if args.data is None:

@@ -148,7 +148,12 @@ def make_demo(task: str, rng: np.random.Generator, name: str, errors: tuple[str,
     actions = np.zeros((t, 7))
     actions[:-1, :3] = np.clip(np.diff(eef, axis=0) / 0.05, -1, 1)
     actions[:, 6] = np.where(grip_closed, 1.0, -1.0)
-    opening = np.where(grip_closed, 0.0, 0.04)
+    # The fingers take ~8 steps to close or open (a real gripper is not instantaneous).
+    target = np.where(grip_closed, 0.0, 0.04)
+    opening = np.empty(t)
+    opening[0] = target[0]
+    for k in range(1, t):  # first-order lag; T is ~100 steps, so the loop is cheap
+        opening[k] = opening[k - 1] + np.clip(target[k] - opening[k - 1], -0.005, 0.005)
     gripper = np.stack([opening / 2, -opening / 2], axis=1)
     quat = np.tile([1.0, 0.0, 0.0, 0.0], (t, 1))
     ep = Episode(name=name, actions=actions, eef_pos=eef, eef_quat=quat, gripper=gripper)
