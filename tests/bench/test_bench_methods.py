@@ -87,6 +87,13 @@ def test_s2i_family_needs_the_annotation(mixed_h5: Path, tmp_path: Path) -> None
         apply_method("nope", mixed_h5, tmp_path / "x.hdf5")
 
 
+def test_a_method_never_overwrites_its_inputs(mixed_h5: Path, annotated_h5: Path) -> None:
+    with pytest.raises(ConfigError, match="replace an input"):
+        apply_method("s2i", mixed_h5, annotated_h5, annotated_h5)
+    with pytest.raises(ConfigError, match="replace an input"):
+        apply_method("original", mixed_h5, mixed_h5)
+
+
 def test_discard_variants_split_demos_at_removed_segments(mixed_h5: Path, annotated_h5: Path, tmp_path: Path) -> None:
     seg = apply_method("seg_discard", mixed_h5, tmp_path / "seg.hdf5", annotated_h5)
     demo = apply_method("demo_discard", mixed_h5, tmp_path / "demo.hdf5", annotated_h5)

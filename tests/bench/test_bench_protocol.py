@@ -131,3 +131,25 @@ def test_parse_source() -> None:
         protocol.parse_source("can-30=/a/b.hdf5")
     with pytest.raises(ConfigError):
         protocol.parse_source("cup-3=/a:/b")
+
+
+def test_s2i_family_reads_the_pipeline_output_and_never_overwrites_it(
+    mixed_h5: Path, annotated_h5: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import shutil
+
+    import s2i.pipeline
+
+    def fake_run(mixed, out, **kwargs):  # the selector needs torch training: use a prepared annotation
+        shutil.copyfile(annotated_h5, out)
+        return {}
+
+    monkeypatch.setattr(s2i.pipeline, "run", fake_run)
+    prof = get_profile("quick", settings=("lift-10",), methods=("original", "s2i", "s2i_norelabel", "seg_discard"),
+                       seeds=(1,), workers=1)
+    out = tmp_path / "res"
+    run_profile(prof, out, {"lift-10": DataSource(mixed_h5, mixed_h5)}, progress=False, runner=_fake_runner([]))
+    d = out / "data" / "lift-10"
+    assert (d / "s2i_annotated.hdf5").read_bytes() == annotated_h5.read_bytes()
+    utils = {m: json.loads((d / f"{m}.json").read_text())["utilization"] for m in prof.methods}
+    assert utils["s2i"] == 1.0 and utils["seg_discard"] < utils["s2i_norelabel"] < 1.0

@@ -348,6 +348,9 @@ def apply_method(
         action_type: ``relative``, ``absolute`` or ``auto`` (the annotated file's, else a guess).
     """
     spec = method_spec(name)
+    for other in (mixed, annotated, expert):
+        if other is not None and Path(other).resolve() == Path(out).resolve():
+            raise ConfigError(f"the output {out} would replace an input of method {name!r}; choose another path")
     t0 = time.perf_counter()
     anns, opt, kind = None, OptimizationConfig(), action_type
     if spec.needs_annotation:

@@ -11,7 +11,7 @@ Output folder layout::
     OUT/profile.json                      the resolved profile (a rerun must match it)
     OUT/data/<setting>/mixed.hdf5         mixed-quality dataset (s2i sim, or --dataset)
     OUT/data/<setting>/mixed_expert.hdf5  the 3 expert demos D*
-    OUT/data/<setting>/s2i.hdf5           S2I pipeline output (annotations for the S2I family)
+    OUT/data/<setting>/s2i_annotated.hdf5 S2I pipeline output (annotations for the S2I family)
     OUT/data/<setting>/<method>.hdf5      each method's training set, and <method>.json (utilization)
     OUT/cells/<setting>/<method>/seed_<s>.json
     OUT/results.csv, summary.json, table.md, success.png   (see :mod:`s2i.bench.tables`)
@@ -242,7 +242,7 @@ def prepare_setting(
         for p in (mixed, expert):
             if not p.exists():
                 raise DataError(f"{setting}: dataset {p} does not exist")
-    annotated = d / "s2i.hdf5"
+    annotated = d / "s2i_annotated.hdf5"  # not s2i.hdf5: that name is the "s2i" method's training set
     needs_s2i = any(method_spec(m).needs_annotation for m in profile.methods)
     if needs_s2i and not annotated.exists():
         from s2i.pipeline import RunConfig, run
