@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from s2i.bench import protocol, tables
-from s2i.bench.protocol import Cell, CellJob, DataSource, Profile, get_profile, run_profile
+from s2i.bench.protocol import Cell, CellJob, DataSource, get_profile, run_profile
 from s2i.errors import ConfigError
 
 

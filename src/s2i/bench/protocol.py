@@ -25,9 +25,9 @@ import multiprocessing
 import os
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Callable, Mapping, Sequence
+from typing import Callable, Mapping
 
 from s2i.bench.methods import METHODS, MethodResult, apply_method, method_spec
 from s2i.bench.policies import BCRNNConfig, checkpoints_of

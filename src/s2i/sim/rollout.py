@@ -10,7 +10,6 @@ reference set (``role=1``) draws start states from a stream disjoint from the mi
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
