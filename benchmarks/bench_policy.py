@@ -1,6 +1,7 @@
 """The paper's policy experiment (section IV): a thin wrapper over ``s2i bench run``.
 
-Trains BC-RNN (robomimic, as a library) on every method's processed dataset and measures success
+Trains BC-RNN (robomimic, as a library; profiles quick and full) or a state-based Diffusion Policy
+on absolute actions (quick-dp, full-dp) on every method's processed dataset and measures success
 in robosuite 1.5 from fixed start states; writes CSV / JSON / Markdown / a plot into ``--out``
 and copies the summary to ``benchmarks/results/bench_policy_<profile>.json``. Interrupted runs
 resume (finished cells are kept).
@@ -8,6 +9,7 @@ resume (finished cells are kept).
 Usage::
 
     python benchmarks/bench_policy.py                          # quick profile into results/bench_quick
+    python benchmarks/bench_policy.py --profile quick-dp               # Diffusion Policy into results/bench_quick-dp
     python benchmarks/bench_policy.py --profile full --out results/bench_full --workers 16
     python benchmarks/bench_policy.py --methods original,s2i --seeds 1 --iterations 1000
 
@@ -52,7 +54,7 @@ def main() -> None:
     t0 = time.perf_counter()
     records = protocol.run_profile(prof, out)
     records = [r for r in records if r["method"] in prof.methods and r["setting"] in prof.settings]
-    summary = tables.write_all(records, out, prof.last_n, f"BC-RNN, profile {prof.name}", prof.methods, prof.settings)
+    summary = tables.write_all(records, out, prof.last_n, f"{protocol.POLICIES[prof.policy]}, profile {prof.name}", prof.methods, prof.settings)
     print(tables.markdown(summary))
     res_dir = Path(__file__).parent / "results"
     res_dir.mkdir(exist_ok=True)

@@ -153,3 +153,38 @@ def test_s2i_family_reads_the_pipeline_output_and_never_overwrites_it(
     assert (d / "s2i_annotated.hdf5").read_bytes() == annotated_h5.read_bytes()
     utils = {m: json.loads((d / f"{m}.json").read_text())["utilization"] for m in prof.methods}
     assert utils["s2i"] == 1.0 and utils["seg_discard"] < utils["s2i_norelabel"] < 1.0
+
+
+def test_diffusion_profiles_train_on_absolute_actions() -> None:
+    from s2i.bench.diffusion import DiffusionTrainer
+
+    quick, full = protocol.PROFILES["quick-dp"], protocol.PROFILES["full-dp"]
+    assert quick.action_space == full.action_space == "absolute"
+    assert protocol.PROFILES["quick"].action_space == "relative"
+    trainer = quick.trainer()
+    assert isinstance(trainer, DiffusionTrainer)
+    assert trainer.config.down_dims == (32, 64, 128) and trainer.config.iterations == quick.iterations
+    assert full.trainer().config.down_dims == (256, 512, 1024)  # DP's own network in the paper's profile
+    assert full.seeds == protocol.PAPER_SEEDS and len(full.settings) == 6
+    assert quick.fingerprint() != protocol.PROFILES["quick"].fingerprint()
+    with pytest.raises(ConfigError, match="policy_options"):
+        get_profile("quick", policy_options={"down_dims": (8,)})  # a DP option on BC-RNN
+    with pytest.raises(ConfigError, match="unknown policy"):
+        get_profile("quick", policy="act")
+
+
+@pytest.mark.slow
+def test_absolute_profile_prepares_every_method_on_the_absolute_copy(mixed_h5: Path, tmp_path: Path) -> None:
+    import h5py
+
+    prof = get_profile("quick-dp", settings=("lift-10",), methods=("original", "awe"), seeds=(1,), workers=1)
+    out = tmp_path / "res"
+    run_profile(prof, out, {"lift-10": DataSource(mixed_h5, mixed_h5)}, progress=False, runner=_fake_runner([]))
+    d = out / "data" / "lift-10" / "abs"
+    with h5py.File(d / "mixed.hdf5", "r") as f, h5py.File(mixed_h5, "r") as src, h5py.File(d / "original.hdf5", "r") as o:
+        assert f["data"].attrs["s2i_action_space"] == "absolute"
+        name = sorted(src["data"])[0]
+        rel, pos = src["data"][name]["actions"][()], src["data"][name]["obs/robot0_eef_pos"][()]
+        np.testing.assert_allclose(f["data"][name]["actions"][:, :3], pos + 0.05 * rel[:, :3])
+        assert len(o["data"]) == len(src["data"])
+    assert (d / "awe.hdf5").exists() and not (out / "data" / "lift-10" / "awe.hdf5").exists()

@@ -13,6 +13,8 @@ Output folder layout::
     OUT/data/<setting>/mixed_expert.hdf5  the 3 expert demos D*
     OUT/data/<setting>/s2i_annotated.hdf5 S2I pipeline output (annotations for the S2I family)
     OUT/data/<setting>/<method>.hdf5      each method's training set, and <method>.json (utilization)
+    OUT/data/<setting>/abs/...            the same for policies on absolute actions (Diffusion Policy):
+                                          the data converted to target poses, then every method on it
     OUT/cells/<setting>/<method>/seed_<s>.json
     OUT/results.csv, summary.json, table.md, success.png   (see :mod:`s2i.bench.tables`)
 """
@@ -25,12 +27,12 @@ import multiprocessing
 import os
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Mapping
 
 from s2i.bench.methods import METHODS, MethodResult, apply_method, method_spec
-from s2i.bench.policies import BCRNNConfig, checkpoints_of
+from s2i.bench.policies import BCRNNConfig, BCRNNTrainer, checkpoints_of
 from s2i.errors import ConfigError, DataError
 from s2i.io import atomic_path
 
@@ -61,6 +63,9 @@ SETTINGS: dict[str, Setting] = {
 }
 
 MAIN_METHODS = ("original", "l2d_oracle", "awe", "s2i")
+
+#: Policies a profile can train, with their table names.
+POLICIES = {"bc_rnn": "BC-RNN", "diffusion": "Diffusion Policy (state)"}
 ALL_METHODS = tuple(METHODS)
 
 
@@ -72,12 +77,17 @@ class Profile:
         settings, methods, seeds: the grid of cells.
         iterations, checkpoint_every: training length and checkpoint spacing, in iterations
             (batches), the same for every method whatever its dataset's size.
-        learning_rate, batch_size: BC-RNN's Adam learning rate and batch size (robomimic: 1e-4, 100).
+        learning_rate, batch_size: the optimizer's learning rate and batch size (robomimic's BC-RNN:
+            1e-4, 100; Diffusion Policy: 1e-4, 256).
         episodes: start states rolled out per checkpoint and seed (the paper: 50).
         last_n: checkpoints averaged for the "last-N" figure (the paper: 10).
         data_seed: seed of the simulated datasets and of the S2I pipeline.
         expert_demos: size of the expert reference set D* (the paper: 3).
         workers: processes running cells in parallel.
+        policy: ``bc_rnn`` (relative actions) or ``diffusion`` (state-based Diffusion Policy,
+            absolute actions: every method then runs on the absolute-action copy of the data).
+        policy_options: further fields of the policy's config (:class:`BCRNNConfig` or
+            :class:`~s2i.bench.diffusion.DiffusionConfig`), e.g. a CPU-sized U-Net.
     """
 
     name: str
@@ -94,6 +104,7 @@ class Profile:
     expert_demos: int = 3
     workers: int = 2
     policy: str = "bc_rnn"
+    policy_options: dict = field(default_factory=dict)
     description: str = ""
 
     def __post_init__(self) -> None:
@@ -113,14 +124,27 @@ class Profile:
             raise ConfigError("episodes, workers and batch_size must be >= 1")
         if not self.learning_rate > 0:
             raise ConfigError(f"learning_rate must be > 0, got {self.learning_rate}")
-        if self.policy != "bc_rnn":
-            raise ConfigError(f"unknown policy {self.policy!r}; available: bc_rnn")
+        if self.policy not in POLICIES:
+            raise ConfigError(f"unknown policy {self.policy!r}; available: {', '.join(POLICIES)}")
+        self.trainer()  # validates policy_options
 
-    def bc_rnn(self) -> BCRNNConfig:
-        return BCRNNConfig(
-            iterations=self.iterations, checkpoint_every=self.checkpoint_every,
-            learning_rate=self.learning_rate, batch_size=self.batch_size,
-        )
+    @property
+    def action_space(self) -> str:
+        """The action space the policy trains in: ``relative`` (BC-RNN) or ``absolute`` (Diffusion Policy)."""
+        return "absolute" if self.policy == "diffusion" else "relative"
+
+    def trainer(self):
+        """The policy trainer of this profile (a fresh one: trainers hold no state between cells)."""
+        common = dict(iterations=self.iterations, checkpoint_every=self.checkpoint_every,
+                      learning_rate=self.learning_rate, batch_size=self.batch_size)
+        try:
+            if self.policy == "diffusion":
+                from s2i.bench.diffusion import DiffusionConfig, DiffusionTrainer
+
+                return DiffusionTrainer(DiffusionConfig(**common, **self.policy_options))
+            return BCRNNTrainer(BCRNNConfig(**common, **self.policy_options))
+        except TypeError as exc:
+            raise ConfigError(f"policy_options {sorted(self.policy_options)} do not fit policy {self.policy!r}: {exc}") from exc
 
     @property
     def checkpoints(self) -> list[int]:
@@ -135,7 +159,8 @@ class Profile:
 
     def fingerprint(self) -> str:
         """Hash of everything that changes a cell's result (not the grid or worker count)."""
-        keys = ("iterations", "checkpoint_every", "learning_rate", "batch_size", "episodes", "data_seed", "expert_demos", "policy")
+        keys = ("iterations", "checkpoint_every", "learning_rate", "batch_size", "episodes", "data_seed", "expert_demos",
+                "policy", "policy_options")
         blob = json.dumps({k: getattr(self, k) for k in keys}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
@@ -155,6 +180,24 @@ PROFILES: dict[str, Profile] = {
         description="about 50 min on a 2-core CPU: Lift-10 and Can-30; Original, L2D (oracle), AWE, S2I; "
         "seeds 1 and 42; BC-RNN 3000 iterations of batch 32 at lr 1e-3; 20 start states at 1k, 2k, 3k; last 2",
     ),
+    "quick-dp": Profile(
+        name="quick-dp",
+        settings=("lift-10", "can-30"),
+        methods=MAIN_METHODS,
+        seeds=(1, 42),
+        iterations=3000,
+        checkpoint_every=1000,
+        episodes=20,
+        last_n=2,
+        learning_rate=1e-4,
+        batch_size=64,
+        policy="diffusion",
+        policy_options={"down_dims": (32, 64, 128), "step_embed_dim": 128, "sampler": "ddim",
+                        "inference_steps": 10, "warmup_steps": 100},
+        description="state-based Diffusion Policy on absolute actions, CPU-sized: Lift-10 and Can-30; Original, "
+        "L2D (oracle), AWE, S2I; seeds 1 and 42; 3000 iterations of batch 64 at lr 1e-4; U-Net (32, 64, 128), "
+        "10 DDIM steps; 20 start states at 1k, 2k, 3k; last 2",
+    ),
     "full": Profile(
         name="full",
         settings=tuple(SETTINGS),
@@ -168,6 +211,24 @@ PROFILES: dict[str, Profile] = {
         workers=16,
         description="the paper's protocol: six settings, five seeds, every method and ablation, "
         "200k iterations (2000 epochs x 100), a checkpoint every 10k, 50 start states, last 10",
+    ),
+    "full-dp": Profile(
+        name="full-dp",
+        settings=tuple(SETTINGS),
+        methods=("original", "l2d_oracle", "pubc", "awe", "s2i"),
+        seeds=PAPER_SEEDS,
+        iterations=100_000,
+        checkpoint_every=5_000,
+        episodes=50,
+        last_n=10,
+        learning_rate=1e-4,
+        batch_size=256,
+        workers=16,
+        policy="diffusion",
+        description="the paper's Diffusion Policy table (Tab. V): six settings, five seeds, DP's own hyper-parameters "
+        "(U-Net 256/512/1024, 100 DDPM steps, batch 256); 100k iterations (the paper counts 2000 epochs, "
+        "whose length varies with the dataset; a fixed iteration count keeps methods comparable), "
+        "a checkpoint every 5k, 50 start states, last 10",
     ),
 }
 
@@ -242,14 +303,18 @@ def prepare_setting(
         for p in (mixed, expert):
             if not p.exists():
                 raise DataError(f"{setting}: dataset {p} does not exist")
+    if profile.action_space == "absolute":
+        d, mixed, expert = _absolute_copies(setting, d, mixed, expert)
     annotated = d / "s2i_annotated.hdf5"  # not s2i.hdf5: that name is the "s2i" method's training set
     needs_s2i = any(method_spec(m).needs_annotation for m in profile.methods)
     if needs_s2i and not annotated.exists():
+        from s2i.optimization import OptimizationConfig
         from s2i.pipeline import RunConfig, run
         from s2i.selection import SelectionConfig
 
         _log(f"{setting}: running the S2I pipeline (segment, select, optimize)")
-        config = RunConfig(selection=SelectionConfig(seed=profile.data_seed))
+        config = RunConfig(selection=SelectionConfig(seed=profile.data_seed),
+                           optimization=OptimizationConfig(action_type=profile.action_space))
         run(mixed, annotated, expert=expert, config=config, overwrite=True, report=False, progress=progress)
     results = {}
     for m in profile.methods:
@@ -257,12 +322,31 @@ def prepare_setting(
         if path.exists() and meta.exists():
             results[m] = MethodResult(**json.loads(meta.read_text()))
             continue
-        res = apply_method(m, mixed, path, annotated if needs_s2i else None, expert=expert)
+        res = apply_method(m, mixed, path, annotated if needs_s2i else None, action_type=profile.action_space, expert=expert)
         with atomic_path(meta) as tmp:
             tmp.write_text(json.dumps(res.to_dict(), indent=1))
         _log(f"{setting}: {m}: {res.demos_out} demos, {res.steps_out} steps, utilization {100 * res.utilization:.1f}%")
         results[m] = res
     return results
+
+
+def _absolute_copies(setting: str, d: Path, mixed: Path, expert: Path) -> tuple[Path, Path, Path]:
+    """``d/abs/`` with absolute-action copies of the mixed and expert data (made once)."""
+    from s2i.bench import rollout
+    from s2i.bench.absolute import control_frame_offset, to_absolute_dataset
+
+    d_abs = d / "abs"
+    d_abs.mkdir(exist_ok=True)
+    out = d_abs / "mixed.hdf5", d_abs / "mixed_expert.hdf5"
+    if not all(p.exists() for p in out):
+        _log(f"{setting}: converting the data to absolute actions (target poses)")
+        env = rollout.make_env(rollout.read_env_args(mixed))
+        env.reset()
+        offset = control_frame_offset(env)
+        env.close()
+        for src, dst in zip((mixed, expert), out):
+            to_absolute_dataset(src, dst, offset)
+    return d_abs, out[0], out[1]
 
 
 # --------------------------------------------------------------------------------------------
@@ -299,12 +383,11 @@ def run_cell(job: CellJob) -> dict:
     import torch
 
     from s2i.bench import rollout
-    from s2i.bench.policies import BCRNNTrainer
 
     cell, prof = job.cell, job.profile
     setting = SETTINGS[cell.setting]
-    env = rollout.make_env(rollout.read_env_args(Path(job.dataset)))
-    trainer = BCRNNTrainer(prof.bc_rnn())
+    env = rollout.make_env(rollout.read_env_args(Path(job.dataset)), prof.action_space)
+    trainer = prof.trainer()
     checkpoints = []
     t_train = t_eval = 0.0
     t0 = time.perf_counter()

@@ -54,12 +54,14 @@ def horizon_for(env_name: str) -> int:
 MODEL_SEED = 0
 
 
-def make_env(env_args: Mapping[str, object]):
+def make_env(env_args: Mapping[str, object], action_space: str = "relative"):
     """A robosuite 1.5 env from robomimic ``env_args``, without rendering, object obs on.
 
     Keyword arguments the env class does not accept (robosuite 1.4 leftovers) are dropped;
-    the controller is always robosuite 1.5's BASIC composite config for the Panda. The model is
-    built with :data:`MODEL_SEED` and never rebuilt (``hard_reset=False``).
+    the controller is always robosuite 1.5's BASIC composite config for the Panda, with OSC_POSE
+    deltas (``action_space="relative"``) or absolute world-frame targets (``"absolute"``, see
+    :mod:`s2i.bench.absolute`). The model is built with :data:`MODEL_SEED` and never rebuilt
+    (``hard_reset=False``).
     """
     try:
         import robosuite
@@ -73,9 +75,16 @@ def make_env(env_args: Mapping[str, object]):
     cls = robosuite.environments.REGISTERED_ENVS[name]
     accepted = set(inspect.signature(cls.__init__).parameters)
     kwargs = {k: v for k, v in kwargs.items() if k in accepted}
+    controller = load_composite_controller_config(controller="BASIC", robot="Panda")
+    if action_space == "absolute":
+        from s2i.bench.absolute import absolute_controller
+
+        controller = absolute_controller(controller)
+    elif action_space != "relative":
+        raise ConfigError(f"action_space must be relative or absolute, got {action_space!r}")
     kwargs.update(
         robots=kwargs.get("robots", ["Panda"]),
-        controller_configs=load_composite_controller_config(controller="BASIC", robot="Panda"),
+        controller_configs=controller,
         has_renderer=False,
         has_offscreen_renderer=False,
         use_camera_obs=False,

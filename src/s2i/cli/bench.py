@@ -1,4 +1,4 @@
-"""``s2i bench``: the paper's policy experiment (train BC-RNN on each method's data, roll out in robosuite)."""
+"""``s2i bench``: the paper's policy experiment (train BC-RNN or Diffusion Policy on each method's data, roll out in robosuite)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from s2i.cli.common import handle_errors
 from s2i.errors import ConfigError
 
 app = typer.Typer(
-    help="Policy benchmark: methods as dataset transforms, BC-RNN training, success in simulation.",
+    help="Policy benchmark: methods as dataset transforms, BC-RNN / Diffusion Policy training, success in simulation.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -30,14 +30,14 @@ def _csv(value: Optional[str]) -> Optional[tuple[str, ...]]:
 @handle_errors
 def run(
     out: Path = typer.Option(..., "--out", "-o", help="Results folder (created; an existing one is resumed)."),
-    profile: str = typer.Option("quick", "--profile", "-p", help="quick (about 50 min on 2 cores) or full (the paper's protocol)."),
+    profile: str = typer.Option("quick", "--profile", "-p", help="quick / quick-dp (BC-RNN / Diffusion Policy, CPU-sized) or full / full-dp (the paper's protocol); see `s2i bench profiles`."),
     methods: Optional[str] = typer.Option(None, "--methods", help="Comma-separated methods (default: the profile's)."),
     settings: Optional[str] = typer.Option(None, "--settings", help="Comma-separated settings, e.g. lift-10,can-30."),
     seeds: Optional[str] = typer.Option(None, "--seeds", help="Comma-separated seeds (default: the profile's)."),
     iterations: Optional[int] = typer.Option(None, "--iterations", help="Training iterations per cell."),
     checkpoint_every: Optional[int] = typer.Option(None, "--checkpoint-every", help="Iterations between checkpoints."),
-    batch_size: Optional[int] = typer.Option(None, "--batch-size", help="BC-RNN batch size."),
-    learning_rate: Optional[float] = typer.Option(None, "--learning-rate", help="BC-RNN Adam learning rate."),
+    batch_size: Optional[int] = typer.Option(None, "--batch-size", help="Training batch size."),
+    learning_rate: Optional[float] = typer.Option(None, "--learning-rate", help="Training learning rate."),
     episodes: Optional[int] = typer.Option(None, "--episodes", help="Start states per checkpoint and seed."),
     last_n: Optional[int] = typer.Option(None, "--last-n", help="Checkpoints averaged in the last-N figure."),
     workers: Optional[int] = typer.Option(None, "--workers", "-j", help="Worker processes (one core each)."),
@@ -73,7 +73,7 @@ def run(
     )
     records = protocol.run_profile(prof, out, sources, progress=not quiet)
     records = [r for r in records if r["method"] in prof.methods and r["setting"] in prof.settings]
-    summary = tables.write_all(records, out, prof.last_n, f"BC-RNN, profile {prof.name}", prof.methods, prof.settings)
+    summary = tables.write_all(records, out, prof.last_n, f"{protocol.POLICIES[prof.policy]}, profile {prof.name}", prof.methods, prof.settings)
     out_console.print(tables.markdown(summary))
     typer.echo(f"wrote {out}/results.csv, summary.json, table.md, success.png")
 
@@ -90,16 +90,18 @@ def table(
     prof_path = results / "profile.json"
     n = last_n
     methods = settings = None
+    title = "BC-RNN"
     if prof_path.exists():
         prof = json.loads(prof_path.read_text())
         n = n or prof.get("last_n")
         methods, settings = prof.get("methods"), prof.get("settings")
+        title = f"{protocol.POLICIES.get(prof.get('policy', 'bc_rnn'), prof.get('policy'))}, profile {prof.get('name')}"
     if n is None:
         raise ConfigError(f"{results} has no profile.json; pass --last-n")
     records = protocol.cell_records(results)
     present = {r["method"] for r in records}
     methods = [m for m in methods or sorted(present) if m in present]
-    summary = tables.write_all(records, results, int(n), "BC-RNN", methods, settings)
+    summary = tables.write_all(records, results, int(n), title, methods, settings)
     out_console.print(tables.markdown(summary))
 
 
@@ -139,9 +141,29 @@ def profiles() -> None:
     from s2i.bench import protocol
 
     t = Table(title="profiles (estimates: training + rollouts, core-hours at 2-core-CPU speeds)")
-    for c in ("name", "cells", "iterations", "episodes", "core-h", "what"):
+    for c in ("name", "policy", "cells", "iterations", "episodes", "core-h", "what"):
         t.add_column(c)
     for p in protocol.PROFILES.values():
         e = protocol.estimate_seconds(p)
-        t.add_row(p.name, str(len(p.cells())), str(p.iterations), str(p.episodes), f"{e['core_s'] / 3600:.1f}", p.description)
+        t.add_row(p.name, protocol.POLICIES[p.policy], str(len(p.cells())), str(p.iterations), str(p.episodes), f"{e['core_s'] / 3600:.1f}", p.description)
     out_console.print(t)
+
+
+@app.command("to-absolute")
+@handle_errors
+def to_absolute(
+    dataset: Path = typer.Argument(..., help="robomimic HDF5 with OSC_POSE delta actions and eef poses."),
+    out: Path = typer.Option(..., "--out", "-o", help="Copy with absolute actions to write."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output."),
+) -> None:
+    """Write a copy with absolute actions (target poses), what Diffusion Policy trains on."""
+    from s2i.bench import rollout
+    from s2i.bench.absolute import control_frame_offset, to_absolute_dataset
+    from s2i.io import check_output_path
+
+    check_output_path(out, inputs=(dataset,), overwrite=overwrite)
+    env = rollout.make_env(rollout.read_env_args(dataset))
+    env.reset()
+    n = to_absolute_dataset(dataset, out, control_frame_offset(env))
+    env.close()
+    typer.echo(f"{n} demos with absolute actions -> {out}")

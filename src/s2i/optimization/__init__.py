@@ -7,9 +7,10 @@ from s2i.optimization.relabel import (
     optimize_episode,
     relabel_actions,
     relabel_segment,
+    to_absolute_actions,
 )
 
 __all__ = [
     "OptimizationConfig", "greedy_waypoints", "guess_action_type", "optimize_episode", "relabel_actions", "relabel_segment",
-    "relabel_sources",
+    "relabel_sources", "to_absolute_actions",
 ]

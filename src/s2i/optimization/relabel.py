@@ -122,13 +122,63 @@ def relabel_actions(
         return out
     if action_type != "relative":
         raise ConfigError(f"action_type must be absolute or relative here, got {action_type!r}")
-    target = eef_pos[s] + config.pos_scale * actions[np.ix_(s, pos)]  # p*_{t'}
+    target, q_target = commanded_targets(actions[s], eef_pos[s], None if eef_quat is None else eef_quat[s], config)
     out[np.ix_(moved, pos)] = _limit((target - eef_pos[moved]) / config.pos_scale, 1.0)
-    if rdims and eef_quat is not None:
-        q_src = rot.normalize(eef_quat[s])
-        q_target = rot.multiply(rot.from_rotvec(config.rot_scale * actions[np.ix_(s, rdims)]), q_src)  # R*_{t'}
+    if q_target is not None:
         delta = rot.to_rotvec(rot.multiply(q_target, rot.conjugate(rot.normalize(eef_quat[moved]))))
         out[np.ix_(moved, rdims)] = _limit(delta / config.rot_scale, 1.0)
+    return out
+
+
+def commanded_targets(
+    actions: np.ndarray, eef_pos: np.ndarray, eef_quat: np.ndarray | None, config: OptimizationConfig = OptimizationConfig()
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """The absolute targets that relative actions command: ``p* = p + s_p a[pos]``, ``R* = exp(s_r a[rot]) R``.
+
+    Args:
+        actions: (N, Da) relative actions; eef_pos: (N, 3); eef_quat: (N, 4) (x, y, z, w) or None.
+
+    Returns:
+        (N, 3) target positions and (N, 4) target quaternions (None without ``eef_quat`` or rot_dims).
+    """
+    target = eef_pos + config.pos_scale * actions[:, list(config.pos_dims)]
+    if not config.rot_dims or eef_quat is None:
+        return target, None
+    q = rot.from_rotvec(config.rot_scale * actions[:, list(config.rot_dims)])
+    return target, rot.multiply(q, rot.normalize(eef_quat))
+
+
+def to_absolute_actions(
+    actions: np.ndarray,
+    eef_pos: np.ndarray,
+    eef_quat: np.ndarray,
+    frame_offset: np.ndarray | None = None,
+    config: OptimizationConfig = OptimizationConfig(),
+) -> np.ndarray:
+    """Relative (delta) actions -> absolute ones: target position and axis-angle target orientation.
+
+    What robomimic's and Diffusion Policy's "abs" datasets hold, so that a policy trained on
+    absolute actions and S2I's absolute-action relabeling (``a~_t = a_{t'}``) apply.
+
+    Args:
+        actions: (T, Da) relative actions; eef_pos: (T, 3); eef_quat: (T, 4) (x, y, z, w).
+        frame_offset: (4,) quaternion C with ``R_control = R_obs C``, for datasets whose recorded
+            end-effector orientation is not the controller's frame (robosuite 1.5's
+            ``robot0_eef_quat`` is the hand body, turned 90 degrees about z from the grip site
+            the OSC controller steers). None: the recorded orientation is the controller's.
+
+    Returns:
+        (T, Da) actions: target position in ``pos_dims``, target rotation vector in ``rot_dims``,
+        gripper dimensions unchanged.
+    """
+    if not config.rot_dims:
+        raise ConfigError("to_absolute_actions needs rot_dims: absolute actions carry a target orientation")
+    target, q_target = commanded_targets(actions, eef_pos, eef_quat, config)
+    if frame_offset is not None:
+        q_target = rot.multiply(q_target, rot.normalize(np.asarray(frame_offset, dtype=np.float64)))
+    out = np.array(actions, dtype=np.float64)
+    out[:, list(config.pos_dims)] = target
+    out[:, list(config.rot_dims)] = rot.to_rotvec(q_target)
     return out
 
 
