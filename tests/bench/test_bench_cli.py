@@ -45,3 +45,18 @@ def test_table_rebuilds_from_cells(tmp_path: Path) -> None:
     r = runner.invoke(app, ["table", str(tmp_path), "--last-n", "1"])
     assert r.exit_code == 0, r.output
     assert "+50.00%" in (tmp_path / "table.md").read_text()
+
+
+def test_table_shows_every_method_with_cells_even_if_the_last_run_named_fewer(tmp_path: Path) -> None:
+    for m, v in (("original", 0.5), ("seg_discard", 0.25), ("s2i", 0.75)):
+        p = tmp_path / "cells" / "lift-10" / m / "seed_1.json"
+        p.parent.mkdir(parents=True)
+        p.write_text(json.dumps({"setting": "lift-10", "method": m, "seed": 1, "utilization": 1.0, "checkpoints": [
+            {"iteration": 10, "success_rate": v, "successes": 1, "episodes": 2, "mean_steps": 3.0}]}))
+    (tmp_path / "profile.json").write_text(json.dumps({"name": "quick", "policy": "diffusion", "last_n": 1,
+                                                       "methods": ["original", "s2i"], "settings": ["lift-10"]}))
+    r = runner.invoke(app, ["table", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    md = (tmp_path / "table.md").read_text()
+    assert "Segment-level selection" in md and "-50.00%" in md and "+50.00%" in md
+    assert "Diffusion Policy" in md

@@ -22,7 +22,7 @@ def test_profiles_are_valid_and_the_full_one_is_the_papers() -> None:
     assert set(quick.settings) == {"lift-10", "can-30"} and len(quick.seeds) >= 2
     assert {"original", "s2i"} <= set(quick.methods)
     est = protocol.estimate_seconds(quick)
-    assert est["wall_s"] < 50 * 60 < protocol.estimate_seconds(full)["wall_s"]
+    assert est["wall_s"] < 90 * 60 < protocol.estimate_seconds(full)["wall_s"]
 
 
 def test_profile_validation() -> None:

@@ -63,10 +63,10 @@ SETTINGS: dict[str, Setting] = {
 }
 
 MAIN_METHODS = ("original", "l2d_oracle", "awe", "s2i")
+ALL_METHODS = tuple(METHODS)
 
 #: Policies a profile can train, with their table names.
 POLICIES = {"bc_rnn": "BC-RNN", "diffusion": "Diffusion Policy (state)"}
-ALL_METHODS = tuple(METHODS)
 
 
 @dataclass(frozen=True)
@@ -177,7 +177,7 @@ PROFILES: dict[str, Profile] = {
         last_n=2,
         learning_rate=1e-3,
         batch_size=32,
-        description="about 50 min on a 2-core CPU: Lift-10 and Can-30; Original, L2D (oracle), AWE, S2I; "
+        description="80 min on the 2-core CPU (measured, 2 workers): Lift-10 and Can-30; Original, L2D (oracle), AWE, S2I; "
         "seeds 1 and 42; BC-RNN 3000 iterations of batch 32 at lr 1e-3; 20 start states at 1k, 2k, 3k; last 2",
     ),
     "quick-dp": Profile(
@@ -186,7 +186,7 @@ PROFILES: dict[str, Profile] = {
         methods=MAIN_METHODS,
         seeds=(1, 42),
         iterations=3000,
-        checkpoint_every=1000,
+        checkpoint_every=1500,
         episodes=20,
         last_n=2,
         learning_rate=1e-4,
@@ -194,9 +194,9 @@ PROFILES: dict[str, Profile] = {
         policy="diffusion",
         policy_options={"down_dims": (32, 64, 128), "step_embed_dim": 128, "sampler": "ddim",
                         "inference_steps": 10, "warmup_steps": 100},
-        description="state-based Diffusion Policy on absolute actions, CPU-sized: Lift-10 and Can-30; Original, "
+        description="about 80 min on a 2-core CPU (estimated): state-based Diffusion Policy on absolute actions, CPU-sized: Lift-10 and Can-30; Original, "
         "L2D (oracle), AWE, S2I; seeds 1 and 42; 3000 iterations of batch 64 at lr 1e-4; U-Net (32, 64, 128), "
-        "10 DDIM steps; 20 start states at 1k, 2k, 3k; last 2",
+        "10 DDIM steps; 20 start states at 1.5k and 3k; last 2",
     ),
     "full": Profile(
         name="full",
@@ -245,8 +245,26 @@ def get_profile(name: str, **overrides: object) -> Profile:
 
 #: Per-process speeds on this project's 2-core CPU (one torch thread; docs/results.md): a BC-RNN
 #: iteration costs ``train_s_fixed + train_s_per_sample * batch`` seconds (14.5 it/s at batch 32,
-#: 6.2 it/s at batch 100), an env step with policy inference ``1 / env_steps_per_s``.
-SPEEDS = {"train_s_fixed": 0.0257, "train_s_per_sample": 0.00135, "env_steps_per_s": 135.0, "reset_s": 0.05}
+#: 6.2 it/s at batch 100), an env step with policy inference ``1 / env_steps_per_s`` (40/s: what the
+#: quick profile's rollouts averaged, two workers, robomimic's RolloutPolicy included). Diffusion
+#: Policy, measured with the quick-dp U-Net (32, 64, 128; 1.39M parameters) on the loaded machine:
+#: ``dp_train_s_per_sample * batch`` per iteration and ``dp_forward_s`` per denoising step of a
+#: plan; other U-Nets scale with (parameters / 1.39M) ** 0.86 (the exponent fitted on DP's own
+#: 65.8M-parameter U-Net: 2.98 s per batch-64 iteration, 47 ms per denoising step).
+SPEEDS = {"train_s_fixed": 0.0257, "train_s_per_sample": 0.00135, "env_steps_per_s": 40.0, "reset_s": 0.05,
+          "dp_train_s_per_sample": 0.00168, "dp_forward_s": 0.004, "dp_reference_params": 1.39e6, "dp_exponent": 0.86}
+
+
+def _diffusion_costs(profile: Profile, speeds: Mapping[str, float]) -> tuple[float, float]:
+    """Seconds per training iteration and per planned action of a diffusion profile."""
+    from s2i.bench.diffusion import build_unet
+
+    cfg = profile.trainer().config
+    params = sum(p.numel() for p in build_unet(10, 2 * 19, cfg).parameters())  # (pos, 6-D rotation, gripper); 19 obs dims
+    scale = (params / speeds["dp_reference_params"]) ** speeds["dp_exponent"]
+    per_it = speeds["dp_train_s_per_sample"] * profile.batch_size * scale
+    per_step = speeds["dp_forward_s"] * scale * cfg.inference_steps / cfg.action_steps
+    return per_it, per_step
 
 
 def estimate_seconds(profile: Profile, speeds: Mapping[str, float] = SPEEDS, mean_episode_share: float = 0.75) -> dict[str, float]:
@@ -255,13 +273,16 @@ def estimate_seconds(profile: Profile, speeds: Mapping[str, float] = SPEEDS, mea
     Data preparation (simulation, the S2I pipeline) is not included: minutes per setting.
     """
     n_ckpt = len(profile.checkpoints)
-    per_it = speeds["train_s_fixed"] + speeds["train_s_per_sample"] * profile.batch_size
+    if profile.policy == "diffusion":
+        per_it, per_step = _diffusion_costs(profile, speeds)
+    else:
+        per_it, per_step = speeds["train_s_fixed"] + speeds["train_s_per_sample"] * profile.batch_size, 0.0
     train = eval_ = 0.0
     n = len(profile.methods) * len(profile.seeds)
     for s in profile.settings:
         steps = n_ckpt * profile.episodes * SETTINGS[s].horizon * mean_episode_share
         train += n * profile.iterations * per_it
-        eval_ += n * (steps / speeds["env_steps_per_s"] + n_ckpt * profile.episodes * speeds["reset_s"])
+        eval_ += n * (steps * (1 / speeds["env_steps_per_s"] + per_step) + n_ckpt * profile.episodes * speeds["reset_s"])
     total = train + eval_
     return {"train_core_s": train, "eval_core_s": eval_, "core_s": total, "wall_s": total / profile.workers}
 

@@ -89,18 +89,22 @@ def table(
 
     prof_path = results / "profile.json"
     n = last_n
-    methods = settings = None
+    settings = None
     title = "BC-RNN"
     if prof_path.exists():
         prof = json.loads(prof_path.read_text())
         n = n or prof.get("last_n")
-        methods, settings = prof.get("methods"), prof.get("settings")
+        settings = prof.get("settings")
         title = f"{protocol.POLICIES.get(prof.get('policy', 'bc_rnn'), prof.get('policy'))}, profile {prof.get('name')}"
     if n is None:
         raise ConfigError(f"{results} has no profile.json; pass --last-n")
     records = protocol.cell_records(results)
     present = {r["method"] for r in records}
-    methods = [m for m in methods or sorted(present) if m in present]
+    # Every method with finished cells, in the registry's order: a folder extended with more
+    # methods (e.g. ablations run later) shows all of them, not only the last run's.
+    from s2i.bench.methods import METHODS
+
+    methods = [m for m in METHODS if m in present]
     summary = tables.write_all(records, results, int(n), title, methods, settings)
     out_console.print(tables.markdown(summary))
 
