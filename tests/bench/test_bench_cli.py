@@ -60,3 +60,12 @@ def test_table_shows_every_method_with_cells_even_if_the_last_run_named_fewer(tm
     md = (tmp_path / "table.md").read_text()
     assert "Segment-level selection" in md and "-50.00%" in md and "+50.00%" in md
     assert "Diffusion Policy" in md
+
+
+def test_to_absolute_refuses_a_missing_or_non_hdf5_input(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.hdf5"
+    bad.write_text("not hdf5")
+    for src in (tmp_path / "missing.hdf5", bad):
+        r = runner.invoke(app, ["to-absolute", str(src), "-o", str(tmp_path / "out.hdf5")])
+        assert r.exit_code == 2 and "not an HDF5 file" in r.output
+        assert not (tmp_path / "out.hdf5").exists()

@@ -1,6 +1,6 @@
-"""Policies the benchmark trains: BC-RNN (robomimic, as a library) and a state-based Diffusion Policy.
+"""BC-RNN (robomimic, as a library), and what every policy trainer shares (see also :mod:`s2i.bench.diffusion`).
 
-Both follow the paper's protocol (section IV-A, "Protocols"): a fixed number of training
+Trainers follow the paper's protocol (section IV-A, "Protocols"): a fixed number of training
 iterations, each on a batch sampled at random (with replacement) from the processed dataset,
 whatever that dataset's size, with a checkpoint every ``checkpoint_every`` iterations.
 

@@ -33,6 +33,8 @@ ENV_OBS_KEYS = {"object": "object-state"}
 
 def read_env_args(dataset: Path) -> dict:
     """The ``env_args`` dict robomimic stores in ``data.attrs`` of a dataset."""
+    if not Path(dataset).is_file() or not h5py.is_hdf5(dataset):
+        raise DataError(f"{dataset} is not an HDF5 file (or does not exist); pass a robomimic dataset")
     with h5py.File(dataset, "r") as f:
         raw = f["data"].attrs.get("env_args") if "data" in f else None
     if raw is None:
