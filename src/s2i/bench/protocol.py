@@ -439,6 +439,15 @@ def run_cell(job: CellJob) -> dict:
 
 
 def _worker_init() -> None:
+    # A worker must not outlive a killed benchmark (it would go on training an orphaned cell):
+    # on Linux, ask the kernel to end it with its parent.
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
     # One core per worker: torch's and BLAS's own thread pools would fight over the 2 cores.
     os.environ["OMP_NUM_THREADS"] = "1"
     import torch
