@@ -186,21 +186,28 @@ def plot(summary: Mapping, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     settings = summary["settings"]
-    fig, axes = plt.subplots(1, len(settings), figsize=(4.2 * len(settings), 3.4), squeeze=False)
+    fig, axes = plt.subplots(1, len(settings), figsize=(4.2 * len(settings), 3.9), squeeze=False, layout="constrained")
+    # S2I red and Original black; the others from a palette without red, so no row looks like S2I.
+    others = [m for m in (r["method"] for r in summary["rows"]) if m not in ("s2i", "original")]
+    palette = ["C0", "C1", "C2", "C4", "C5", "C6", "C7", "C8", "C9"]
+    styles = {m: {"lw": 1.2, "color": palette[i % len(palette)]} for i, m in enumerate(others)}
+    styles.update(s2i={"lw": 2.4, "color": "C3"}, original={"lw": 1.8, "color": "k"})
     for ax, s in zip(axes[0], settings):
         for r in summary["rows"]:
             c = r["settings"].get(s)
             if c is None:
                 continue
-            style = {"lw": 2.4, "color": "C3"} if r["method"] == "s2i" else ({"lw": 1.8, "color": "k"} if r["method"] == "original" else {"lw": 1.2})
-            ax.plot(c["curve_iterations"], c["curve"], marker="o", ms=3, label=r["label"], **style)
+            ax.plot(c["curve_iterations"], c["curve"], marker="o", ms=3, label=r["label"], **styles[r["method"]])
         ax.set_title(_setting_label(s))
         ax.set_xlabel("training iterations")
         ax.set_ylim(-0.02, 1.02)
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("success rate (mean over seeds)")
-    axes[0][-1].legend(fontsize=7, loc="lower right")
-    fig.tight_layout()
+    legend = {}  # label -> handle, over every panel (a method may have cells in one setting only)
+    for ax in axes[0]:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            legend.setdefault(lab, h)
+    fig.legend(list(legend.values()), list(legend), fontsize=7, loc="outside lower center", ncol=min(4, max(1, len(legend))))
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=120, format="png")
     plt.close(fig)
