@@ -14,6 +14,9 @@ full-scale step is scaled down along the same direction (for rotations, along th
 a slerp toward the next kept orientation), so every action stays inside [-1, 1] and keeps its
 direction instead of being clipped per dimension by the controller.
 
+The same targets (:func:`commanded_targets`) turn a relative-action dataset into an absolute one
+(:func:`to_absolute_actions`), for policies trained on absolute actions such as Diffusion Policy.
+
 Gripper dimensions are never relabeled: segments are cut at gripper changes, and moving a
 grasp in time would change what the demo does.
 """
