@@ -55,6 +55,18 @@ def control_frame_offset(env) -> np.ndarray:
     return rot.normalize(T.mat2quat(r_obs.T @ ctrl.ref_ori_mat))
 
 
+def dataset_frame_offset(dataset: Path) -> np.ndarray:
+    """:func:`control_frame_offset` of the env a robomimic dataset's ``env_args`` build."""
+    from s2i.bench import rollout
+
+    env = rollout.make_env(rollout.read_env_args(dataset))
+    env.reset()
+    try:
+        return control_frame_offset(env)
+    finally:
+        env.close()
+
+
 def to_absolute_dataset(src: Path, out: Path, frame_offset: np.ndarray) -> int:
     """Copy robomimic HDF5 ``src`` to ``out`` with absolute actions; return the number of demos.
 

@@ -283,7 +283,6 @@ class DiffusionTrainer:
 
     config: DiffusionConfig = field(default_factory=DiffusionConfig)
     name: str = "diffusion"
-    action_space: str = "absolute"
 
     @property
     def iterations(self) -> int:

@@ -165,30 +165,43 @@ class Profile:
         return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
 
+_QUICK = Profile(
+    name="quick",
+    settings=("lift-10", "can-30"),
+    methods=MAIN_METHODS,
+    seeds=(1, 42),
+    iterations=3000,
+    checkpoint_every=1000,
+    episodes=20,
+    last_n=2,
+    learning_rate=1e-3,
+    batch_size=32,
+    description="80 min on the 2-core CPU (measured, 2 workers): Lift-10 and Can-30; Original, L2D (oracle), AWE, S2I; "
+    "seeds 1 and 42; BC-RNN 3000 iterations of batch 32 at lr 1e-3; 20 start states at 1k, 2k, 3k; last 2",
+)
+
+_FULL = Profile(
+    name="full",
+    settings=tuple(SETTINGS),
+    methods=ALL_METHODS,
+    seeds=PAPER_SEEDS,
+    iterations=200_000,
+    checkpoint_every=10_000,
+    episodes=50,
+    last_n=10,
+    learning_rate=1e-4,
+    workers=16,
+    description="the paper's protocol: six settings, five seeds, every method and ablation, "
+    "200k iterations (2000 epochs x 100), a checkpoint every 10k, 50 start states, last 10",
+)
+
 PROFILES: dict[str, Profile] = {
-    "quick": Profile(
-        name="quick",
-        settings=("lift-10", "can-30"),
-        methods=MAIN_METHODS,
-        seeds=(1, 42),
-        iterations=3000,
-        checkpoint_every=1000,
-        episodes=20,
-        last_n=2,
-        learning_rate=1e-3,
-        batch_size=32,
-        description="80 min on the 2-core CPU (measured, 2 workers): Lift-10 and Can-30; Original, L2D (oracle), AWE, S2I; "
-        "seeds 1 and 42; BC-RNN 3000 iterations of batch 32 at lr 1e-3; 20 start states at 1k, 2k, 3k; last 2",
-    ),
-    "quick-dp": Profile(
+    "quick": _QUICK,
+    # Diffusion Policy on the quick grid: its own (CPU-sized) network, optimizer settings and checkpoints.
+    "quick-dp": replace(
+        _QUICK,
         name="quick-dp",
-        settings=("lift-10", "can-30"),
-        methods=MAIN_METHODS,
-        seeds=(1, 42),
-        iterations=3000,
         checkpoint_every=1500,
-        episodes=20,
-        last_n=2,
         learning_rate=1e-4,
         batch_size=64,
         policy="diffusion",
@@ -198,32 +211,14 @@ PROFILES: dict[str, Profile] = {
         "L2D (oracle), AWE, S2I; seeds 1 and 42; 3000 iterations of batch 64 at lr 1e-4; U-Net (32, 64, 128), "
         "10 DDIM steps; 20 start states at 1.5k and 3k; last 2",
     ),
-    "full": Profile(
-        name="full",
-        settings=tuple(SETTINGS),
-        methods=ALL_METHODS,
-        seeds=PAPER_SEEDS,
-        iterations=200_000,
-        checkpoint_every=10_000,
-        episodes=50,
-        last_n=10,
-        learning_rate=1e-4,
-        workers=16,
-        description="the paper's protocol: six settings, five seeds, every method and ablation, "
-        "200k iterations (2000 epochs x 100), a checkpoint every 10k, 50 start states, last 10",
-    ),
-    "full-dp": Profile(
+    "full": _FULL,
+    "full-dp": replace(
+        _FULL,
         name="full-dp",
-        settings=tuple(SETTINGS),
         methods=("original", "l2d_oracle", "pubc", "awe", "s2i"),
-        seeds=PAPER_SEEDS,
         iterations=100_000,
         checkpoint_every=5_000,
-        episodes=50,
-        last_n=10,
-        learning_rate=1e-4,
         batch_size=256,
-        workers=16,
         policy="diffusion",
         description="the paper's Diffusion Policy table (Tab. V): six settings, five seeds, DP's own hyper-parameters "
         "(U-Net 256/512/1024, 100 DDPM steps, batch 256); 100k iterations (the paper counts 2000 epochs, "
@@ -257,10 +252,14 @@ SPEEDS = {"train_s_fixed": 0.0257, "train_s_per_sample": 0.00135, "env_steps_per
 
 def _diffusion_costs(profile: Profile, speeds: Mapping[str, float]) -> tuple[float, float]:
     """Seconds per training iteration and per planned action of a diffusion profile."""
+    import torch
+
     from s2i.bench.diffusion import build_unet
 
     cfg = profile.trainer().config
-    params = sum(p.numel() for p in build_unet(10, 2 * 19, cfg).parameters())  # (pos, 6-D rotation, gripper); 19 obs dims
+    with torch.device("meta"):  # shapes only: DP's own U-Net would allocate 260 MB just to be counted
+        net = build_unet(10, 2 * 19, cfg)  # (pos, 6-D rotation, gripper); 19 obs dims
+    params = sum(p.numel() for p in net.parameters())
     scale = (params / speeds["dp_reference_params"]) ** speeds["dp_exponent"]
     per_it = speeds["dp_train_s_per_sample"] * profile.batch_size * scale
     per_step = speeds["dp_forward_s"] * scale * cfg.inference_steps / cfg.action_steps
@@ -353,18 +352,14 @@ def prepare_setting(
 
 def _absolute_copies(setting: str, d: Path, mixed: Path, expert: Path) -> tuple[Path, Path, Path]:
     """``d/abs/`` with absolute-action copies of the mixed and expert data (made once)."""
-    from s2i.bench import rollout
-    from s2i.bench.absolute import control_frame_offset, to_absolute_dataset
+    from s2i.bench.absolute import dataset_frame_offset, to_absolute_dataset
 
     d_abs = d / "abs"
     d_abs.mkdir(exist_ok=True)
     out = d_abs / "mixed.hdf5", d_abs / "mixed_expert.hdf5"
     if not all(p.exists() for p in out):
         _log(f"{setting}: converting the data to absolute actions (target poses)")
-        env = rollout.make_env(rollout.read_env_args(mixed))
-        env.reset()
-        offset = control_frame_offset(env)
-        env.close()
+        offset = dataset_frame_offset(mixed)
         for src, dst in zip((mixed, expert), out):
             to_absolute_dataset(src, dst, offset)
     return d_abs, out[0], out[1]

@@ -161,13 +161,9 @@ def to_absolute(
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output."),
 ) -> None:
     """Write a copy with absolute actions (target poses), what Diffusion Policy trains on."""
-    from s2i.bench import rollout
-    from s2i.bench.absolute import control_frame_offset, to_absolute_dataset
+    from s2i.bench.absolute import dataset_frame_offset, to_absolute_dataset
     from s2i.io import check_output_path
 
     check_output_path(out, inputs=(dataset,), overwrite=overwrite)
-    env = rollout.make_env(rollout.read_env_args(dataset))
-    env.reset()
-    n = to_absolute_dataset(dataset, out, control_frame_offset(env))
-    env.close()
+    n = to_absolute_dataset(dataset, out, dataset_frame_offset(dataset))
     typer.echo(f"{n} demos with absolute actions -> {out}")
