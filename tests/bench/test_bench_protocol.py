@@ -255,3 +255,23 @@ def test_cell_workers_end_with_a_killed_benchmark(tmp_path: Path) -> None:
         time.sleep(0.2)
     os.kill(child, signal.SIGKILL)
     pytest.fail("the worker outlived its killed parent")
+
+
+@pytest.mark.parametrize(("attrs", "operators", "ok"), [
+    ({"operator_model": "v2", "expert_source": "operators"}, "v2", True),
+    ({"operator_model": "v2"}, "v2", False),  # written before v2's experts were its better operators
+    ({}, "v1", True),  # v1 files carry neither attribute
+    ({}, "v2", False),
+    ({"operator_model": "v2", "expert_source": "operators"}, "v1", False),
+])
+def test_a_reused_data_folder_must_match_the_generator(tmp_path: Path, attrs: dict, operators: str, ok: bool) -> None:
+    import h5py
+
+    expert = tmp_path / "mixed_expert.hdf5"
+    with h5py.File(expert, "w") as f:
+        f.create_group("data").attrs["s2i_generator"] = json.dumps({"task": "lift", **attrs})
+    if ok:
+        protocol._check_generated("lift-10", tmp_path, expert, operators)
+    else:
+        with pytest.raises(ConfigError, match="remove"):
+            protocol._check_generated("lift-10", tmp_path, expert, operators)

@@ -151,3 +151,37 @@ def test_v2_subset_via_cli(tmp_path: Path) -> None:
     assert counts == [4, 2, 4]  # the paper's lift-10 counts
     r = CliRunner().invoke(app, ["sim", "generate", "--task", "lift", "-n", "1", "--operators", "v3", "-o", str(tmp_path / "x.hdf5")])
     assert r.exit_code == 2 and "--operators must be one of v1, v2" in r.output
+
+
+def test_v2_experts_are_better_operators_without_mistakes(tmp_path: Path) -> None:
+    """The reference set of v2 is recorded by the two ``better`` operators, habits kept, mistakes off."""
+    from dataclasses import replace
+
+    from s2i.errors import ConfigError
+    from s2i.sim import generate_dataset
+    from s2i.sim.generate import DemoJob, operator_profiles, record_demo
+    from s2i.sim.rollout import ROLE_EXPERT
+
+    out = tmp_path / "lift.hdf5"
+    generate_dataset("lift", seed=0, out=out, demo_ids=[1], expert_demos=2, workers=2)
+    exp = out.with_name("lift_expert.hdf5")
+    gt = load_ground_truth(ground_truth_path(exp))
+    ops = operator_profiles("lift", 0, "v2")
+    with h5py.File(exp, "r") as f:
+        assert json.loads(f["data"].attrs["s2i_generator"])["expert_source"] == "operators"
+        for i, name in ((1, "better_0"), (2, "better_1")):
+            d = f["data"][f"demo_{i}"]
+            assert gt[f"demo_{i}"].attrs["operator_name"] == name and gt[f"demo_{i}"].level == "expert"
+            assert not gt[f"demo_{i}"].flags.any()
+            op = replace(ops[i - 1], p_phase=0.0, p_regrasp=0.0)
+            res = record_demo(DemoJob("lift", 0, i, ROLE_EXPERT, "expert", op, False, 20))
+            assert np.array_equal(res.record.actions, d["actions"][()])
+            scripted = record_demo(DemoJob("lift", 0, i, ROLE_EXPERT, "expert", None, False, 20))
+            # same start state, but the operator's tremor and pace: not the bare script's actions
+            assert np.array_equal(scripted.record.states[0], d["states"][0])
+            assert scripted.record.actions.shape != d["actions"].shape or not np.allclose(scripted.record.actions, d["actions"])
+    with pytest.raises(ConfigError, match="needs --operators v2"):
+        generate_dataset("lift", seed=0, out=tmp_path / "v1.hdf5", demo_ids=[1], expert_demos=1, operators="v1",
+                         expert_source="operators")
+    with pytest.raises(ConfigError, match="--expert-source must be one of"):
+        generate_dataset("lift", seed=0, out=tmp_path / "x.hdf5", demo_ids=[1], expert_demos=1, expert_source="human")

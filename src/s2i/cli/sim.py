@@ -42,6 +42,10 @@ def generate(
         "v2", "--operators", help="Operator model: v2 (operators move themselves and own their recoveries) or v1 "
         "(perturbations of the closed-loop expert's commands, the model before v2)."
     ),
+    expert_source: Optional[str] = typer.Option(
+        None, "--expert-source", help="Who records the --expert-demos: operators (v2's default: the better operators, "
+        "mistakes off, habits kept) or scripted (the bare scripted expert; v1's only choice)."
+    ),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     family: str = typer.Option(
@@ -55,8 +59,9 @@ def generate(
     if family not in ("a", "b"):
         raise ConfigError(f"--family must be a or b, got {family!r}")
     if family == "b":
-        if subset is not None or images:
-            raise ConfigError("--family b has no --subset and no --images; give --task and --num-demos")
+        if subset is not None or images or expert_source is not None:
+            raise ConfigError("--family b has no --subset, --images or --expert-source (its experts have the best "
+                              "operators' habits); give --task and --num-demos")
         from s2i.sim.family_b import generate_family_b
 
         summary = generate_family_b(
@@ -69,7 +74,7 @@ def generate(
         summary = generate_dataset(
             task, num_demos, seed, out, subset=subset, expert_demos=expert_demos, expert_out=expert_out,
             images=images, workers=workers, max_attempts=max_attempts, overwrite=overwrite, progress=not quiet,
-            operators=operators,
+            operators=operators, expert_source=expert_source,
         )
     if json_out:
         out_console.print_json(json.dumps(summary.as_dict()))

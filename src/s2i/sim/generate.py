@@ -9,6 +9,7 @@ completion never change the data.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import multiprocessing as mp
 import time
 from dataclasses import asdict, dataclass, field
@@ -31,6 +32,8 @@ from s2i.sim.rollout import HOLD_STEPS, ROLE_EXPERT, ROLE_MIXED, EpisodeRecord, 
 from s2i.sim.subsets import pool_assignment, subset_rule
 
 EXPERT_LEVEL = "expert"
+#: Who records the expert reference set (``--expert-source``); see :func:`_expert_profile`.
+EXPERT_SOURCES = ("operators", "scripted")
 #: Operator models (``--operators``): v1 perturbs a closed-loop expert's commands (it recovers);
 #: v2 operators move themselves and own their recoveries (:mod:`s2i.sim.operators_v2`).
 OPERATOR_MODELS = {"v1": operators_v1, "v2": operators_v2}
@@ -208,6 +211,24 @@ def resolve_demo_ids(
     return task, np.arange(1, num_demos + 1)
 
 
+def default_expert_source(operators: str) -> str:
+    """Who records the reference set unless told: v2's ``better`` operators; v1 has only the script."""
+    return "scripted" if operators == "v1" else "operators"
+
+
+def _expert_profile(profiles: Sequence[Any], demo_id: int) -> OperatorProfileV2:
+    """The operator recording expert demo ``demo_id``: a ``better`` operator, its mistakes off.
+
+    Why not the bare scripted expert: the paper's expert demos D* are human demos of the same
+    task (robomimic MH in simulation), so they share the operators' style (pace, speed profile,
+    path curvature, tremor). Three demos of a noiseless, constant-speed script show none of it,
+    and a selector trained on them reads every operator's habits as mistakes (docs/results.md,
+    "Segment selection on v2 data").
+    """
+    better = [p for p in profiles if p.level == LEVELS[0]]
+    return dataclasses.replace(better[(demo_id - 1) % len(better)], p_phase=0.0, p_regrasp=0.0)
+
+
 def expert_output_path(out: Path) -> Path:
     """Default path of the expert reference set: ``OUT.hdf5`` -> ``OUT_expert.hdf5``."""
     out = Path(out)
@@ -299,6 +320,7 @@ def generate_dataset(
     overwrite: bool = False,
     progress: bool = False,
     operators: str = DEFAULT_OPERATORS,
+    expert_source: str | None = None,
 ) -> GenerationSummary:
     """Generate an MH-like dataset (and optionally an expert reference set); see :mod:`s2i.sim.hdf5`.
 
@@ -319,6 +341,9 @@ def generate_dataset(
         progress: show a progress bar on stderr.
         operators: operator model, ``v2`` (default: operators own their motion and recoveries) or
             ``v1`` (perturbations of the expert's commands; its output is unchanged by v2).
+        expert_source: who records the reference set: ``operators`` (v2's default: the two
+            ``better`` operators, alternately, with their habits and without mistakes) or
+            ``scripted`` (the bare scripted expert; v1's default and only choice).
     """
     task, ids = resolve_demo_ids(task, num_demos, subset, demo_ids)
     if operators not in OPERATOR_MODELS:
@@ -329,6 +354,12 @@ def generate_dataset(
         raise ConfigError(f"--expert-demos must be >= 0, got {expert_demos}")
     if max_attempts < 1:
         raise ConfigError(f"--max-attempts must be >= 1, got {max_attempts}")
+    expert_source = expert_source or default_expert_source(operators)
+    if expert_source not in EXPERT_SOURCES:
+        raise ConfigError(f"--expert-source must be one of {', '.join(EXPERT_SOURCES)}, got {expert_source!r}")
+    if expert_source == "operators" and operators == "v1":
+        raise ConfigError("--expert-source operators needs --operators v2 (v1 operators have no habits "
+                          "apart from their mistakes); use --expert-source scripted")
     out = check_output_path(Path(out), overwrite=overwrite)
     check_output_path(ground_truth_path(out), overwrite=overwrite)
     exp_path: Path | None = None
@@ -363,9 +394,13 @@ def generate_dataset(
     outputs = [_Output(out, gt_attrs, gen_attrs, masks=True)]
     all_jobs = [(0, j) for j in jobs]
     if exp_path is not None:
-        outputs.append(_Output(exp_path, {**gt_attrs, "operators": []},
-                               {**gen_attrs, "num_demos": expert_demos, "subset": None, "role": "expert"}, masks=False))
-        all_jobs += [(1, DemoJob(task, int(seed), i, ROLE_EXPERT, EXPERT_LEVEL, None, images, max_attempts))
+        exp_attrs = {**gen_attrs, "num_demos": expert_demos, "subset": None, "role": "expert"}
+        if model != "v1":
+            exp_attrs["expert_source"] = expert_source
+        outputs.append(_Output(exp_path, {**gt_attrs, "operators": []}, exp_attrs, masks=False))
+        all_jobs += [(1, DemoJob(task, int(seed), i, ROLE_EXPERT, EXPERT_LEVEL,
+                                 _expert_profile(profiles, i) if expert_source == "operators" else None,
+                                 images, max_attempts))
                      for i in range(1, expert_demos + 1)]
     _write(outputs, all_jobs, workers, progress)
     mixed = outputs[0]
