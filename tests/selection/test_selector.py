@@ -44,6 +44,20 @@ def test_deterministic(fitted: SegmentSelector) -> None:
     np.testing.assert_array_equal(again.score(segs), fitted.score(segs))
 
 
+def test_fit_does_not_depend_on_the_callers_thread_count(fitted: SegmentSelector) -> None:
+    """The encoder trains on ``train_threads`` threads, whatever torch was set to; then restored."""
+    import torch
+
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1 if fitted.config.train_threads != 1 else 3)
+        other = SegmentSelector(tiny_config()).fit(expert_segments())
+        assert torch.get_num_threads() == (1 if fitted.config.train_threads != 1 else 3)
+    finally:
+        torch.set_num_threads(before)
+    np.testing.assert_array_equal(other.labeled_embeddings_, fitted.labeled_embeddings_)
+
+
 def test_save_load_round_trip(fitted: SegmentSelector, tmp_path) -> None:
     path = fitted.save(tmp_path / "sel.pt")
     loaded = SegmentSelector.load(path)

@@ -156,6 +156,10 @@ class SelectionConfig:
             another expert segment's end image (image data only: for state-based data both end
             images are white, such a pair would equal a positive).
         seed: seeds augmentation, initialisation and batch order.
+        train_threads: torch threads while the encoder trains (the caller's count is restored
+            after). Fixed, not the machine's core count: CPU kernels split the batch sums of the
+            gradients by thread, so another count gives another model (and other labels) from
+            the same seed. Embedding and voting do not depend on it.
     """
 
     embedding_dim: int = 256
@@ -197,6 +201,7 @@ class SelectionConfig:
     noise_scale: float = 1.0
     mismatch_fraction: float = 0.25
     seed: int = 0
+    train_threads: int = 2
 
     def __post_init__(self) -> None:
         # Normalise containers first (a dict calibration, lists from a saved file) so that equal
@@ -213,7 +218,7 @@ class SelectionConfig:
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
                 raise ConfigError(f"{name} must be a positive integer, got {v!r}")
 
-        for name in ("embedding_dim", "k", "epochs", "batch_size", "image_size", "max_compose"):
+        for name in ("embedding_dim", "k", "epochs", "batch_size", "image_size", "max_compose", "train_threads"):
             positive_int(name)
         # Both classes are needed: without positives (or negatives) the kNN vote can only say one label.
         for name in ("n_positive_per_demo", "n_negative_per_demo"):

@@ -144,8 +144,13 @@ class SegmentSelector:
             # Initialisation from the config's seed without touching the caller's global RNG.
             torch.manual_seed(cfg.seed)
             self.model_ = SegmentEncoder(cfg, renderer.start_channels, renderer.end_channels)
-        self.train_losses_ = train_encoder(self.model_, start, end, positive, cfg, checkpoint=checkpoint,
-                                           fingerprint=_fingerprint(segs), progress=progress)
+        threads = torch.get_num_threads()
+        torch.set_num_threads(cfg.train_threads)
+        try:
+            self.train_losses_ = train_encoder(self.model_, start, end, positive, cfg, checkpoint=checkpoint,
+                                               fingerprint=_fingerprint(segs), progress=progress)
+        finally:
+            torch.set_num_threads(threads)
         t3 = time.perf_counter()
         self.labeled_embeddings_ = self._embed_tensors(start, end)
         self.labeled_kinds_ = np.array([s.kind for s in samples])
