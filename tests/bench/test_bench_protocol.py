@@ -275,3 +275,23 @@ def test_a_reused_data_folder_must_match_the_generator(tmp_path: Path, attrs: di
     else:
         with pytest.raises(ConfigError, match="remove"):
             protocol._check_generated("lift-10", tmp_path, expert, operators)
+
+
+def test_a_stopped_cell_resumes_with_the_checkpoints_its_trainer_saved(tmp_path: Path) -> None:
+    """Evaluations after the trainer's last saved state are dropped (they are redone)."""
+    import torch
+
+    from s2i.bench.policies import TRAIN_STATE
+
+    prof = get_profile("quick", settings=("lift-10",), methods=("original",), seeds=(1,), workers=1)
+    job = CellJob(Cell("lift-10", "original", 1), "x.hdf5", str(tmp_path / "seed_1.json"), prof, 1.0, digest="abc")
+    partial = tmp_path / "seed_1.partial"
+    assert protocol._partial_cell(partial, job) == ([], 0.0, 0.0)
+    partial.mkdir()
+    cps = [{"iteration": 1000, "success_rate": 0.5}, {"iteration": 2000, "success_rate": 0.6}]
+    (partial / "checkpoints.json").write_text(json.dumps({"digest": "abc", "checkpoints": cps, "train_s": 10, "eval_s": 5}))
+    assert protocol._partial_cell(partial, job) == ([], 0.0, 0.0)  # no training state: start afresh
+    torch.save({"iteration": 1000}, partial / TRAIN_STATE)
+    assert protocol._partial_cell(partial, job) == (cps[:1], 10.0, 5.0)
+    with pytest.raises(ConfigError, match="other training data"):
+        protocol._partial_cell(partial, CellJob(job.cell, "x.hdf5", job.result_path, prof, 1.0, digest="def"))

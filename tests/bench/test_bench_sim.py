@@ -106,3 +106,59 @@ def test_bc_rnn_trains_through_robomimic_and_rolls_out(tmp_path: Path, env) -> N
     with open(data, "rb"):
         pass
     assert json.loads(json.dumps(lift_env_args()))["env_name"] == "Lift"
+
+
+def _weights(policy) -> dict:
+    return {k: v.detach().clone() for k, v in policy._rollout.policy.serialize().items()}
+
+
+@pytest.mark.slow
+def test_bc_rnn_resumed_from_its_saved_state_trains_as_if_never_stopped(tmp_path: Path) -> None:
+    """Stopped after its first checkpoint and resumed in a fresh generator (global random states
+    scrambled in between), BC-RNN ends with the weights of an unstopped run: same batches, same
+    optimizer moments, same random draws. Between checkpoints the caller draws from numpy's global
+    generator, as rollouts may."""
+    import torch
+
+    from s2i.bench.policies import TRAIN_STATE
+
+    torch.set_num_threads(1)
+    data = scripted_lift(tmp_path / "lift.hdf5", n_demos=2, seed=0, max_steps=60)
+    cfg = BCRNNConfig(iterations=9, checkpoint_every=3, batch_size=8, hidden_dim=16)
+    straight = {}
+    for it, policy in BCRNNTrainer(cfg).train(data, seed=5):
+        straight[it] = _weights(policy)
+        np.random.random(3)
+    state = tmp_path / "state"
+    run = BCRNNTrainer(cfg).train(data, seed=5, state=state)
+    it, _ = next(run)
+    np.random.random(3)
+    it, _ = next(run)  # saves the state at 3, then trains on to 6
+    assert it == 6 and torch.load(state / TRAIN_STATE, weights_only=False)["iteration"] == 3
+    run.close()  # "killed" before the save at 6
+    torch.manual_seed(123)
+    np.random.seed(123)
+    resumed = {}
+    for it, policy in BCRNNTrainer(cfg).train(data, seed=5, state=state):
+        resumed[it] = _weights(policy)
+        np.random.random(3)
+    assert list(resumed) == [6, 9]
+    for it in (6, 9):
+        for k in straight[it]:
+            assert torch.equal(resumed[it][k], straight[it][k]), (it, k)
+    # a state saved for another seed is not taken for this one
+    with pytest.raises(ConfigError, match="another run"):
+        next(BCRNNTrainer(cfg).train(data, seed=6, state=state))
+
+
+def test_random_batches_skip_is_the_tail_of_the_whole_run() -> None:
+    import torch
+
+    from s2i.bench.policies import random_batches
+
+    data = torch.utils.data.TensorDataset(torch.arange(50))
+    w = np.linspace(0.0, 1.0, 50)
+    for weights in (None, w):
+        whole = [b[0].tolist() for b in random_batches(data, 4, 10, seed=3, weights=weights)]
+        tail = [b[0].tolist() for b in random_batches(data, 4, 10, seed=3, weights=weights, skip=6)]
+        assert len(whole) == 10 and tail == whole[6:]

@@ -6,7 +6,12 @@ whatever that dataset's size, with a checkpoint every ``checkpoint_every`` itera
 
 A trainer is a generator: ``train(dataset, seed)`` yields ``(iteration, policy)`` at every
 checkpoint, pausing training while the caller evaluates that policy, so no checkpoint needs to be
-written to disk. A policy has ``reset()`` (start of an episode) and ``act(obs) -> (Da,) action``
+written to disk. A trainer with ``resumable = True`` also takes ``state=DIR``: when the caller
+asks for more after a checkpoint, it saves its whole training state there (weights, optimizer,
+random states, position in the batch sequence) before it goes on, and a later ``train`` with the
+same ``DIR`` continues from the last save with the same batches and random draws as a run that
+was never stopped (a benchmark cell killed at the end of a session loses at most one checkpoint
+interval). A policy has ``reset()`` (start of an episode) and ``act(obs) -> (Da,) action``
 where ``obs`` maps the dataset's observation keys to (D,) arrays.
 """
 
@@ -73,12 +78,15 @@ def dataset_shapes(path: Path, obs_keys: tuple[str, ...]) -> tuple[dict[str, tup
         return {k: tuple(demo[f"obs/{k}"].shape[1:]) for k in obs_keys}, int(demo["actions"].shape[1])
 
 
-def random_batches(dataset, batch_size: int, iterations: int, seed: int, weights: np.ndarray | None = None):
+def random_batches(dataset, batch_size: int, iterations: int, seed: int, weights: np.ndarray | None = None,
+                   skip: int = 0):
     """A DataLoader of ``iterations`` batches drawn with replacement (the paper's protocol).
 
     Args:
         weights: (len(dataset),) non-negative sampling weights, one per training window; None
             draws uniformly.
+        skip: leave out the first ``skip`` batches (a resumed run): the window indices are drawn
+            as for the whole run, so batch ``skip + 1`` is the one an unstopped run would see.
     """
     torch = _torch()
     from torch.utils.data import DataLoader, RandomSampler, WeightedRandomSampler
@@ -91,7 +99,27 @@ def random_batches(dataset, batch_size: int, iterations: int, seed: int, weights
         if len(weights) != len(dataset):
             raise DataError(f"{len(weights)} sampling weights for {len(dataset)} training windows")
         sampler = WeightedRandomSampler(torch.as_tensor(weights, dtype=torch.float64), n, replacement=True, generator=gen)
+    if skip:
+        sampler = list(sampler)[skip * batch_size:]  # the sampler draws from its own generator only
     return DataLoader(dataset, batch_size=batch_size, sampler=sampler, num_workers=0, drop_last=True)
+
+
+def _optimizer_states(optimizers: Mapping) -> dict:
+    """robomimic's ``{name: optimizer | [optimizer, ...] | None}`` as state dicts (also schedulers)."""
+    def one(o):
+        return None if o is None else ([x.state_dict() for x in o] if isinstance(o, list) else o.state_dict())
+    return {k: one(v) for k, v in optimizers.items()}
+
+
+def _load_optimizer_states(optimizers: Mapping, states: Mapping) -> None:
+    for k, o in optimizers.items():
+        if o is None:
+            continue
+        for x, st in zip(o, states[k]) if isinstance(o, list) else [(o, states[k])]:
+            x.load_state_dict(st)
+
+
+TRAIN_STATE = "train_state.pt"
 
 
 def sampling_weights(path: Path, demos: list[str] | None = None) -> np.ndarray | None:
@@ -199,6 +227,7 @@ class BCRNNTrainer:
 
     config: BCRNNConfig = field(default_factory=BCRNNConfig)
     name: str = "bc_rnn"
+    resumable = True
 
     @property
     def iterations(self) -> int:
@@ -208,7 +237,11 @@ class BCRNNTrainer:
     def checkpoint_every(self) -> int:
         return self.config.checkpoint_every
 
-    def train(self, dataset: Path, seed: int) -> Iterator[tuple[int, RobomimicPolicy]]:
+    def train(self, dataset: Path, seed: int, state: Path | None = None) -> Iterator[tuple[int, RobomimicPolicy]]:
+        """Yield ``(iteration, policy)`` at each checkpoint; with ``state``, save and resume there
+        (see the module docstring). A saved state of another dataset, seed or configuration is an error."""
+        from s2i.io import atomic_path
+
         torch = _torch()
         import robomimic.utils.obs_utils as ObsUtils
         from robomimic.algo import algo_factory
@@ -241,13 +274,58 @@ class BCRNNTrainer:
         algo = algo_factory("bc", config, obs_key_shapes=shapes, ac_dim=ac_dim, device=torch.device("cpu"))
         # windows are indexed demo by demo in data.demos order, one per step (pad_seq_length)
         weights = sampling_weights(dataset, list(data.demos))
-        loader = random_batches(data, cfg.batch_size, cfg.iterations, seed, weights)
+        key = {"dataset": _file_digest(dataset), "seed": int(seed), "config": repr(cfg)}
+        saved = _load_train_state(state, key) if state is not None else None
+        start = saved["iteration"] if saved else 0
+        loader = iter(random_batches(data, cfg.batch_size, cfg.iterations, seed, weights, skip=start))
+        if saved:  # after iter(): creating the iterator draws from torch's global generator once
+            algo.deserialize(saved["nets"])
+            _load_optimizer_states(algo.optimizers, saved["optimizers"])
+            _load_optimizer_states(algo.lr_schedulers, saved["lr_schedulers"])
+            torch.set_rng_state(saved["torch_rng"])
+            np.random.set_state(saved["numpy_rng"])
         marks = set(checkpoints_of(cfg.iterations, cfg.checkpoint_every))
         algo.set_train()
-        for it, batch in enumerate(loader, start=1):
+        for it, batch in enumerate(loader, start=start + 1):
             inp = algo.process_batch_for_training(batch)
             inp = algo.postprocess_batch_for_training(inp, obs_normalization_stats=None)
             algo.train_on_batch(inp, epoch=it // 100, validate=False)
             if it in marks:
                 yield it, RobomimicPolicy(algo)
                 algo.set_train()
+                if state is not None and it < cfg.iterations:
+                    # Saved when the caller asks for more, i.e. after its evaluation, so the
+                    # random states are those the next training step starts from.
+                    state.mkdir(parents=True, exist_ok=True)
+                    with atomic_path(state / TRAIN_STATE) as tmp:
+                        torch.save({
+                            "key": key, "iteration": it, "nets": algo.serialize(),
+                            "optimizers": _optimizer_states(algo.optimizers),
+                            "lr_schedulers": _optimizer_states(algo.lr_schedulers),
+                            "torch_rng": torch.get_rng_state(), "numpy_rng": np.random.get_state(),
+                        }, tmp)
+
+
+def _file_digest(path: Path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()[:16]
+
+
+def _load_train_state(state: Path, key: dict) -> dict | None:
+    """The saved training state in ``state``, or None; refuses one saved for another run."""
+    torch = _torch()
+    path = state / TRAIN_STATE
+    if not path.exists():
+        return None
+    saved = torch.load(path, weights_only=False)
+    if saved.get("key") != key:
+        raise ConfigError(
+            f"{path} holds the training state of another run (dataset, seed or configuration differ); "
+            "remove it to start this one afresh"
+        )
+    return saved

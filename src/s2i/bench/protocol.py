@@ -25,6 +25,7 @@ import hashlib
 import json
 import multiprocessing
 import os
+import shutil
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field, replace
@@ -451,10 +452,13 @@ def run_cell(job: CellJob) -> dict:
     setting = SETTINGS[cell.setting]
     env = rollout.make_env(rollout.read_env_args(Path(job.dataset)), prof.action_space)
     trainer = prof.trainer()
-    checkpoints = []
-    t_train = t_eval = 0.0
+    # A resumable trainer saves its state after each evaluated checkpoint, beside the cell's
+    # partial record, so a killed cell goes on from its last checkpoint (same result).
+    partial = Path(job.result_path).with_suffix(".partial")
+    resumable = getattr(trainer, "resumable", False)
+    checkpoints, t_train, t_eval = _partial_cell(partial, job) if resumable else ([], 0.0, 0.0)
     t0 = time.perf_counter()
-    for it, policy in trainer.train(Path(job.dataset), cell.seed):
+    for it, policy in trainer.train(Path(job.dataset), cell.seed, **({"state": partial} if resumable else {})):
         t1 = time.perf_counter()
         t_train += t1 - t0
         rng_state = torch.get_rng_state()  # rollouts reseed torch per episode; training must not notice
@@ -469,6 +473,11 @@ def run_cell(job: CellJob) -> dict:
             "success": [bool(r.success) for r in res],
         })
         _log(f"  {cell.label}: iteration {it}: success {sr:.2f} (train {t_train:.0f} s, eval {t_eval:.0f} s)")
+        if resumable:
+            partial.mkdir(parents=True, exist_ok=True)
+            with atomic_path(partial / "checkpoints.json") as tmp:
+                tmp.write_text(json.dumps({"digest": job.digest, "checkpoints": checkpoints,
+                                           "train_s": t_train, "eval_s": t_eval}))
     env.close()
     record = {
         **asdict(cell), "policy": prof.policy, "fingerprint": prof.fingerprint(), "utilization": job.utilization,
@@ -477,7 +486,27 @@ def run_cell(job: CellJob) -> dict:
     }
     with atomic_path(Path(job.result_path)) as tmp:
         tmp.write_text(json.dumps(record, indent=1))
+    if partial.is_dir():
+        shutil.rmtree(partial)
     return record
+
+
+def _partial_cell(partial: Path, job: CellJob) -> tuple[list[dict], float, float]:
+    """The evaluated checkpoints of a cell that was stopped, up to its trainer's last save."""
+    from s2i.bench.policies import TRAIN_STATE
+
+    path = partial / "checkpoints.json"
+    if not (path.exists() and (partial / TRAIN_STATE).exists()):
+        return [], 0.0, 0.0
+    rec = json.loads(path.read_text())
+    if rec.get("digest") != job.digest:
+        raise ConfigError(f"{partial} belongs to a run on other training data; remove it to run {job.cell.label} afresh")
+    import torch
+
+    saved_at = torch.load(partial / TRAIN_STATE, weights_only=False)["iteration"]
+    _log(f"  {job.cell.label}: resuming after iteration {saved_at}")
+    done = [c for c in rec["checkpoints"] if c["iteration"] <= saved_at]
+    return done, float(rec["train_s"]), float(rec["eval_s"])
 
 
 def _worker_init() -> None:
