@@ -267,14 +267,16 @@ def test_cell_workers_end_with_a_killed_benchmark(tmp_path: Path) -> None:
 def test_a_reused_data_folder_must_match_the_generator(tmp_path: Path, attrs: dict, operators: str, ok: bool) -> None:
     import h5py
 
+    from s2i.sim.generate import check_reference_set
+
     expert = tmp_path / "mixed_expert.hdf5"
     with h5py.File(expert, "w") as f:
         f.create_group("data").attrs["s2i_generator"] = json.dumps({"task": "lift", **attrs})
     if ok:
-        protocol._check_generated("lift-10", tmp_path, expert, operators)
+        check_reference_set(expert, operators, "lift-10")
     else:
         with pytest.raises(ConfigError, match="remove"):
-            protocol._check_generated("lift-10", tmp_path, expert, operators)
+            check_reference_set(expert, operators, "lift-10")
 
 
 def test_a_stopped_cell_resumes_with_the_checkpoints_its_trainer_saved(tmp_path: Path) -> None:

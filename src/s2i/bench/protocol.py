@@ -327,25 +327,6 @@ def _log(msg: str) -> None:
     print(time.strftime("%H:%M:%S"), msg, flush=True)
 
 
-def _check_generated(setting: str, d: Path, expert: Path, operators: str) -> None:
-    """Refuse a reused data folder that today's generator would not write (an older expert set)."""
-    import h5py
-
-    from s2i.sim.generate import default_expert_source
-
-    with h5py.File(expert, "r") as f:
-        attrs = json.loads(f["data"].attrs.get("s2i_generator", "{}"))
-    model = attrs.get("operator_model", "v1")
-    source = attrs.get("expert_source", "scripted")
-    want = default_expert_source(operators)
-    if (model, source) != (operators, want):
-        raise ConfigError(
-            f"{setting}: {d} was generated with operators {model} and expert demos by {source}, but this profile "
-            f"generates operators {operators} with expert demos by {want}; remove {d} to regenerate it (cells "
-            "trained on the old data are refused by their data digest)"
-        )
-
-
 def prepare_setting(
     setting: str, profile: Profile, out: Path, source: DataSource | None = None, progress: bool = True
 ) -> dict[str, MethodResult]:
@@ -363,7 +344,9 @@ def prepare_setting(
                 expert_out=expert, workers=min(2, profile.workers), overwrite=True, progress=progress,
                 operators=profile.operators,
             )
-        _check_generated(setting, d, expert, profile.operators)
+        from s2i.sim.generate import check_reference_set
+
+        check_reference_set(expert, profile.operators, f"{setting}: {d}")
     else:
         mixed, expert = Path(source.mixed), Path(source.expert)
         for p in (mixed, expert):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import multiprocessing as mp
 import time
 from dataclasses import asdict, dataclass, field
@@ -214,6 +215,27 @@ def resolve_demo_ids(
 def default_expert_source(operators: str) -> str:
     """Who records the reference set unless told: v2's ``better`` operators; v1 has only the script."""
     return "scripted" if operators == "v1" else "operators"
+
+
+def check_reference_set(path: Path, operators: str, what: str) -> None:
+    """Refuse a reference set that this generator would not write for ``operators`` today.
+
+    Args:
+        what: how to name the folder in the message (``"lift-10: DIR"``), which the user removes
+            to regenerate it.
+    """
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        attrs = json.loads(f["data"].attrs.get("s2i_generator", "{}"))
+    model, source = attrs.get("operator_model", "v1"), attrs.get("expert_source", "scripted")
+    want = default_expert_source(operators)
+    if (model, source) != (operators, want):
+        raise ConfigError(
+            f"{what} was generated with operators {model} and expert demos by {source}, but operators {operators} "
+            f"now get expert demos by {want}; remove it to regenerate it (cells trained on the old data are refused "
+            "by their data digest)"
+        )
 
 
 def _expert_profile(profiles: Sequence[Any], demo_id: int) -> OperatorProfileV2:
