@@ -130,3 +130,37 @@ def test_positive_crop_gives_pieces_of_the_move() -> None:
     assert 0.3 < (lengths < 40).mean() < 0.6  # about half the positives are pieces
     off = SelectionConfig(time_scale=0.0)
     assert all(len(positive_view(p, rng, off, FRAME)) == 40 for _ in range(20))
+
+
+def test_bow_moves_points_sideways_by_a_sine_of_their_path_share() -> None:
+    """Hand-checked on a straight, unevenly timed 1 m move along x: the ends stay, each point moves
+    perpendicular to the chord by b sin(pi u), u its share of the path length, b <= amount x 1 m."""
+    from s2i.selection.augment import bow
+
+    x = np.array([0.0, 0.1, 0.25, 0.5, 0.8, 1.0])  # uneven steps: u is path share, not index share
+    p = np.column_stack([x, np.zeros(6), np.ones(6), np.arange(6.0)])  # a 4th (gripper) column
+    q = bow(p, np.random.default_rng(4), 0.3)
+    d = q[:, :3] - p[:, :3]
+    np.testing.assert_allclose(d[:, 0], 0.0, atol=1e-12)  # progress along the chord unchanged
+    np.testing.assert_array_equal(q[:, 3], p[:, 3])
+    size = np.linalg.norm(d, axis=1)
+    np.testing.assert_allclose(size, size[3] / np.sin(np.pi * 0.5) * np.sin(np.pi * x), atol=1e-12)
+    assert 0 < size.max() <= 0.3
+    # one direction for the whole path
+    np.testing.assert_allclose(np.cross(d[1], d[4]), 0.0, atol=1e-12)
+
+
+def test_reach_profile_is_the_minimum_jerk_blend() -> None:
+    from s2i.selection.augment import reach_profile
+
+    p = np.column_stack([np.linspace(0, 1, 21), np.zeros(21), np.zeros(21)])  # constant speed
+    q = reach_profile(p, np.random.default_rng(7), 1.0)
+    s = np.random.default_rng(7).uniform(0.0, 1.0)
+    u = np.linspace(0, 1, 21)
+    np.testing.assert_allclose(q[:, 0], (1 - s) * u + s * (10 * u**3 - 15 * u**4 + 6 * u**5), atol=1e-12)
+    speed = np.diff(q[:, 0])
+    assert (speed > 0).all() and speed[10] > speed[0] and speed[10] > speed[-1]  # slow ends, no stop
+    cfg = SelectionConfig(style_bow=0.2, style_profile=1.0)
+    assert len(positive_view(p, np.random.default_rng(0), cfg, FRAME)) > 0
+    with pytest.raises(Exception, match="style_profile"):
+        SelectionConfig(style_profile=1.5)

@@ -153,6 +153,10 @@ def positive_view(points: np.ndarray, rng: np.random.Generator, config: Selectio
     scale = np.exp(rng.uniform(np.log(1 - config.view_scale), np.log(1 + config.view_scale)))
     out = scale * out @ rotation_matrix(random_unit(rng)[0], ang).T + start
     p[:, :3] = out + random_unit(rng)[0] * rng.uniform(0, 1) * config.view_shift * frame.half_extent
+    if config.style_bow > 0:
+        p = bow(p, rng, config.style_bow)
+    if config.style_profile > 0 and len(p) > 3:
+        p = reach_profile(p, rng, config.style_profile)
     if config.time_scale > 0 and len(p) > 2:
         factor = np.exp(rng.uniform(np.log(1 - config.time_scale), np.log(1 + config.time_scale)))
         m = max(2, int(round((len(p) - 1) * factor)) + 1)
@@ -166,6 +170,53 @@ def positive_view(points: np.ndarray, rng: np.random.Generator, config: Selectio
         a = int(rng.integers(0, len(p) - size + 1))
         p = p[a : a + size]
     return p
+
+
+def bow(p: np.ndarray, rng: np.random.Generator, amount: float) -> np.ndarray:
+    """The same move along a path bowed to one side (a positive: a person's curved reach).
+
+    Each point moves by ``b sin(pi u) n``: u its share of the path length, n a random unit vector
+    perpendicular to the chord, b uniform in 0..``amount`` chord lengths. The ends stay put and
+    progress along the chord is unchanged, so a bow never turns into a detour or an overshoot.
+
+    Args:
+        p: (L, D) path.
+
+    Returns:
+        (L, D) bowed path.
+    """
+    xyz = p[:, :3]
+    chord = xyz[-1] - xyz[0]
+    length = float(np.linalg.norm(chord))
+    steps = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
+    if length < 1e-9 or steps.sum() < 1e-12:
+        return p
+    u = np.concatenate([[0.0], np.cumsum(steps)]) / steps.sum()
+    n = _perpendicular(chord / length, rng)
+    out = p.copy()
+    out[:, :3] += (rng.uniform(0.0, amount) * length * np.sin(np.pi * u))[:, None] * n
+    return out
+
+
+def reach_profile(p: np.ndarray, rng: np.random.Generator, amount: float) -> np.ndarray:
+    """The same path retimed towards a bell-shaped speed profile (a positive).
+
+    New step k of L replays the path at time ``(L - 1) phi(k / (L - 1))``, phi the blend
+    ``(1 - s) u + s (10 u^3 - 15 u^4 + 6 u^5)`` (:func:`s2i.sim.operators_v2.time_scaling`'s
+    minimum-jerk curve), s uniform in 0..``amount``: slow at both ends, up to 1.875x the mean
+    speed in the middle; monotone, so it never stops or turns back.
+
+    Args:
+        p: (L, D) path.
+
+    Returns:
+        (L, D) retimed path, same first and last point.
+    """
+    n = len(p)
+    u = np.linspace(0.0, 1.0, n)
+    s = rng.uniform(0.0, amount)
+    phi = (1.0 - s) * u + s * u**3 * (10.0 - 15.0 * u + 6.0 * u**2)
+    return resample(p, phi * (n - 1))
 
 
 def pace_warp(p: np.ndarray, rng: np.random.Generator, amplitude: float) -> np.ndarray:

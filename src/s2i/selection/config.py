@@ -148,6 +148,13 @@ class SelectionConfig:
         positive_crop: when < 1, half of the positives are a piece of the path (a window of
             positive_crop..100 % of its steps): segmentation cuts an operator's clean move at
             its extra stops, where the expert's move had none. 1 = off.
+        style_bow: positives also bow sideways by up to this fraction of their chord
+            (``augment.bow``; ours): a person's free-space moves are curved, by an amount that
+            is their habit, not a mistake. 0 = off.
+        style_profile: positives are also retimed towards the bell-shaped speed profile of
+            human reaching by a blend of up to this (``augment.reach_profile``; ours): slow at
+            both ends and fast in the middle, where a servoing script moves at constant speed.
+            0 = off, 1 = up to the full minimum-jerk profile.
         noise_kinds: trajectory noises for negatives; each negative draws 1..max_compose distinct
             kinds and applies them in sequence, each to the output of the previous one.
         noise_scale: multiplies every noise magnitude (they are expressed in the expert's own
@@ -196,6 +203,8 @@ class SelectionConfig:
     time_scale: float = 0.3
     pace_warp: float = 0.0
     positive_crop: float = 1.0
+    style_bow: float = 0.0
+    style_profile: float = 0.0
     noise_kinds: tuple[str, ...] = NOISE_KINDS
     max_compose: int = 3
     noise_scale: float = 1.0
@@ -236,9 +245,11 @@ class SelectionConfig:
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
         for name in ("momentum", "weight_decay", "workspace_margin", "chord_rotation_deg", "view_rotation_deg",
-                     "view_shift", "time_scale", "view_scale", "pace_warp"):
+                     "view_shift", "time_scale", "view_scale", "pace_warp", "style_bow"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not 0.0 <= self.style_profile <= 1.0:
+            raise ConfigError(f"style_profile must lie in [0, 1], got {self.style_profile}")
         if not 0.0 < self.positive_crop <= 1.0:
             raise ConfigError(f"positive_crop must lie in (0, 1], got {self.positive_crop}")
         for name in ("time_scale", "view_scale"):
