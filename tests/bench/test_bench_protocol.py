@@ -297,3 +297,34 @@ def test_a_stopped_cell_resumes_with_the_checkpoints_its_trainer_saved(tmp_path:
     assert protocol._partial_cell(partial, job) == (cps[:1], 10.0, 5.0)
     with pytest.raises(ConfigError, match="other training data"):
         protocol._partial_cell(partial, CellJob(job.cell, "x.hdf5", job.result_path, prof, 1.0, digest="def"))
+
+
+def test_a_cell_trains_on_one_torch_thread_wherever_it_runs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """In-process (``--workers 1``) as in a pool worker; the caller's thread count comes back."""
+    import torch
+
+    from s2i.bench import rollout
+
+    seen: list[int] = []
+
+    class _Trainer:
+        resumable = False
+
+        def train(self, dataset: Path, seed: int):
+            seen.append(torch.get_num_threads())
+            yield 1000, None
+
+    monkeypatch.setattr(protocol.Profile, "trainer", lambda self: _Trainer())
+    monkeypatch.setattr(rollout, "read_env_args", lambda path: {})
+    monkeypatch.setattr(rollout, "make_env", lambda args, space: type("E", (), {"close": lambda self: None})())
+    monkeypatch.setattr(rollout, "evaluate", lambda *a, **k: [type("R", (), {"success": True, "steps": 5})()])
+    prof = get_profile("quick", settings=("lift-10",), methods=("original",), seeds=(1,), workers=1)
+    job = CellJob(Cell("lift-10", "original", 1), "x.hdf5", str(tmp_path / "seed_1.json"), prof, 1.0)
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        rec = protocol.run_cell(job)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+    assert seen == [1] and rec["checkpoints"][0]["success_rate"] == 1.0

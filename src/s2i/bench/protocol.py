@@ -426,7 +426,20 @@ class CellJob:
 
 
 def run_cell(job: CellJob) -> dict:
-    """Train, evaluate every checkpoint, write the cell's JSON; return it. Runs in a worker."""
+    """Train, evaluate every checkpoint, write the cell's JSON; return it. On one torch thread
+    wherever it runs: CPU kernels sum gradients per thread, so another count (``--workers 1`` runs
+    cells in-process) would train another policy from the same seed."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _run_cell(job)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _run_cell(job: CellJob) -> dict:
     import torch
 
     from s2i.bench import rollout
@@ -435,8 +448,7 @@ def run_cell(job: CellJob) -> dict:
     setting = SETTINGS[cell.setting]
     env = rollout.make_env(rollout.read_env_args(Path(job.dataset)), prof.action_space)
     trainer = prof.trainer()
-    # A resumable trainer saves its state after each evaluated checkpoint, beside the cell's
-    # partial record, so a killed cell goes on from its last checkpoint (same result).
+    # A resumable trainer saves its state after each evaluated checkpoint beside the cell's partial record.
     partial = Path(job.result_path).with_suffix(".partial")
     resumable = getattr(trainer, "resumable", False)
     checkpoints, t_train, t_eval = _partial_cell(partial, job) if resumable else ([], 0.0, 0.0)
