@@ -142,9 +142,9 @@ def test_bc_rnn_trainer_weights_each_window_by_its_first_step(
     seen = {}
     real = policies.random_batches
 
-    def spy(dataset, batch_size, iterations, seed, weights=None):
+    def spy(dataset, batch_size, iterations, seed, weights=None, **kw):
         seen["data"], seen["weights"] = dataset, weights
-        return real(dataset, batch_size, iterations, seed, weights)
+        return real(dataset, batch_size, iterations, seed, weights, **kw)
 
     monkeypatch.setattr(policies, "random_batches", spy)
     torch.set_num_threads(1)

@@ -274,7 +274,7 @@ class BCRNNTrainer:
         algo = algo_factory("bc", config, obs_key_shapes=shapes, ac_dim=ac_dim, device=torch.device("cpu"))
         # windows are indexed demo by demo in data.demos order, one per step (pad_seq_length)
         weights = sampling_weights(dataset, list(data.demos))
-        key = {"dataset": _file_digest(dataset), "seed": int(seed), "config": repr(cfg)}
+        key = {"dataset": _file_digest(dataset), "seed": int(seed), "config": repr(cfg)} if state is not None else {}
         saved = _load_train_state(state, key) if state is not None else None
         start = saved["iteration"] if saved else 0
         loader = iter(random_batches(data, cfg.batch_size, cfg.iterations, seed, weights, skip=start))
