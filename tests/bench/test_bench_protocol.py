@@ -328,3 +328,46 @@ def test_a_cell_trains_on_one_torch_thread_wherever_it_runs(tmp_path: Path, monk
     finally:
         torch.set_num_threads(before)
     assert seen == [1] and rec["checkpoints"][0]["success_rate"] == 1.0
+
+
+def test_sigterm_stops_a_pool_run_without_waiting_for_its_cells(tmp_path: Path) -> None:
+    """``s2i bench run`` under SIGTERM: the pool's workers are ended, not waited for."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "parent.py"
+    script.write_text(
+        "import os, sys, time\n"
+        "from s2i.bench.protocol import run_jobs\n"
+        "from s2i.io.signals import sigterm_raises\n"
+        "if __name__ == '__main__':\n"
+        "    print('ready', flush=True)\n"
+        "    with sigterm_raises():\n"
+        "        run_jobs([120, 120], 2, lambda job, rec: None, runner=time.sleep)\n"
+    )
+    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert parent.stdout.readline().strip() == "ready"
+    time.sleep(8)  # let the two spawned workers start their cells
+    kids = subprocess.run(["pgrep", "-P", str(parent.pid), "-f", "spawn_main"], capture_output=True, text=True).stdout
+    children = [int(p) for p in kids.split()]  # the two workers (not multiprocessing's resource tracker)
+    assert len(children) == 2
+    t0 = time.time()
+    parent.send_signal(signal.SIGTERM)
+    try:
+        parent.wait(timeout=30)
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+    assert time.time() - t0 < 30 and parent.returncode != 0
+    time.sleep(1)
+    alive = []
+    for c in children:
+        try:
+            os.kill(c, 0)
+            alive.append(c)
+        except ProcessLookupError:
+            pass
+    assert alive == []

@@ -448,7 +448,6 @@ def _run_cell(job: CellJob) -> dict:
     setting = SETTINGS[cell.setting]
     env = rollout.make_env(rollout.read_env_args(Path(job.dataset)), prof.action_space)
     trainer = prof.trainer()
-    # A resumable trainer saves its state after each evaluated checkpoint beside the cell's partial record.
     partial = Path(job.result_path).with_suffix(".partial")
     resumable = getattr(trainer, "resumable", False)
     checkpoints, t_train, t_eval = _partial_cell(partial, job) if resumable else ([], 0.0, 0.0)
@@ -487,7 +486,7 @@ def _run_cell(job: CellJob) -> dict:
 
 
 def _partial_cell(partial: Path, job: CellJob) -> tuple[list[dict], float, float]:
-    """The evaluated checkpoints of a cell that was stopped, up to its trainer's last save."""
+    """The evaluated checkpoints of a stopped cell, up to its resumable trainer's last saved state."""
     from s2i.bench.policies import TRAIN_STATE
 
     path = partial / "checkpoints.json"
@@ -612,8 +611,8 @@ def run_jobs(
     jobs: list[CellJob], workers: int, finished: Callable[[CellJob, dict], None],
     runner: Callable[[CellJob], dict] = run_cell,
 ) -> None:
-    """Run ``jobs`` in ``workers`` spawned processes (one torch thread each; in-process when 1),
-    calling ``finished(job, record)`` as each one ends; a failure cancels the cells not started."""
+    """Run ``jobs`` in ``workers`` spawned processes (in-process when 1), calling ``finished(job, record)``
+    as each ends; a failure or SIGTERM cancels the cells not started and ends the running ones."""
     if workers == 1:
         for job in jobs:
             finished(job, runner(job))
@@ -629,6 +628,9 @@ def run_jobs(
         except BaseException:
             for fut in pending:
                 fut.cancel()
+            for proc in list(pool._processes.values()):  # the pool's exit would wait hours for them
+                proc.terminate()
+            pool.shutdown(wait=False, cancel_futures=True)
             raise
 
 
