@@ -93,7 +93,7 @@ def test_a_cell_trained_on_other_data_is_refused(mixed_h5: Path, tmp_path: Path)
     other generated data) the old cell is not mixed with new ones."""
     import h5py
 
-    from s2i.bench.methods import training_digest
+    from s2i.bench.policies import training_digest
 
     prof = get_profile("quick", settings=("lift-10",), methods=("original", "l2d_oracle"), seeds=(1,), workers=1)
     src = {"lift-10": DataSource(mixed_h5, mixed_h5)}

@@ -69,6 +69,7 @@ import numpy as np
 from s2i.episode import HIGH, LOW, Annotation, Episode
 from s2i.errors import ConfigError, DataError
 from s2i.formats.robomimic import RobomimicReader
+from s2i.bench.policies import training_digest
 from s2i.io import atomic_path
 from s2i.optimization import OptimizationConfig, guess_action_type, optimize_episode
 from s2i.sim.hdf5 import ground_truth_path, load_ground_truth, segment_ground_truth
@@ -471,25 +472,6 @@ def apply_method(
         steps_in=steps_in, steps_out=steps, seconds=time.perf_counter() - t0,
         info={"high_share": _high_share(anns)} if anns else {}, digest=training_digest(Path(out)),
     )
-
-
-def training_digest(path: Path) -> str:
-    """12 hex digits of SHA-256 over what a policy trains on in a method's file: per demo (in
-    order) its actions, low-dim observations and ``s2i_weight``. A finished benchmark cell keeps
-    it, so a cell trained on other data (e.g. before a default of s2i changed) is not mixed with new ones."""
-    import hashlib
-
-    h = hashlib.sha256()
-    with h5py.File(path, "r") as f:
-        data = f["data"]
-        for name in sorted(data, key=lambda n: int(n.split("_")[-1])):
-            g = data[name]
-            keys = ["actions", *(f"obs/{k}" for k in sorted(g["obs"])), *(["s2i_weight"] if "s2i_weight" in g else [])]
-            for k in keys:
-                a = np.ascontiguousarray(g[k][()])
-                h.update(f"{name}/{k}:{a.dtype.str}:{a.shape}".encode())
-                h.update(a.tobytes())
-    return h.hexdigest()[:12]
 
 
 def _high_share(anns: Mapping[str, Annotation]) -> float:

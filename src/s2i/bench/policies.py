@@ -104,6 +104,25 @@ def random_batches(dataset, batch_size: int, iterations: int, seed: int, weights
     return DataLoader(dataset, batch_size=batch_size, sampler=sampler, num_workers=0, drop_last=True)
 
 
+def training_digest(path: Path) -> str:
+    """12 hex digits of SHA-256 over what a policy trains on in a method's file: per demo (in
+    order) its actions, low-dim observations and ``s2i_weight``. A finished benchmark cell keeps
+    it, so a cell trained on other data (e.g. before a default of s2i changed) is not mixed with new ones."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with h5py.File(path, "r") as f:
+        data = f["data"]
+        for name in sorted(data, key=lambda n: int(n.split("_")[-1])):
+            g = data[name]
+            keys = ["actions", *(f"obs/{k}" for k in sorted(g["obs"])), *(["s2i_weight"] if "s2i_weight" in g else [])]
+            for k in keys:
+                a = np.ascontiguousarray(g[k][()])
+                h.update(f"{name}/{k}:{a.dtype.str}:{a.shape}".encode())
+                h.update(a.tobytes())
+    return h.hexdigest()[:12]
+
+
 def _optimizer_states(optimizers: Mapping) -> dict:
     """robomimic's ``{name: optimizer | [optimizer, ...] | None}`` as state dicts (also schedulers)."""
     def one(o):
@@ -274,8 +293,10 @@ class BCRNNTrainer:
         algo = algo_factory("bc", config, obs_key_shapes=shapes, ac_dim=ac_dim, device=torch.device("cpu"))
         # windows are indexed demo by demo in data.demos order, one per step (pad_seq_length)
         weights = sampling_weights(dataset, list(data.demos))
-        key = {"dataset": _file_digest(dataset), "seed": int(seed), "config": repr(cfg)} if state is not None else {}
-        saved = _load_train_state(state, key) if state is not None else None
+        saved = key = None
+        if state is not None:
+            key = {"dataset": training_digest(dataset), "seed": int(seed), "config": repr(cfg)}
+            saved = _load_train_state(state, key)
         start = saved["iteration"] if saved else 0
         loader = iter(random_batches(data, cfg.batch_size, cfg.iterations, seed, weights, skip=start))
         if saved:  # after iter(): creating the iterator draws from torch's global generator once
@@ -304,16 +325,6 @@ class BCRNNTrainer:
                             "lr_schedulers": _optimizer_states(algo.lr_schedulers),
                             "torch_rng": torch.get_rng_state(), "numpy_rng": np.random.get_state(),
                         }, tmp)
-
-
-def _file_digest(path: Path) -> str:
-    import hashlib
-
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()[:16]
 
 
 def _load_train_state(state: Path, key: dict) -> dict | None:

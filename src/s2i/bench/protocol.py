@@ -32,8 +32,8 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Mapping
 
-from s2i.bench.methods import METHODS, MethodResult, apply_method, method_spec, training_digest
-from s2i.bench.policies import BCRNNConfig, BCRNNTrainer, checkpoints_of
+from s2i.bench.methods import METHODS, MethodResult, apply_method, method_spec
+from s2i.bench.policies import BCRNNConfig, BCRNNTrainer, checkpoints_of, training_digest
 from s2i.errors import ConfigError, DataError
 from s2i.io import atomic_path
 
