@@ -44,16 +44,19 @@ def _velocity_keyframes_loop(pos: np.ndarray, thr: float, min_steps: int) -> lis
     return out
 
 
-def _merge_loop(keys, length: int, min_gap: int, min_length: int) -> list[int]:
+def _merge_loop(keys, length: int, min_gap: int, min_length: int, secondary=()) -> list[int]:
+    """Primary keyframes greedily in time; then each secondary one (in time order) that is at
+    least the gap away from the start and from every boundary accepted so far."""
     gap = max(min_gap, min_length)
     accepted, last = [], 0
     for t in sorted(set(keys)):
         if min_length <= t <= length - min_length and t - last >= gap:
             accepted.append(t)
             last = t
-    if accepted and length - accepted[-1] < min_length:
-        accepted.pop()
-    return [0, *accepted, length]
+    for t in sorted(set(secondary)):
+        if min_length <= t <= length - min_length and all(abs(t - a) >= gap for a in [0] + accepted):
+            accepted.append(t)
+    return [0, *sorted(accepted), length]
 
 
 def _random_qpos(rng, n: int, joints: int) -> np.ndarray:
@@ -142,6 +145,47 @@ def test_velocity_keyframes_match_a_plain_loop():
         assert got.tolist() == _velocity_keyframes_loop(pos, thr, k), i
 
 
+def _percentile95_loop(values: list[float]) -> float:
+    """Linear-interpolation percentile (numpy's default), written out."""
+    v = sorted(values)
+    pos = 0.95 * (len(v) - 1)
+    lo = int(pos)
+    return v[lo] + (v[min(lo + 1, len(v) - 1)] - v[lo]) * (pos - lo)
+
+
+def test_relative_stop_threshold_matches_a_plain_loop():
+    rng = np.random.default_rng(3)
+    for i in range(150):
+        n = int(rng.integers(2, 80))
+        steps = rng.normal(0, 0.004, size=(n, 3))
+        steps[rng.random(n) < rng.random()] *= 0.1
+        pos = np.cumsum(steps, axis=0)
+        frac, k = float(rng.choice([0.05, 0.2, 0.5])), int(rng.integers(1, 5))
+        speed = [float(np.sqrt(sum((a - b) ** 2 for a, b in zip(p, q)))) for p, q in zip(pos[1:].tolist(), pos[:-1].tolist())]
+        thr = frac * _percentile95_loop(speed) if speed else 0.0
+        got = velocity_keyframes(pos, SegmentationConfig(stop_fraction=frac, min_stop_steps=k))
+        assert got.tolist() == _velocity_keyframes_loop(pos, thr, k), i
+
+
+def test_stops_do_not_depend_on_the_operators_speed():
+    # Two sub-moves with a slow hand-over between them (2 mm/step against a 13 mm/step peak), as
+    # a person moves; the same path 15 % faster (every step 1.15x longer: the hand-over at
+    # 2.3 mm/step) must keep its stop. An absolute 2 mm/step threshold loses it.
+    speed = np.concatenate([np.full(15, 0.013), np.full(6, 0.002), np.full(15, 0.008)])
+    slow = np.stack([np.concatenate([[0.0], np.cumsum(speed)]), np.zeros(37), np.zeros(37)], axis=1)
+    fast = slow * 1.15
+    rel = SegmentationConfig()
+    assert velocity_keyframes(slow, rel).tolist() == velocity_keyframes(fast, rel).tolist() == [18]
+    absolute = SegmentationConfig(velocity_threshold=0.0021)
+    assert velocity_keyframes(slow, absolute).tolist() == [18]
+    assert velocity_keyframes(fast, absolute).tolist() == []
+    # the peak is the 95th percentile: one jolt 10x faster than the rest does not move the threshold
+    jolt = speed.copy()
+    jolt[3] = 0.13
+    jolted = np.stack([np.concatenate([[0.0], np.cumsum(jolt)]), np.zeros(37), np.zeros(37)], axis=1)
+    assert velocity_keyframes(jolted, rel).tolist() == [18]
+
+
 def test_velocity_keyframes_by_hand():
     # speeds: 1, 0, 0, 0, 1, 0, 0, 1 (x moves by 1 or stays): slow runs [1, 4) and [5, 7)
     x = np.array([0, 1, 1, 1, 1, 2, 2, 2, 3], dtype=float)
@@ -165,6 +209,9 @@ def test_merge_matches_a_plain_loop():
         got = merge_keyframes(keys, length, gap, min_len)
         assert got.dtype == np.int64
         assert got.tolist() == _merge_loop(keys.tolist(), length, gap, min_len)
+        stops = rng.integers(-5, length + 5, size=int(rng.integers(0, 20)))
+        got = merge_keyframes(keys, length, gap, min_len, secondary=stops)
+        assert got.tolist() == _merge_loop(keys.tolist(), length, gap, min_len, stops.tolist())
 
 
 def test_merge_by_hand():
@@ -174,6 +221,15 @@ def test_merge_by_hand():
     assert merge_keyframes(np.array([4, 116]), 120, min_gap=0, min_length=5).tolist() == [0, 120]
     # exactly min_gap apart: kept
     assert merge_keyframes(np.array([20, 35]), 120, min_gap=15, min_length=5).tolist() == [0, 20, 35, 120]
+    # a stop 14 steps before a grasp gives way to the grasp (greedy in time it would win), one
+    # 15 steps before stays; stops are merged among themselves in time order
+    grasp = np.array([37])
+    assert merge_keyframes(grasp, 60, 15, 5, secondary=np.array([23])).tolist() == [0, 37, 60]
+    assert merge_keyframes(grasp, 60, 15, 5, secondary=np.array([22])).tolist() == [0, 22, 37, 60]
+    assert merge_keyframes(np.array([40]), 120, 15, 5, secondary=np.array([10, 20, 30, 60, 70, 80])).tolist() == \
+        [0, 20, 40, 60, 80, 120]
+    # a stop closer than min_length to the end is dropped like a primary keyframe
+    assert merge_keyframes(np.array([], dtype=int), 60, 15, 5, secondary=np.array([30, 56])).tolist() == [0, 30, 60]
 
 
 def test_segment_episode_combines_both_sources():
@@ -188,7 +244,8 @@ def test_segment_episode_combines_both_sources():
     assert segment_episode(ep, SegmentationConfig()).tolist() == [0, 45, 75, 100]
     assert segment_episode(ep, SegmentationConfig(velocity_keyframes=False)).tolist() == [0, 75, 100]
     assert segment_episode(ep, SegmentationConfig(gripper_source="none")).tolist() == [0, 45, 100]
-    assert segment_episode(ep, SegmentationConfig(min_gap=40)).tolist() == [0, 45, 100]
+    # the gripper change survives merging, the stop 30 steps before it does not
+    assert segment_episode(ep, SegmentationConfig(min_gap=40)).tolist() == [0, 75, 100]
     # the joint positions reach the gripper keyframes when the commands carry no change
     closing = np.clip(0.08 - 0.004 * np.maximum(np.arange(n) - 80, 0), 0.02, 0.08)
     ep_q = Episode("q", np.concatenate([actions[:, :6], np.ones((n, 1))], axis=1), pos,

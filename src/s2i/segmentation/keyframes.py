@@ -3,7 +3,16 @@
 A keyframe is a step where the gripper state changes, or where the end-effector velocity
 approaches zero. Keyframes closer than ``min_gap`` steps are merged (the official release merges
 keyframes closer than 15 steps), and segments shorter than ``min_length`` are absorbed into a
-neighbour. The result is a demo's segment boundaries as half-open offsets
+neighbour.
+
+Two choices keep the segmentation of different operators' demos of one task consistent, which
+selection relies on (a segment is judged against expert segments of the same phase):
+
+- "Approaches zero" is relative to the demo's own speed: with an absolute threshold, an operator
+  who moves 10 % faster between two sub-moves leaves the stop unmarked, and that demo's approach
+  and descent become one segment that no expert segment resembles.
+- A gripper change is a semantic phase boundary and always survives merging; a velocity keyframe
+  within ``min_gap`` of one is dropped instead of it. The result is a demo's segment boundaries as half-open offsets
 ``0 = b_0 < b_1 < ... < b_S = T``.
 
 Everything here is vectorized over the episode: no Python loop per step.
@@ -32,8 +41,11 @@ class SegmentationConfig:
             the Panda) between steps ``gripper_window`` apart that counts as opening/closing.
         gripper_window: steps over which a qpos change is measured.
         velocity_keyframes: also place keyframes where the speed approaches zero.
-        velocity_threshold: speed (position units per step) below which the robot counts as
-            stopped; with robosuite at 20 Hz, 0.002 m/step is 4 cm/s.
+        stop_fraction: the robot counts as stopped below this fraction of the demo's peak speed
+            (the 95th percentile of its step speeds), so the keyframes do not change when an
+            operator moves uniformly faster or slower.
+        velocity_threshold: an absolute speed (position units per step) to use instead of
+            ``stop_fraction``, e.g. 0.002 (with robosuite at 20 Hz: 4 cm/s); None: relative.
         min_stop_steps: a stop must last this many consecutive steps to make a keyframe (single
             slow steps are noise).
         min_gap: keyframes closer than this many steps are merged into the earlier one.
@@ -44,7 +56,8 @@ class SegmentationConfig:
     gripper_threshold: float = 0.002
     gripper_window: int = 3
     velocity_keyframes: bool = True
-    velocity_threshold: float = 0.002
+    stop_fraction: float = 0.2
+    velocity_threshold: float | None = None
     min_stop_steps: int = 3
     min_gap: int = 15
     min_length: int = 5
@@ -55,8 +68,10 @@ class SegmentationConfig:
         for name in ("gripper_window", "min_stop_steps", "min_length"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("min_gap", "velocity_threshold", "gripper_threshold"):
+        for name in ("min_gap", "stop_fraction", "velocity_threshold", "gripper_threshold"):
             v = getattr(self, name)
+            if v is None and name == "velocity_threshold":
+                continue
             if not (np.isfinite(v) and v >= 0):  # NaN compares false both ways and would switch keyframes off
                 raise ConfigError(f"{name} must be a finite number >= 0, got {v}")
 
@@ -111,35 +126,49 @@ def velocity_keyframes(eef_pos: np.ndarray, config: SegmentationConfig) -> np.nd
 
     Returns:
         (K,) sorted int steps: the middle of every run of at least ``min_stop_steps`` steps whose
-        speed is below ``velocity_threshold``.
+        speed is below the stop threshold (``stop_fraction`` x the 95th-percentile speed, or
+        ``velocity_threshold``).
     """
     speed = np.linalg.norm(np.diff(eef_pos, axis=0), axis=1)
-    slow = np.concatenate([[False], speed < config.velocity_threshold, [False]])
+    if config.velocity_threshold is not None:
+        threshold = config.velocity_threshold
+    else:
+        # The 95th percentile, not the maximum: one spike (a jolt, a teleoperation glitch) would
+        # otherwise raise the threshold for the whole demo.
+        threshold = config.stop_fraction * float(np.percentile(speed, 95)) if speed.size else 0.0
+    slow = np.concatenate([[False], speed < threshold, [False]])
     edges = np.flatnonzero(slow[1:] != slow[:-1])
     starts, stops = edges[0::2], edges[1::2]
     long_enough = (stops - starts) >= config.min_stop_steps
     return ((starts + stops) // 2)[long_enough].astype(np.int64)
 
 
-def merge_keyframes(keyframes: np.ndarray, length: int, min_gap: int, min_length: int) -> np.ndarray:
+def merge_keyframes(keyframes: np.ndarray, length: int, min_gap: int, min_length: int,
+                    secondary: np.ndarray | None = None) -> np.ndarray:
     """Turn raw keyframes into boundaries ``(S+1,)``: merged, away from the ends, sorted.
 
     Keyframes are merged greedily in time: a keyframe closer than ``min_gap`` (or ``min_length``)
     to the previously accepted one is dropped, as is one closer than ``min_length`` to the end.
+    ``secondary`` keyframes (velocity stops) are then added, greedily in time, where they are at
+    least that gap from the start and from every accepted keyframe (and ``min_length`` from the
+    end), so they never displace one of ``keyframes`` (gripper changes).
     """
-    k = np.unique(keyframes)
-    k = k[(k >= min_length) & (k <= length - min_length)]
     gap = max(min_gap, min_length)
     accepted: list[int] = []
-    last = 0
-    # Greedy in time order; the number of raw keyframes is small (tens), so this loop is cheap.
-    for t in k.tolist():
-        if t - last >= gap:
+    # Greedy in time order; the number of raw keyframes is small (tens), so these loops are cheap.
+    for t in _inside(keyframes, length, min_length):
+        if t - (accepted[-1] if accepted else 0) >= gap:
             accepted.append(t)
-            last = t
-    if accepted and length - accepted[-1] < min_length:
-        accepted.pop()
+    if secondary is not None:
+        for t in _inside(secondary, length, min_length):
+            if min(abs(t - a) for a in [0, *accepted]) >= gap:
+                accepted = sorted([*accepted, t])
     return np.array([0, *accepted, length], dtype=np.int64)
+
+
+def _inside(keyframes: np.ndarray, length: int, min_length: int) -> list[int]:
+    k = np.unique(keyframes)
+    return k[(k >= min_length) & (k <= length - min_length)].tolist()
 
 
 def segment_episode(episode: Episode, config: SegmentationConfig = SegmentationConfig()) -> np.ndarray:
@@ -148,10 +177,9 @@ def segment_episode(episode: Episode, config: SegmentationConfig = SegmentationC
     Returns:
         (S+1,) int64 offsets with ``b_0 = 0`` and ``b_S = T``.
     """
-    keys = [gripper_keyframes(episode.actions, episode.gripper, config)]
-    if config.velocity_keyframes:
-        keys.append(velocity_keyframes(episode.eef_pos, config))
-    return merge_keyframes(np.concatenate(keys), episode.length, config.min_gap, config.min_length)
+    gripper = gripper_keyframes(episode.actions, episode.gripper, config)
+    stops = velocity_keyframes(episode.eef_pos, config) if config.velocity_keyframes else None
+    return merge_keyframes(gripper, episode.length, config.min_gap, config.min_length, secondary=stops)
 
 
 def segments_of(episode: Episode, boundaries: np.ndarray) -> list[Segment]:
