@@ -58,7 +58,7 @@ def _keys(eef_pos: str, eef_quat: str, gripper: str, images: Optional[list[str]]
     return KeyMap(eef_pos=eef_pos, eef_quat=eef_quat or None, gripper=gripper or None, images=tuple(images or ()))
 
 
-def _seg_config(min_gap: int, velocity: bool, velocity_threshold: float, gripper_source: str) -> SegmentationConfig:
+def _seg_config(min_gap: int, velocity: bool, velocity_threshold: Optional[float], gripper_source: str) -> SegmentationConfig:
     return SegmentationConfig(
         min_gap=min_gap, velocity_keyframes=velocity, velocity_threshold=velocity_threshold, gripper_source=gripper_source
     )
@@ -66,7 +66,9 @@ def _seg_config(min_gap: int, velocity: bool, velocity_threshold: float, gripper
 
 MinGapOpt = typer.Option(15, "--min-gap", help="Merge keyframes closer than this many steps.")
 VelocityOpt = typer.Option(True, "--velocity-keyframes/--no-velocity-keyframes", help="Keyframes where the arm stops.")
-VelThreshOpt = typer.Option(0.002, "--velocity-threshold", help="Speed (position units per step) that counts as stopped.")
+VelThreshOpt = typer.Option(None, "--velocity-threshold",
+                            help="Speed (position units per step) that counts as stopped "
+                                 "(default: a fifth of each demo's peak speed).")
 GripSrcOpt = typer.Option("auto", "--gripper-source", help="Gripper keyframes from: auto, action, qpos or none.")
 DeltaThetaOpt = typer.Option(75.0, "--delta-theta", help="Algorithm 1 tolerance angle (degrees).")
 ActionTypeOpt = typer.Option("auto", "--action-type", help="relative, absolute or auto (guessed).")
@@ -119,7 +121,7 @@ def segment(
     demos: Optional[str] = DemosOpt,
     min_gap: int = MinGapOpt,
     velocity: bool = VelocityOpt,
-    velocity_threshold: float = VelThreshOpt,
+    velocity_threshold: Optional[float] = VelThreshOpt,
     gripper_source: str = GripSrcOpt,
     workers: Optional[int] = WorkersOpt,
     engine: str = EngineOpt,
@@ -151,7 +153,7 @@ def optimize(
     demos: Optional[str] = DemosOpt,
     min_gap: int = MinGapOpt,
     velocity: bool = VelocityOpt,
-    velocity_threshold: float = VelThreshOpt,
+    velocity_threshold: Optional[float] = VelThreshOpt,
     gripper_source: str = GripSrcOpt,
     delta_theta: float = DeltaThetaOpt,
     action_type: str = ActionTypeOpt,

@@ -33,7 +33,7 @@ def run(
     demos: Optional[str] = c.DemosOpt,
     min_gap: int = c.MinGapOpt,
     velocity: bool = c.VelocityOpt,
-    velocity_threshold: float = c.VelThreshOpt,
+    velocity_threshold: Optional[float] = c.VelThreshOpt,
     gripper_source: str = c.GripSrcOpt,
     backbone: Optional[str] = typer.Option(None, help="Segment model backbone: small (CPU default), resnet18, resnet50 (paper)."),
     epochs: Optional[int] = typer.Option(None, help="Training epochs of the segment model."),
