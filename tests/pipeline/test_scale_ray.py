@@ -54,3 +54,60 @@ def test_bad_data_in_a_ray_task_is_the_plain_error(tmp_path, local_ray):
     with pytest.raises(DataError, match="demo_6"):
         optimize_dataset(mixed, tmp_path / "out.hdf5", RunConfig(), workers=2, engine="ray")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["mixed.hdf5"]
+
+
+def _dies_once(work, model, names):
+    """A shard that kills its Ray worker process the first time any shard runs (marker file)."""
+    import os
+
+    from s2i.engine_ray import ray_shard
+
+    marker = os.environ["S2I_TEST_DIE_MARKER"]
+    if os.environ.get("S2I_TEST_DIE_ALWAYS") or not os.path.exists(marker):
+        open(marker, "w").close()
+        os._exit(1)  # the worker dies as under the OOM killer: no exception, no cleanup
+    return ray_shard(work, model, names)
+
+
+@pytest.fixture
+def dying_ray(tmp_path, monkeypatch):
+    """``--engine ray`` whose shard function kills its worker (see ``_dies_once``); returns the
+    marker path, which exists once a worker has died."""
+    import sys
+
+    from ray import cloudpickle  # Ray's own copy, the one that pickles its tasks
+
+    import s2i.engine_ray as engine_ray
+
+    # By value: the Ray workers cannot import this test module by name.
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    monkeypatch.setattr(engine_ray, "ray_shard", _dies_once)
+    marker = tmp_path / "died"
+    yield marker
+    cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+
+
+def _restart_ray(env: dict) -> None:
+    # Ray workers take their environment from ray.init's runtime_env, fixed per cluster.
+    ray.shutdown()
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, runtime_env={"env_vars": env})
+
+
+def test_a_ray_worker_that_dies_is_retried_and_the_bytes_are_the_same(tmp_path, local_ray, dying_ray):
+    mixed = make_robomimic(tmp_path / "mixed.hdf5", n=8, length=60, seed=1)
+    optimize_dataset(mixed, tmp_path / "local.hdf5", RunConfig(), workers=1)
+    _restart_ray({"S2I_TEST_DIE_MARKER": str(dying_ray)})
+    optimize_dataset(mixed, tmp_path / "ray.hdf5", RunConfig(), workers=2, engine="ray")
+    assert dying_ray.exists()  # a worker did die
+    assert sha256(tmp_path / "local.hdf5") == sha256(tmp_path / "ray.hdf5")
+
+
+def test_a_ray_worker_that_keeps_dying_is_one_error_and_nothing_is_written(tmp_path, local_ray, dying_ray):
+    from s2i.engine_ray import MAX_RETRIES
+    from s2i.errors import WorkerError
+
+    mixed = make_robomimic(tmp_path / "mixed.hdf5", n=8, length=60, seed=1)
+    _restart_ray({"S2I_TEST_DIE_MARKER": str(dying_ray), "S2I_TEST_DIE_ALWAYS": "1"})
+    with pytest.raises(WorkerError, match=f"died .* after {MAX_RETRIES} retries; nothing was written"):
+        optimize_dataset(mixed, tmp_path / "out.hdf5", RunConfig(), workers=2, engine="ray")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["died", "mixed.hdf5"]
