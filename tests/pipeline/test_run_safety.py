@@ -244,8 +244,12 @@ def _interrupted_run(tmp_path, work, mixed, expert, phase, sig, extra=()):
     out = work / "clean.hdf5"
     cmd = [sys.executable, "-c", DRIVER, phase, str(flag), "run", str(mixed), "--expert", str(expert), "-o", str(out),
            *FAST[:4], "--epochs", "3", *FAST[6:], *extra]
+    # SIGINT back to its default in the child: under nohup or as a background job of a script the
+    # test process ignores it, the child would inherit that, and Python then never raises
+    # KeyboardInterrupt.
     proc = subprocess.Popen(cmd, env={**os.environ, "PYTHONPATH": str(SRC)}, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 240
     while not flag.exists():
         if proc.poll() is not None or time.monotonic() > deadline:
