@@ -11,9 +11,10 @@ selection relies on (a segment is judged against expert segments of the same pha
 - "Approaches zero" is relative to the demo's own speed: with an absolute threshold, an operator
   who moves 10 % faster between two sub-moves leaves the stop unmarked, and that demo's approach
   and descent become one segment that no expert segment resembles.
-- A gripper change is a semantic phase boundary and always survives merging; a velocity keyframe
-  within ``min_gap`` of one is dropped instead of it. The result is a demo's segment boundaries as half-open offsets
-``0 = b_0 < b_1 < ... < b_S = T``.
+- A gripper change is a semantic phase boundary and never gives way to a velocity keyframe: a
+  velocity keyframe within ``min_gap`` of one is dropped instead.
+
+The result is a demo's segment boundaries as half-open offsets ``0 = b_0 < b_1 < ... < b_S = T``.
 
 Everything here is vectorized over the episode: no Python loop per step.
 """
@@ -48,7 +49,8 @@ class SegmentationConfig:
             ``stop_fraction``, e.g. 0.002 (with robosuite at 20 Hz: 4 cm/s); None: relative.
         min_stop_steps: a stop must last this many consecutive steps to make a keyframe (single
             slow steps are noise).
-        min_gap: keyframes closer than this many steps are merged into the earlier one.
+        min_gap: of two keyframes closer than this many steps one is dropped: the velocity
+            keyframe when one is a gripper change, else the later one.
         min_length: no segment is shorter than this; keyframes that would create one are dropped.
     """
 
