@@ -28,9 +28,22 @@ def _qpos_keyframes_loop(qpos: np.ndarray, w: int, thr: float) -> list[int]:
     return out
 
 
+def _speeds_loop(pos: np.ndarray) -> list[float]:
+    """Euclidean length of each step of a (T, 3) path."""
+    return [float(np.sqrt(sum((a - b) ** 2 for a, b in zip(p, q)))) for p, q in zip(pos[1:].tolist(), pos[:-1].tolist())]
+
+
+def _random_path(rng) -> np.ndarray:
+    """(n, 3) random walk of 2-79 steps in which a random share of the steps is 10x slower."""
+    n = int(rng.integers(2, 80))
+    steps = rng.normal(0, 0.004, size=(n, 3))
+    steps[rng.random(n) < rng.random()] *= 0.1
+    return np.cumsum(steps, axis=0)
+
+
 def _velocity_keyframes_loop(pos: np.ndarray, thr: float, min_steps: int) -> list[int]:
     """Middle of each run of >= min_steps consecutive steps slower than thr."""
-    speed = [float(np.sqrt(sum((a - b) ** 2 for a, b in zip(p, q)))) for p, q in zip(pos[1:].tolist(), pos[:-1].tolist())]
+    speed = _speeds_loop(pos)
     out, t = [], 0
     while t < len(speed):
         if speed[t] < thr:
@@ -135,10 +148,7 @@ def test_action_and_auto_sources():
 def test_velocity_keyframes_match_a_plain_loop():
     rng = np.random.default_rng(1)
     for i in range(150):
-        n = int(rng.integers(2, 80))
-        steps = rng.normal(0, 0.004, size=(n, 3))
-        steps[rng.random(n) < rng.random()] *= 0.1
-        pos = np.cumsum(steps, axis=0)
+        pos = _random_path(rng)
         thr, k = float(rng.choice([0.001, 0.002, 0.005])), int(rng.integers(1, 5))
         got = velocity_keyframes(pos, SegmentationConfig(velocity_threshold=thr, min_stop_steps=k))
         assert got.dtype == np.int64
@@ -156,12 +166,9 @@ def _percentile95_loop(values: list[float]) -> float:
 def test_relative_stop_threshold_matches_a_plain_loop():
     rng = np.random.default_rng(3)
     for i in range(150):
-        n = int(rng.integers(2, 80))
-        steps = rng.normal(0, 0.004, size=(n, 3))
-        steps[rng.random(n) < rng.random()] *= 0.1
-        pos = np.cumsum(steps, axis=0)
+        pos = _random_path(rng)
         frac, k = float(rng.choice([0.05, 0.2, 0.5])), int(rng.integers(1, 5))
-        speed = [float(np.sqrt(sum((a - b) ** 2 for a, b in zip(p, q)))) for p, q in zip(pos[1:].tolist(), pos[:-1].tolist())]
+        speed = _speeds_loop(pos)
         thr = frac * _percentile95_loop(speed) if speed else 0.0
         got = velocity_keyframes(pos, SegmentationConfig(stop_fraction=frac, min_stop_steps=k))
         assert got.tolist() == _velocity_keyframes_loop(pos, thr, k), i
@@ -170,9 +177,13 @@ def test_relative_stop_threshold_matches_a_plain_loop():
 def test_stops_do_not_depend_on_the_operators_speed():
     # Two sub-moves with a slow hand-over between them (2 mm/step against a 13 mm/step peak), as
     # a person moves; the same path 15 % faster (every step 1.15x longer: the hand-over at
-    # 2.3 mm/step) must keep its stop. An absolute 2 mm/step threshold loses it.
+    # 2.3 mm/step) must keep its stop. An absolute threshold between the two (2.1 mm/step) loses it.
+    def along_x(speeds: np.ndarray) -> np.ndarray:
+        x = np.concatenate([[0.0], np.cumsum(speeds)])
+        return np.stack([x, 0 * x, 0 * x], axis=1)
+
     speed = np.concatenate([np.full(15, 0.013), np.full(6, 0.002), np.full(15, 0.008)])
-    slow = np.stack([np.concatenate([[0.0], np.cumsum(speed)]), np.zeros(37), np.zeros(37)], axis=1)
+    slow = along_x(speed)
     fast = slow * 1.15
     rel = SegmentationConfig()
     assert velocity_keyframes(slow, rel).tolist() == velocity_keyframes(fast, rel).tolist() == [18]
@@ -182,8 +193,7 @@ def test_stops_do_not_depend_on_the_operators_speed():
     # the peak is the 95th percentile: one jolt 10x faster than the rest does not move the threshold
     jolt = speed.copy()
     jolt[3] = 0.13
-    jolted = np.stack([np.concatenate([[0.0], np.cumsum(jolt)]), np.zeros(37), np.zeros(37)], axis=1)
-    assert velocity_keyframes(jolted, rel).tolist() == [18]
+    assert velocity_keyframes(along_x(jolt), rel).tolist() == [18]
 
 
 def test_velocity_keyframes_by_hand():

@@ -66,10 +66,10 @@ from typing import Callable, Iterable, Mapping
 import h5py
 import numpy as np
 
+from s2i.bench.policies import training_digest
 from s2i.episode import HIGH, LOW, Annotation, Episode
 from s2i.errors import ConfigError, DataError
 from s2i.formats.robomimic import RobomimicReader
-from s2i.bench.policies import training_digest
 from s2i.io import atomic_path
 from s2i.optimization import OptimizationConfig, guess_action_type, optimize_episode
 from s2i.sim.hdf5 import ground_truth_path, load_ground_truth, segment_ground_truth
