@@ -4,8 +4,9 @@
 (the `s2i_quality` of each segment of an s2i robomimic output, e.g. a benchmark cell's
 `data/<setting>/s2i_annotated.hdf5`) and compares them with `s2i.sim.segment_ground_truth` of the
 mixed dataset it was made from (`MIXED.gt.hdf5` beside it). It prints one line per demo (level,
-predicted and true label strings, the vote scores) and the low-quality F1, per level too, and
-writes them as JSON::
+predicted and true label strings, the vote scores, each segment's pace: the median step of the
+end effector in mm) and the low-quality F1, per level too, and the mean pace of the clean segments
+it kept and of those it flagged, and writes them as JSON::
 
     python benchmarks/selection_of_run.py benchmarks/results/decisive/data/lift-10/s2i_annotated.hdf5 \
         benchmarks/results/decisive/data/lift-10/mixed.hdf5 --out benchmarks/results/decisive/selection_lift-10.json
@@ -32,7 +33,7 @@ def run_labels(annotated: Path, mixed: Path) -> list[dict]:
 
     gt = load_ground_truth(ground_truth_path(mixed))
     rows = []
-    with open_dataset(annotated) as reader:
+    with open_dataset(annotated) as reader, open_dataset(mixed) as source:
         for name in reader.names:
             ann = reader.annotation(name)
             if ann is None:
@@ -42,8 +43,28 @@ def run_labels(annotated: Path, mixed: Path) -> list[dict]:
                 "pred_low": (ann.quality == LOW).tolist(),
                 "true_low": segment_ground_truth(gt, name, ann.boundaries).tolist(),
                 "score": [round(float(s), 3) for s in ann.score],
+                "pace_mm": _pace_mm(source.load(name).eef_pos, ann.boundaries),
             })
     return rows
+
+
+def _pace_mm(eef_pos: np.ndarray, boundaries: np.ndarray) -> list[float]:
+    """(S,) median step length (mm) of each segment of an (L, 3) path, from the source data."""
+    step = np.linalg.norm(np.diff(eef_pos, axis=0), axis=1)
+    return [round(1000 * float(np.median(step[a:max(b - 1, a + 1)])), 2) for a, b in zip(boundaries[:-1], boundaries[1:])]
+
+
+def clean_pace(rows: list[dict]) -> dict:
+    """Mean pace (mm/step) of the truly clean segments the selector kept and of those it flagged,
+    per place in the demo (first, middle, last): phases move at their own speeds."""
+    out = {}
+    for place in ("first", "middle", "last"):
+        for kept, key in ((False, "kept"), (True, "flagged")):
+            v = [r["pace_mm"][i] for r in rows for i in range(len(r["pace_mm"]))
+                 if {0: "first", len(r["pace_mm"]) - 1: "last"}.get(i, "middle") == place
+                 and not r["true_low"][i] and r["pred_low"][i] == kept]
+            out[f"{place} {key}"] = {"n": len(v), "mean_pace_mm": round(float(np.mean(v)), 2) if v else None}
+    return out
 
 
 def summarize(rows: list[dict]) -> dict:
@@ -55,7 +76,8 @@ def summarize(rows: list[dict]) -> dict:
         return out
 
     levels = sorted({r["level"] for r in rows})
-    return {"all": m(rows), **{lvl: m([r for r in rows if r["level"] == lvl]) for lvl in levels}}
+    return {"all": m(rows), **{lvl: m([r for r in rows if r["level"] == lvl]) for lvl in levels},
+            "clean_pace": clean_pace(rows)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -68,11 +90,14 @@ def main(argv: list[str] | None = None) -> int:
     lab = lambda flags: "".join("L" if x else "H" for x in flags)  # noqa: E731
     for r in rows:
         print(f"{r['demo']:>9} {r['level']:>6} predicted {lab(r['pred_low']):<8} truth {lab(r['true_low']):<8} "
-              f"lengths {r['lengths']} scores {r['score']}")
+              f"lengths {r['lengths']} scores {r['score']} pace {r['pace_mm']}")
     summary = summarize(rows)
+    pace = summary.pop("clean_pace")
     for k, v in summary.items():
         print(f"{k:>6}: low F1 {v['f1']:.3f} (P {v['precision']:.3f}, R {v['recall']:.3f}; tp {v['tp']} fp {v['fp']} "
               f"fn {v['fn']} tn {v['tn']}), false alarms {v['false_alarm_rate']:.2f} of clean segments")
+    print("clean segments: " + ", ".join(f"{k} {v['n']} (mean pace {v['mean_pace_mm']} mm/step)" for k, v in pace.items()))
+    summary["clean_pace"] = pace
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({"annotated": str(args.annotated), "mixed": str(args.mixed),
