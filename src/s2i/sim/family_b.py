@@ -31,11 +31,9 @@ Output: the same files as ``s2i sim generate`` (:mod:`s2i.sim.hdf5`): ``OUT.hdf5
 from __future__ import annotations
 
 import contextlib
-import multiprocessing as mp
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Iterator
 
 import numpy as np
 
@@ -45,6 +43,7 @@ from s2i.io import atomic_path, check_output_path
 from s2i.sim import env as E
 from s2i.sim.experts import make_expert
 from s2i.sim.hdf5 import LOW_FRACTION, MHWriter, ground_truth_path
+from s2i.sim.pool import job_pool
 from s2i.sim.rollout import HOLD_STEPS, EpisodeRecord
 
 FAMILY = "b"
@@ -393,16 +392,6 @@ def level_of(demo_id: int) -> tuple[str, int]:
     return LEVELS_B[(demo_id - 1) % 3], ((demo_id - 1) // 3) % 2
 
 
-@contextlib.contextmanager
-def _pool(workers: int, n: int) -> Iterator[Any]:
-    if workers <= 1 or n <= 1:
-        yield lambda jobs: map(record_demo_b, jobs)
-        return
-    method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
-    with mp.get_context(method).Pool(processes=min(workers, n)) as pool:
-        yield lambda jobs: pool.imap(record_demo_b, jobs, chunksize=1)  # in order: same file every run
-
-
 def generate_family_b(task: str | None, num_demos: int | None = None, seed: int = 0, out: Path | str = "sim_b.hdf5", *,
                       expert_demos: int = 0, expert_out: Path | str | None = None, workers: int = 2,
                       max_attempts: int = 20, overwrite: bool = False, progress: bool = False):
@@ -451,7 +440,8 @@ def generate_family_b(task: str | None, num_demos: int | None = None, seed: int 
     steps = 0
     t0 = time.perf_counter()
     eargs = env_args(task, False)
-    with _pool(workers, len(jobs)) as run, contextlib.ExitStack() as stack:
+    # in job order: the same file every run
+    with job_pool(record_demo_b, workers, len(jobs), ordered=True) as run, contextlib.ExitStack() as stack:
         writers = []
         for p, ga in zip(paths, gt_attrs):
             tmp, gt_tmp = stack.enter_context(atomic_path(p)), stack.enter_context(atomic_path(ground_truth_path(p)))

@@ -11,11 +11,10 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
-import multiprocessing as mp
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -29,6 +28,7 @@ from s2i.sim import operators as operators_v1
 from s2i.sim import operators_v2
 from s2i.sim.operators import LEVELS, OperatorProfile
 from s2i.sim.operators_v2 import OperatorProfileV2
+from s2i.sim.pool import job_pool
 from s2i.sim.rollout import HOLD_STEPS, ROLE_EXPERT, ROLE_MIXED, EpisodeRecord, EpisodeRunner, demo_seed
 from s2i.sim.subsets import pool_assignment, subset_rule
 
@@ -164,23 +164,6 @@ def record_demo(job: DemoJob) -> DemoResult:
     )
 
 
-@contextlib.contextmanager
-def _job_runner(workers: int, n_jobs: int) -> Iterator[Any]:
-    """A function mapping jobs to results in completion order, in-process or over a process pool.
-
-    The pool is made before any output file is opened, so workers never inherit open HDF5
-    handles. It forks where the platform allows (forking skips re-importing robosuite, ~5 s per
-    worker), except after this process rendered (a GL context must not be forked), then spawns.
-    """
-    if workers <= 1 or n_jobs <= 1:
-        yield lambda jobs: map(record_demo, jobs)
-        return
-    rendered = any(images for _, images in _RUNNERS)
-    method = "fork" if "fork" in mp.get_all_start_methods() and not rendered else "spawn"
-    with mp.get_context(method).Pool(processes=min(workers, n_jobs)) as pool:
-        yield lambda jobs: pool.imap_unordered(record_demo, jobs, chunksize=1)
-
-
 # --- the API ------------------------------------------------------------------------------------
 
 
@@ -286,7 +269,9 @@ def _write(outputs: list[_Output], jobs: list[tuple[int, DemoJob]], workers: int
     task, images = jobs[0][1].task, jobs[0][1].images
     args = env_args(task, images)
     dest = {(j.role, j.demo_id): k for k, j in jobs}
-    with _job_runner(workers, len(jobs)) as run, contextlib.ExitStack() as stack:
+    rendered = any(images for _, images in _RUNNERS)  # a GL context must not be forked
+    with job_pool(record_demo, workers, len(jobs), ordered=False, rendered=rendered) as run, \
+            contextlib.ExitStack() as stack:
         writers = []
         for o in outputs:
             tmp = stack.enter_context(atomic_path(o.path))
