@@ -186,6 +186,44 @@ def test_s2i_family_reads_the_pipeline_output_and_never_overwrites_it(
     assert utils["s2i"] == 1.0 and utils["seg_discard"] < utils["s2i_norelabel"] < 1.0
 
 
+def test_a_reused_s2i_annotation_made_with_other_settings_is_refused(
+    mixed_h5: Path, annotated_h5: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The S2I annotation in a data folder is reused (it is a grid's pinned input) only while it was
+    made with the settings this version would use: a changed default must not keep the old labels."""
+    import shutil
+
+    import h5py
+
+    import s2i.pipeline
+    from s2i.errors import DataError
+
+    def no_run(*args, **kwargs):
+        raise AssertionError("the pipeline ran although a usable annotation was there")
+
+    monkeypatch.setattr(s2i.pipeline, "run", no_run)
+    prof = get_profile("quick", settings=("lift-10",), methods=("original", "s2i"), seeds=(1,), workers=1)
+    out = tmp_path / "res"
+    d = out / "data" / "lift-10"
+    d.mkdir(parents=True)
+    annotated = d / "s2i_annotated.hdf5"
+
+    def annotate_with(seed: int) -> None:
+        shutil.copyfile(annotated_h5, annotated)
+        cfg = protocol.s2i_run_config(seed, prof.action_space).to_dict()
+        with h5py.File(annotated, "a") as f:
+            f["data"].attrs["s2i"] = json.dumps({"config": cfg, "action_type": "relative"})
+
+    src = {"lift-10": DataSource(mixed_h5, mixed_h5)}
+    annotate_with(prof.data_seed)
+    run_profile(prof, out, src, progress=False, runner=_fake_runner([]))
+    annotate_with(prof.data_seed + 1)
+    for f in d.glob("s2i.*"):
+        f.unlink()
+    with pytest.raises(DataError, match=f"selection.seed {prof.data_seed + 1} -> {prof.data_seed}"):
+        run_profile(prof, out, src, progress=False, runner=_fake_runner([]))
+
+
 def test_diffusion_profiles_train_on_absolute_actions() -> None:
     from s2i.bench.diffusion import DiffusionTrainer
 

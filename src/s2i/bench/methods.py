@@ -434,6 +434,33 @@ def annotations_of(annotated: Path) -> tuple[dict[str, Annotation], Optimization
     return anns, OptimizationConfig(**{**fields, "relabel": True}), str(meta.get("action_type", "auto"))
 
 
+def _changes(old: object, new: object, key: str = "") -> list[str]:
+    if isinstance(old, dict) and isinstance(new, dict):
+        return [c for k in sorted(set(old) | set(new), key=str)
+                for c in _changes(old.get(k), new.get(k), f"{key}.{k}" if key else str(k))]
+    return [] if old == new else [f"{key} {old!r} -> {new!r}"]
+
+
+def s2i_run_config(seed: int, action_type: str):
+    """The benchmark's S2I configuration (a ``RunConfig``): s2i's defaults, selection seeded with the data seed."""
+    from s2i.pipeline import RunConfig
+    from s2i.selection import SelectionConfig
+
+    return RunConfig(selection=SelectionConfig(seed=seed), optimization=OptimizationConfig(action_type=action_type))
+
+
+def check_annotation(annotated: Path, config: Mapping[str, object]) -> None:
+    """Refuse to reuse an S2I annotation made with other settings than ``config`` (a
+    ``RunConfig.to_dict()``): a changed default of s2i must not leave a grid on the old labels."""
+    with h5py.File(annotated, "r") as f:
+        made = json.loads(f["data"].attrs.get("s2i", "{}")).get("config")
+    changes = _changes(made, json.loads(json.dumps(config)))  # through JSON: tuples become lists
+    if changes:
+        shown = "; ".join(changes[:4]) + ("; ..." if len(changes) > 4 else "")
+        raise DataError(f"{annotated} was made with other S2I settings than this version's ({shown}); remove it and "
+                        "the cells of the methods that use it to redo them, or use a new output folder")
+
+
 def apply_method(
     name: str, mixed: Path, out: Path, annotated: Path | None = None, action_type: str = "auto",
     expert: Path | None = None,

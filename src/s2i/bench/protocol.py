@@ -32,7 +32,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Mapping
 
-from s2i.bench.methods import METHODS, MethodResult, apply_method, method_spec
+from s2i.bench.methods import METHODS, MethodResult, apply_method, check_annotation, method_spec, s2i_run_config
 from s2i.bench.policies import BCRNNConfig, BCRNNTrainer, checkpoints_of, training_digest
 from s2i.errors import ConfigError, DataError
 from s2i.io import atomic_path
@@ -356,15 +356,15 @@ def prepare_setting(
         d, mixed, expert = _absolute_copies(setting, d, mixed, expert)
     annotated = d / "s2i_annotated.hdf5"  # not s2i.hdf5: that name is the "s2i" method's training set
     needs_s2i = any(method_spec(m).needs_annotation for m in profile.methods)
-    if needs_s2i and not annotated.exists():
-        from s2i.optimization import OptimizationConfig
-        from s2i.pipeline import RunConfig, run
-        from s2i.selection import SelectionConfig
+    if needs_s2i:
+        config = s2i_run_config(profile.data_seed, profile.action_space)
+        if annotated.exists():
+            check_annotation(annotated, config.to_dict())
+        else:
+            from s2i.pipeline import run
 
-        _log(f"{setting}: running the S2I pipeline (segment, select, optimize)")
-        config = RunConfig(selection=SelectionConfig(seed=profile.data_seed),
-                           optimization=OptimizationConfig(action_type=profile.action_space))
-        run(mixed, annotated, expert=expert, config=config, overwrite=True, report=False, progress=progress)
+            _log(f"{setting}: running the S2I pipeline (segment, select, optimize)")
+            run(mixed, annotated, expert=expert, config=config, overwrite=True, report=False, progress=progress)
     results = {}
     for m in profile.methods:
         path, meta = d / f"{m}.hdf5", d / f"{m}.json"
