@@ -17,15 +17,24 @@ pytestmark = pytest.mark.slow
 
 #: Content digests (:func:`content_digest`) of ``generate_dataset("lift", seed=0, demo_ids=V1_IDS,
 #: expert_demos=1, operators="v1")`` recorded with the code as it was before v2 existed (commit
-#: 0e0d577; robosuite 1.5.2, mujoco 3.3.7, x86_64). Every array and attribute is covered. Recomputed
-#: once with the install folder masked out of robosuite's model XML: the content was the same as
-#: 0e0d577's (the unmasked digest matched), the digest no longer depends on where the venv is.
+#: 0e0d577; robosuite 1.5.2, mujoco 3.3.7, x86_64). Every array and attribute is covered; robosuite's
+#: install folder is masked out of its model XML. The simulator's floating point differs between
+#: CPUs, so the digests are recorded per machine, each from 0e0d577's own output there: the ground
+#: truth (levels, flags) is the same on both, the trajectories' low bits are not.
 V1_IDS = [1, 2, 3, 5, 7, 8]
 V1_DIGESTS = {
-    "lift.hdf5": "3d90355ba847ecb0d2f93342e5a6a5f603078bf26e2738fef650275339397267",
-    "lift.gt.hdf5": "d1c8c42c98aa758d4c37610ecdddfcc5d6588e187e5b8de9b6b25d1bfc3904cf",
-    "lift_expert.hdf5": "b7a5f1ef01fd61aba8514c6b86703403e907fbe82e61518b7dc51ce3916b1216",
-    "lift_expert.gt.hdf5": "649d8a4e17beba32beac84df7342e0d003653d46a9d46ff7a7881bcd2e192fc7",
+    "2026-12-15 machine": {
+        "lift.hdf5": "3d90355ba847ecb0d2f93342e5a6a5f603078bf26e2738fef650275339397267",
+        "lift.gt.hdf5": "d1c8c42c98aa758d4c37610ecdddfcc5d6588e187e5b8de9b6b25d1bfc3904cf",
+        "lift_expert.hdf5": "b7a5f1ef01fd61aba8514c6b86703403e907fbe82e61518b7dc51ce3916b1216",
+        "lift_expert.gt.hdf5": "649d8a4e17beba32beac84df7342e0d003653d46a9d46ff7a7881bcd2e192fc7",
+    },
+    "2026-12-17 machine (AMD EPYC)": {
+        "lift.hdf5": "0d99cec2002ce52eff36931312b9df7f014e4b8e51c5537b507cd8c913b1dee4",
+        "lift.gt.hdf5": "d1c8c42c98aa758d4c37610ecdddfcc5d6588e187e5b8de9b6b25d1bfc3904cf",
+        "lift_expert.hdf5": "1a3182339ed21d91e1c75ad6c6e7249037b68f7869601a710a7de78504377206",
+        "lift_expert.gt.hdf5": "649d8a4e17beba32beac84df7342e0d003653d46a9d46ff7a7881bcd2e192fc7",
+    },
 }
 
 
@@ -72,8 +81,10 @@ def test_v1_output_is_unchanged(tmp_path: Path) -> None:
 
     s = generate_dataset("lift", seed=0, out=tmp_path / "lift.hdf5", demo_ids=V1_IDS, expert_demos=1, workers=2, operators="v1")
     assert s.operator_model == "v1"
-    got = {name: content_digest(tmp_path / name) for name in V1_DIGESTS}
-    assert got == V1_DIGESTS
+    got = {name: content_digest(tmp_path / name) for name in next(iter(V1_DIGESTS.values()))}
+    assert got in V1_DIGESTS.values(), (
+        f"v1's output {got} matches no recorded machine's; if this machine's floating point differs, "
+        "record commit 0e0d577's own output here")
 
 
 @pytest.fixture(scope="module")
