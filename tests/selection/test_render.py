@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from s2i.selection import SelectionConfig
 from s2i.selection.render import (
@@ -134,3 +135,54 @@ def test_chord_frame_draws_every_start_and_heading_alike() -> None:
     assert np.abs(a.astype(int) - b.astype(int)).max() <= 1  # the same drawing (up to rounding)
     world = SegmentRenderer(SelectionConfig(image_size=S), FRAME)
     assert not np.array_equal(world.render_start(path), world.render_start(other))
+
+
+def _min_jerk(n: int, length: float = 0.2) -> np.ndarray:
+    t = np.linspace(0, 1, n)
+    s = 10 * t**3 - 15 * t**4 + 6 * t**5
+    return np.stack([length * s, 0.5 * length * s**2, 1.0 + 0.3 * length * np.sin(np.pi * s)], axis=1)
+
+
+def _replayed(path: np.ndarray, rate: float) -> np.ndarray:
+    """The same path replayed uniformly at ``rate`` x its pace (linear interpolation in time)."""
+    n = int(round((len(path) - 1) / rate)) + 1
+    t = np.linspace(0, len(path) - 1, n)
+    return np.stack([np.interp(t, np.arange(len(path)), path[:, k]) for k in range(3)], axis=1)
+
+
+def test_pace_of_by_hand() -> None:
+    from s2i.selection.render import pace_of
+
+    own, expert = SelectionConfig(pace="own"), SelectionConfig()
+    line = lambda step, n=21: np.stack([step * np.arange(n), np.zeros(n), np.ones(n)], axis=1)  # noqa: E731
+    assert pace_of(line(0.005), FRAME, own) == pytest.approx(0.5)  # ref_step 0.01
+    assert pace_of(line(0.005), FRAME, expert) == 1.0
+    assert pace_of(line(0.0), FRAME, own) == 0.25 and pace_of(line(0.2), FRAME, own) == 4.0  # bounded
+    # The 90th percentile: a pause of 15 of 35 steps leaves the pace of the moving steps.
+    paused = np.concatenate([line(0.005, 21), np.tile(line(0.005, 21)[-1], (15, 1))])
+    assert pace_of(paused, FRAME, own) == pytest.approx(0.5)
+
+
+def test_own_pace_renders_a_uniformly_slower_segment_alike_and_still_shows_a_pause() -> None:
+    path = _min_jerk(30)
+    slower = _replayed(path, 0.6)  # an operator at 60 % of the pace, no mistake
+    paused = np.concatenate([path[:15], np.tile(path[15], (12, 1)), path[15:]])
+    diff = lambda a, b: float(np.abs(a.astype(np.float64) - b).mean())  # noqa: E731
+    r_own = SegmentRenderer(SelectionConfig(image_size=S, pace="own"), FRAME)
+    r_exp = SegmentRenderer(SelectionConfig(image_size=S), FRAME)
+    base_own, base_exp = r_own.render_start(path), r_exp.render_start(path)
+    slow_own, slow_exp = diff(base_own, r_own.render_start(slower)), diff(base_exp, r_exp.render_start(slower))
+    pause_own = diff(base_own, r_own.render_start(paused))
+    assert slow_own < 0.3 * slow_exp  # the experts' pace: slower looks different; its own: alike
+    assert pause_own > 3 * slow_own  # a pause is a change of pace within the segment: it shows
+    # Per part of the input: the views (dwell, acceleration) and the profile view (speed, time).
+    views, profile = slice(0, 6), slice(6, 9)
+    for part in (views, profile):
+        assert diff(base_own[part], r_own.render_start(slower)[part]) < 0.5 * diff(base_exp[part], r_exp.render_start(slower)[part])
+
+
+def test_pace_must_be_known() -> None:
+    from s2i.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="pace must be one of"):
+        SelectionConfig(pace="fast")

@@ -24,6 +24,7 @@ NOISE_KINDS = (
     "gripper_flicker", "truncate",
 )
 COLOR_MODES = ("feature", "gradient", "solid")
+PACES = ("expert", "own")
 PATH_FRAMES = ("world", "chord")
 
 RGB = tuple[float, float, float]
@@ -101,6 +102,13 @@ class SelectionConfig:
             ``"gradient"``: path_colors[0] at the start to path_colors[1] at the end.
             ``"solid"``: path_colors[0] (the official release's red line).
         path_colors: two RGB colours in [0, 1] for the gradient / solid modes.
+        pace: what the speed-dependent parts of the rendering (the feature colours' dwell and
+            acceleration, the profile view's speed curve and time axis) are relative to.
+            ``"expert"`` (default): the experts' reference step, so a uniformly slower clean
+            segment looks unlike the experts'. ``"own"`` (ours): the segment's own pace (90th
+            percentile of its steps), so that a segment replayed uniformly faster or slower renders
+            alike, while a pause or jitter, local changes of pace, still shows. Operators differ
+            in their pace without making mistakes.
         views: virtual views drawn for state-based data (``image_keys`` empty), stacked as channels
             of the start branch input: ``"top"`` looks down -z, ``"front"`` looks along -x, ``"side"``
             along -y. Two orthogonal views keep the 3D shape of the path.
@@ -186,6 +194,7 @@ class SelectionConfig:
     image_size: int = 64
     line_width: float = 2.0
     color_mode: str = "feature"
+    pace: str = "expert"
     path_colors: tuple[RGB, RGB] = ((0.85, 0.1, 0.1), (0.1, 0.1, 0.85))
     views: tuple[str, ...] = ("top", "front")
     virtual_camera: str = "orthographic"
@@ -267,6 +276,8 @@ class SelectionConfig:
             raise ConfigError(f"loss_reduction must be 'paper' or 'supcon', got {self.loss_reduction!r}")
         if self.color_mode not in COLOR_MODES:
             raise ConfigError(f"color_mode must be one of {', '.join(COLOR_MODES)}; got {self.color_mode!r}")
+        if self.pace not in PACES:
+            raise ConfigError(f"pace must be one of {', '.join(PACES)}; got {self.pace!r}")
         colors = np.asarray(self.path_colors, dtype=np.float64)
         if colors.shape != (2, 3) or colors.min() < 0 or colors.max() > 1:
             raise ConfigError("path_colors must be two RGB triples with values in [0, 1]")

@@ -11,7 +11,8 @@ Two choices make low-quality paths distinguishable from expert ones:
   never the individual segment: a detour of 5 cm looks like 5 cm anywhere, and a path's absolute
   position is kept.
 * In the default ``"feature"`` colour mode each point's colour encodes time along the segment
-  (R), speed (G) and acceleration (B), each relative to the experts' reference values. Hesitation
+  (R), speed (G) and acceleration (B), each relative to the experts' reference values (or, with
+  ``pace="own"``, to the segment's own pace, so that a uniformly slower operator looks alike). Hesitation
   shows as a dark-G stretch, jitter as a saturated-B stretch even when its amplitude is below a
   pixel, and a loop as a time colour that jumps back.
 
@@ -28,6 +29,8 @@ from s2i.selection.config import SelectionConfig
 
 # Feature colours stay below this value so that even a zero-feature point is not white.
 _FEATURE_MAX = 0.8
+# Bounds of a segment's own pace relative to the experts' (``pace="own"``), as 1/4 .. 4.
+_PACE_MIN = 0.25
 # Samples per pixel of path length: dense enough that consecutive discs overlap without gaps.
 _SAMPLES_PER_PIXEL = 2.0
 
@@ -188,11 +191,25 @@ def virtual_cameras(frame: RenderFrame, config: SelectionConfig) -> list[Camera]
     return cams
 
 
-def path_colors(points: np.ndarray, frame: RenderFrame, config: SelectionConfig) -> np.ndarray:
+def pace_of(points: np.ndarray, frame: RenderFrame, config: SelectionConfig) -> float:
+    """The segment's pace relative to the experts' reference step (1 with ``pace="expert"``).
+
+    Its 90th-percentile step, so that a pause (slow steps) or a few fast ones leave it unchanged;
+    bounded to [1/4, 4], so that a nearly static segment (a grasp) is not blown up to full speed.
+    """
+    if config.pace == "expert" or len(points) < 2:
+        return 1.0
+    steps = np.linalg.norm(np.diff(np.asarray(points, dtype=np.float64)[:, :3], axis=0), axis=1)
+    return float(np.clip(np.percentile(steps, 90) / frame.ref_step, _PACE_MIN, 1.0 / _PACE_MIN))
+
+
+def path_colors(points: np.ndarray, frame: RenderFrame, config: SelectionConfig, pace: float = 1.0) -> np.ndarray:
     """Per-point RGB colours of a path.
 
     Args:
         points: (L, 3) path.
+        pace: the segment's pace (:func:`pace_of`); acceleration is relative to ``pace**2`` x the
+            experts' reference.
 
     Returns:
         (L, 3) float colours in [0, 1] (see ``SelectionConfig.color_mode``).
@@ -209,7 +226,7 @@ def path_colors(points: np.ndarray, frame: RenderFrame, config: SelectionConfig)
     accel = np.zeros(n)
     if n > 2:
         accel[1:-1] = np.linalg.norm(np.diff(points, 2, axis=0), axis=1)
-    b = np.clip(accel / (2.0 * frame.ref_accel), 0.0, 1.0)
+    b = np.clip(accel / (2.0 * frame.ref_accel * pace**2), 0.0, 1.0)
     return _FEATURE_MAX * np.stack([time, np.zeros(n), b], axis=1)
 
 
@@ -236,7 +253,7 @@ def _stamp(pos: np.ndarray, width: float, h: int, w: int) -> tuple[np.ndarray, n
 
 
 def dwell_map(uv: np.ndarray, width: float, h: int, w: int, valid: np.ndarray | None = None,
-              saturation: float = 16.0) -> np.ndarray:
+              saturation: float = 16.0, pace: float = 1.0) -> np.ndarray:
     """How long the path stays at each pixel, in [0, 1].
 
     Counts the time steps whose disc covers each pixel and maps ``log(1 + count)`` so that
@@ -246,6 +263,8 @@ def dwell_map(uv: np.ndarray, width: float, h: int, w: int, valid: np.ndarray | 
 
     Args:
         uv: (L, 2) pixel coordinates of the path's points.
+        pace: the segment's pace; each step counts ``pace`` (a path at half the pace takes
+            twice the steps over the same pixels).
 
     Returns:
         (H * W,) float dwell value per pixel.
@@ -253,7 +272,7 @@ def dwell_map(uv: np.ndarray, width: float, h: int, w: int, valid: np.ndarray | 
     uv = np.asarray(uv, dtype=np.float64)
     keep = np.isfinite(uv).all(1) if valid is None else np.isfinite(uv).all(1) & valid
     lin, _ = _stamp(uv[keep], width, h, w)
-    counts = np.bincount(lin, minlength=h * w).astype(np.float64)
+    counts = pace * np.bincount(lin, minlength=h * w).astype(np.float64)
     return np.minimum(np.log1p(counts) / np.log1p(saturation), 1.0)
 
 
@@ -313,7 +332,7 @@ def draw_polyline(canvas: np.ndarray, uv: np.ndarray, colors: np.ndarray, width:
     return canvas
 
 
-def profile_view(points: np.ndarray, frame: RenderFrame, size: int, width: float) -> np.ndarray:
+def profile_view(points: np.ndarray, frame: RenderFrame, size: int, width: float, pace: float = 1.0) -> np.ndarray:
     """The segment's time profile drawn as three curves over time, one per colour plane.
 
     The horizontal axis is time in steps (``frame.ref_duration`` steps across, longer segments
@@ -328,6 +347,8 @@ def profile_view(points: np.ndarray, frame: RenderFrame, size: int, width: float
 
     Args:
         points: (L, D) path; column 3 is the gripper opening when D > 3.
+        pace: the segment's pace; time runs ``pace`` steps per step and speed is relative to
+            ``pace`` x the reference (1: the experts' clock and speed).
 
     Returns:
         (size, size, 3) float image in [0, 1].
@@ -335,12 +356,12 @@ def profile_view(points: np.ndarray, frame: RenderFrame, size: int, width: float
     p = np.asarray(points, dtype=np.float64)
     n = len(p)
     xyz = p[:, :3]
-    span = max(n - 1, frame.ref_duration)
-    u = (np.arange(n) + 0.5) * (size - 1) / span
+    span = max((n - 1) * pace, frame.ref_duration)
+    u = (np.arange(n) + 0.5) * pace * (size - 1) / span
     step = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
     speed = np.concatenate([step[:1], (step[1:] + step[:-1]) / 2, step[-1:]]) if n > 1 else np.zeros(1)
     curves = [
-        np.clip(speed / (2.0 * frame.ref_step), 0.0, 1.0),
+        np.clip(speed / (2.0 * frame.ref_step * pace), 0.0, 1.0),
         np.clip(np.linalg.norm(xyz - xyz[-1], axis=1) / (2.0 * frame.half_extent), 0.0, 1.0),
         np.clip((p[:, 3] - frame.grip_lo) / (frame.grip_hi - frame.grip_lo), 0.0, 1.0) if p.shape[1] > 3 else np.full(n, 0.5),
     ]
@@ -433,7 +454,8 @@ class SegmentRenderer:
     def end_channels(self) -> int:
         return 3 * max(1, len(self.config.image_keys))
 
-    def _draw(self, canvas: np.ndarray, camera: Camera, points: np.ndarray, colors: np.ndarray) -> np.ndarray:
+    def _draw(self, canvas: np.ndarray, camera: Camera, points: np.ndarray, colors: np.ndarray,
+              pace: float = 1.0) -> np.ndarray:
         """Draw the (L, >= 3) path's positions through ``camera`` into ``canvas`` (H, W, 3)."""
         uv, valid = camera.project(points[:, :3])
         if self.config.color_mode != "feature":
@@ -442,7 +464,7 @@ class SegmentRenderer:
         painted = np.zeros(h * w, dtype=bool)
         draw_polyline(canvas, uv, colors, self.config.line_width, valid, painted)
         # G channel: dwell time per pixel, on the path's pixels only.
-        dwell = dwell_map(uv, self.config.line_width, h, w, valid)
+        dwell = dwell_map(uv, self.config.line_width, h, w, valid, pace=pace)
         idx = np.flatnonzero(painted)
         canvas[idx // w, idx % w, 1] = _FEATURE_MAX * dwell[idx]
         return canvas
@@ -460,11 +482,12 @@ class SegmentRenderer:
         """
         cfg, size = self.config, self.config.image_size
         points = np.asarray(points, dtype=np.float64)
-        colors = path_colors(points[:, :3], self.frame, cfg)
-        extra = [to_uint8_chw(profile_view(points, self.frame, size, cfg.line_width))] if cfg.profile_view else []
+        pace = pace_of(points, self.frame, cfg)
+        colors = path_colors(points[:, :3], self.frame, cfg, pace)
+        extra = [to_uint8_chw(profile_view(points, self.frame, size, cfg.line_width, pace))] if cfg.profile_view else []
         if cfg.state_based:
             xyz = chord_frame(points[:, :3], np.asarray(self.frame.center)) if cfg.path_frame == "chord" else points[:, :3]
-            views = [self._draw(blank(size), cam, xyz, colors) for cam in self.virtual]
+            views = [self._draw(blank(size), cam, xyz, colors, pace) for cam in self.virtual]
             return np.concatenate([to_uint8_chw(v) for v in views] + extra, axis=0)
         out = []
         for key, frame in zip(cfg.image_keys, start_frames or []):
@@ -473,10 +496,10 @@ class SegmentRenderer:
             if calib is not None:
                 h0, w0 = frame.shape[:2]
                 cam = Camera(*calib, model="pinhole").scaled(size / w0, size / h0)
-                self._draw(canvas, cam, points, colors)
+                self._draw(canvas, cam, points, colors, pace)
             else:
                 for cam in self.virtual:
-                    self._draw(canvas, cam, points, colors)
+                    self._draw(canvas, cam, points, colors, pace)
             out.append(to_uint8_chw(canvas))
         return np.concatenate(out + extra, axis=0)
 
