@@ -1,6 +1,6 @@
 """How far from the experts does each segment of a run *look*? A check of the rendering alone, no training.
 
-Renders every segment of MIXED as the segment model sees it (`SegmentRenderer.render_start`) and
+Renders every segment of MIXED (cut where the run cut it) as the segment model sees it (`SegmentRenderer.render_start`) and
 its distance to the nearest expert segment at the same place in the demo (first, middle, last):
 the mean absolute pixel difference. It prints the mean distance of the truly clean segments the
 run kept, of those it flagged and of the truly low ones, per place, under each `--set` variant of
@@ -18,13 +18,18 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from selection_of_run import place  # noqa: E402
 
-def segments_by_demo(path: Path) -> dict[str, list[np.ndarray]]:
-    """Per demo, its segments' (L_i, 3) end-effector paths, cut at s2i's default keyframes."""
+
+def segments_by_demo(path: Path, lengths: dict[str, list[int]] | None = None) -> dict[str, list[np.ndarray]]:
+    """Per demo, its segments' (L_i, 3) end-effector paths: cut at the given segment ``lengths``
+    (the run's own segments), else at s2i's default keyframes."""
     from s2i.formats import open_dataset
     from s2i.segmentation import segment_episode
 
@@ -32,13 +37,9 @@ def segments_by_demo(path: Path) -> dict[str, list[np.ndarray]]:
     with open_dataset(path) as reader:
         for name in reader.names:
             ep = reader.load(name)
-            b = segment_episode(ep)
+            b = np.concatenate([[0], np.cumsum(lengths[name])]) if lengths else segment_episode(ep)
             out[name] = [ep.eef_pos[b[i]:b[i + 1]] for i in range(len(b) - 1)]
     return out
-
-
-def place(i: int, n: int) -> str:
-    return "first" if i == 0 else "last" if i == n - 1 else "middle"
 
 
 def distances(mixed: dict, experts: dict, demos: list[dict], overrides: dict) -> list[dict]:
@@ -54,8 +55,6 @@ def distances(mixed: dict, experts: dict, demos: list[dict], overrides: dict) ->
     rows = []
     for d in demos:
         segs = mixed[d["demo"]]
-        if len(segs) != len(d["pred_low"]):
-            raise SystemExit(f"{d['demo']}: {len(segs)} segments here, {len(d['pred_low'])} in the selection file")
         for i, s in enumerate(segs):
             img = renderer.render_start(s).astype(np.float64)
             p = place(i, len(segs))
@@ -72,7 +71,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--variants", nargs="+", default=["{}"], help="SelectionConfig overrides, one JSON object each")
     args = ap.parse_args(argv)
     demos = json.loads(args.selection.read_text())["demos"]
-    mixed, experts = segments_by_demo(args.mixed), segments_by_demo(args.expert)
+    mixed = segments_by_demo(args.mixed, {d["demo"]: d["lengths"] for d in demos})
+    experts = segments_by_demo(args.expert)
     print(f"{'variant':<22} {'place':<7} {'clean kept':>16} {'clean flagged':>16} {'true low':>16}")
     for v in args.variants:
         rows = distances(mixed, experts, demos, json.loads(v))

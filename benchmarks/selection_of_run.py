@@ -54,16 +54,20 @@ def _pace_mm(eef_pos: np.ndarray, boundaries: np.ndarray) -> list[float]:
     return [round(1000 * float(np.median(step[a:max(b - 1, a + 1)])), 2) for a, b in zip(boundaries[:-1], boundaries[1:])]
 
 
+def place(i: int, n: int) -> str:
+    """Where segment ``i`` of ``n`` lies in its demo: first, middle or last."""
+    return "first" if i == 0 else "last" if i == n - 1 else "middle"
+
+
 def clean_pace(rows: list[dict]) -> dict:
     """Mean pace (mm/step) of the truly clean segments the selector kept and of those it flagged,
     per place in the demo (first, middle, last): phases move at their own speeds."""
     out = {}
-    for place in ("first", "middle", "last"):
+    for where in ("first", "middle", "last"):
         for kept, key in ((False, "kept"), (True, "flagged")):
             v = [r["pace_mm"][i] for r in rows for i in range(len(r["pace_mm"]))
-                 if {0: "first", len(r["pace_mm"]) - 1: "last"}.get(i, "middle") == place
-                 and not r["true_low"][i] and r["pred_low"][i] == kept]
-            out[f"{place} {key}"] = {"n": len(v), "mean_pace_mm": round(float(np.mean(v)), 2) if v else None}
+                 if place(i, len(r["pace_mm"])) == where and not r["true_low"][i] and r["pred_low"][i] == kept]
+            out[f"{where} {key}"] = {"n": len(v), "mean_pace_mm": round(float(np.mean(v)), 2) if v else None}
     return out
 
 
@@ -76,8 +80,7 @@ def summarize(rows: list[dict]) -> dict:
         return out
 
     levels = sorted({r["level"] for r in rows})
-    return {"all": m(rows), **{lvl: m([r for r in rows if r["level"] == lvl]) for lvl in levels},
-            "clean_pace": clean_pace(rows)}
+    return {"all": m(rows), **{lvl: m([r for r in rows if r["level"] == lvl]) for lvl in levels}}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -92,10 +95,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{r['demo']:>9} {r['level']:>6} predicted {lab(r['pred_low']):<8} truth {lab(r['true_low']):<8} "
               f"lengths {r['lengths']} scores {r['score']} pace {r['pace_mm']}")
     summary = summarize(rows)
-    pace = summary.pop("clean_pace")
     for k, v in summary.items():
         print(f"{k:>6}: low F1 {v['f1']:.3f} (P {v['precision']:.3f}, R {v['recall']:.3f}; tp {v['tp']} fp {v['fp']} "
               f"fn {v['fn']} tn {v['tn']}), false alarms {v['false_alarm_rate']:.2f} of clean segments")
+    pace = clean_pace(rows)
     print("clean segments: " + ", ".join(f"{k} {v['n']} (mean pace {v['mean_pace_mm']} mm/step)" for k, v in pace.items()))
     summary["clean_pace"] = pace
     if args.out is not None:
