@@ -224,6 +224,23 @@ def test_a_reused_s2i_annotation_made_with_other_settings_is_refused(
         run_profile(prof, out, src, progress=False, runner=_fake_runner([]))
 
 
+def test_an_option_added_after_the_annotation_counts_as_unchanged_only_at_its_default() -> None:
+    """A record made before an option existed lacks its key: the old behaviour is the option's
+    default, so only a non-default value of it, or any differing recorded value, is a change."""
+    from s2i.bench.methods import _changes
+
+    default = {"selection": {"seed": 0, "pace": "expert", "k": 64}, "top": 1}
+    old = {"selection": {"seed": 0, "k": 64}, "top": 1}
+    assert _changes(old, {"selection": {"seed": 0, "pace": "expert", "k": 64}, "top": 1}, default) == []
+    assert _changes(old, {"selection": {"seed": 0, "pace": "own", "k": 64}, "top": 1}, default) == [
+        "selection.pace None -> 'own'"]
+    assert _changes(old, {"selection": {"seed": 1, "pace": "expert", "k": 64}, "top": 2}, default) == [
+        "selection.seed 0 -> 1", "top 1 -> 2"]
+    # a recorded key the new config lacks, and a key without a known default, are changes
+    assert _changes({"a": 1, "b": 2}, {"a": 1}, {"a": 1}) == ["b 2 -> None"]
+    assert _changes({"a": 1}, {"a": 1, "c": 3}, {"a": 1}) == ["c None -> 3"]
+
+
 def test_diffusion_profiles_train_on_absolute_actions() -> None:
     from s2i.bench.diffusion import DiffusionTrainer
 

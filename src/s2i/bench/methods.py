@@ -434,11 +434,22 @@ def annotations_of(annotated: Path) -> tuple[dict[str, Annotation], Optimization
     return anns, OptimizationConfig(**{**fields, "relabel": True}), str(meta.get("action_type", "auto"))
 
 
-def _changes(old: object, new: object, key: str = "") -> list[str]:
+_MISSING = object()
+
+
+def _changes(old: object, new: object, default: object = _MISSING, key: str = "") -> list[str]:
+    """The settings that differ between a recorded config ``old`` and ``new``, as ``"key old -> new"``.
+
+    A key the record lacks is an option added to s2i after the record was made; it counts as
+    unchanged while ``new`` holds its ``default`` (new options keep the earlier behaviour by default).
+    """
     if isinstance(old, dict) and isinstance(new, dict):
+        d = default if isinstance(default, dict) else {}
         return [c for k in sorted(set(old) | set(new), key=str)
-                for c in _changes(old.get(k), new.get(k), f"{key}.{k}" if key else str(k))]
-    return [] if old == new else [f"{key} {old!r} -> {new!r}"]
+                for c in _changes(old.get(k, _MISSING), new.get(k), d.get(k, _MISSING), f"{key}.{k}" if key else str(k))]
+    if old is _MISSING and default is not _MISSING and new == default:
+        return []
+    return [] if old == new else [f"{key} {None if old is _MISSING else old!r} -> {new!r}"]
 
 
 def s2i_run_config(seed: int, action_type: str):
@@ -454,7 +465,12 @@ def check_annotation(annotated: Path, config: Mapping[str, object]) -> None:
     ``RunConfig.to_dict()``): a changed default of s2i must not leave a grid on the old labels."""
     with h5py.File(annotated, "r") as f:
         made = json.loads(f["data"].attrs.get("s2i", "{}")).get("config")
-    changes = _changes(made, json.loads(json.dumps(config)))  # through JSON: tuples become lists
+    from s2i.pipeline import RunConfig
+
+    def as_recorded(c: object) -> object:  # through JSON, as the record was: tuples become lists
+        return json.loads(json.dumps(c))
+
+    changes = _changes(made, as_recorded(config), as_recorded(RunConfig().to_dict()))
     if changes:
         shown = "; ".join(changes[:4]) + ("; ..." if len(changes) > 4 else "")
         raise DataError(f"{annotated} was made with other S2I settings than this version's ({shown}); remove it and "
