@@ -208,14 +208,15 @@ def test_a_reused_s2i_annotation_made_with_other_settings_is_refused(
     d.mkdir(parents=True)
     annotated = d / "s2i_annotated.hdf5"
 
-    def annotate_with(seed: int) -> None:
+    def annotate_with(seed: int, lacking: str = "") -> None:
         shutil.copyfile(annotated_h5, annotated)
         cfg = protocol.s2i_run_config(seed, prof.action_space).to_dict()
+        cfg["selection"].pop(lacking, None)  # recorded before that option existed
         with h5py.File(annotated, "a") as f:
             f["data"].attrs["s2i"] = json.dumps({"config": cfg, "action_type": "relative"})
 
     src = {"lift-10": DataSource(mixed_h5, mixed_h5)}
-    annotate_with(prof.data_seed)
+    annotate_with(prof.data_seed, lacking="pace")
     run_profile(prof, out, src, progress=False, runner=_fake_runner([]))
     annotate_with(prof.data_seed + 1)
     for f in d.glob("s2i.*"):

@@ -466,11 +466,12 @@ def check_annotation(annotated: Path, config: Mapping[str, object]) -> None:
     with h5py.File(annotated, "r") as f:
         made = json.loads(f["data"].attrs.get("s2i", "{}")).get("config")
     from s2i.pipeline import RunConfig
+    from s2i.selection import SelectionConfig
 
     def as_recorded(c: object) -> object:  # through JSON, as the record was: tuples become lists
         return json.loads(json.dumps(c))
 
-    changes = _changes(made, as_recorded(config), as_recorded(RunConfig().to_dict()))
+    changes = _changes(made, as_recorded(config), as_recorded(RunConfig(selection=SelectionConfig()).to_dict()))
     if changes:
         shown = "; ".join(changes[:4]) + ("; ..." if len(changes) > 4 else "")
         raise DataError(f"{annotated} was made with other S2I settings than this version's ({shown}); remove it and "
