@@ -4,7 +4,10 @@ Reads a `bench_selection.py` suite JSON (its per-fit `pred_low`, in the suite's 
 the dataset it was run on (with `X.gt.hdf5` beside it), re-segments the demos with the defaults
 as the suite does, and prints per fit: of the truly low segments, how many were missed, grouped
 by the mistake kind that holds most of their flagged steps; of the truly clean ones, how many
-were labeled low, grouped by the demo's level and the segment's place (first / middle / last)::
+were labeled low, grouped by the demo's level and the segment's place (first / middle / last);
+then, per expert count, the F1 and AUC of the seeds' ensemble (each segment's mean score over
+the fits, low below 0.5) beside each fit's AUC (probability that a clean segment scores above a
+low one)::
 
     python benchmarks/selection_errors.py benchmarks/results/bench_selection_v2_experts.json lift/A lift_a.hdf5
 """
@@ -40,6 +43,12 @@ def segment_rows(path: Path) -> list[tuple[str, str, str, bool]]:
     return rows
 
 
+def auc(scores: np.ndarray, low: np.ndarray) -> float:
+    """P(score of a clean segment > score of a low one), ties counted half."""
+    clean, bad = scores[~low][:, None], scores[low][None, :]
+    return float(np.mean(clean > bad) + 0.5 * np.mean(clean == bad))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("suite", type=Path)
@@ -50,6 +59,7 @@ def main() -> None:
     fits = [f for f in json.loads(args.suite.read_text())["rows"] if f["data"] == args.label]
     if not fits:
         raise SystemExit(f"error: no fit of {args.label} in {args.suite}")
+    truth = np.array([r[3] for r in rows])
     for fit in fits:
         pred = np.asarray(fit["pred_low"], dtype=bool)
         if len(pred) != len(rows):
@@ -62,9 +72,17 @@ def main() -> None:
             else:
                 clean[level, place] += 1
                 alarm[level, place] += int(p)
-        print(f"{args.label} experts {fit['experts']} seed {fit['seed']}: F1 {fit['f1']:.3f}")
+        print(f"{args.label} experts {fit['experts']} seed {fit['seed']}: F1 {fit['f1']:.3f}, "
+              f"AUC {auc(np.asarray(fit['scores']), truth):.3f}")
         print("  misses by kind:", ", ".join(f"{k} {miss[k]}/{low[k]}" for k in sorted(low)))
         print("  false alarms by level/place:", ", ".join(f"{a}/{b} {alarm[a, b]}/{clean[a, b]}" for a, b in sorted(clean)))
+    for n in sorted({f["experts"] for f in fits}):
+        scores = np.mean([f["scores"] for f in fits if f["experts"] == n], axis=0)
+        pred = scores < 0.5
+        tp, fp, fn = np.sum(pred & truth), np.sum(pred & ~truth), np.sum(~pred & truth)
+        f1 = 2 * tp / max(2 * tp + fp + fn, 1)
+        print(f"{args.label} experts {n}, ensemble of {sum(f['experts'] == n for f in fits)} seeds: F1 {f1:.3f}, "
+              f"AUC {auc(scores, truth):.3f}")
 
 
 if __name__ == "__main__":
