@@ -78,13 +78,18 @@ def test_stats_and_episode_metadata(make_dataset, tmp_path):
     assert (out / "meta/s2i.json").is_file() and (out / "README.md").is_file()
 
 
-def test_lerobot_dataset_loads_our_output(make_dataset, tmp_path):
+@pytest.mark.parametrize("meta_rows", [1000, 2])  # 2: meta/episodes in two files
+def test_lerobot_dataset_loads_our_output(make_dataset, tmp_path, monkeypatch, meta_rows):
     lerobot_dataset = lerobot_helpers.require("lerobot.datasets.lerobot_dataset")
     from lerobot.datasets.utils import dataset_to_policy_features
 
+    from s2i.formats import lerobot_write
+
     made = make_dataset("lerobot", episodes=synthetic_episodes(image_size=16), image_feature="image")
     out = tmp_path / "out"
+    monkeypatch.setattr(lerobot_write._EpisodeFiles, "ROWS", meta_rows)
     ep, ann = _write(made, out)
+    assert len(list((out / "meta/episodes").glob("*/*.parquet"))) == (1 if meta_rows > 3 else 2)
     ds = lerobot_dataset.LeRobotDataset("local/s2i_out", root=out)
     assert ds.num_episodes == 3 and len(ds) == sum(len(e["actions"]) for e in made.episodes)
     start = len(made.episodes[0]["actions"])  # episode_1's first frame

@@ -154,17 +154,96 @@ def test_streamed_summary_equals_one_dump(tmp_path, n_items, tail):
     assert (tmp_path / "s.json").read_text() == expected
 
 
-def test_lerobot_episode_rows_in_batches_write_the_same_bytes(tmp_path, monkeypatch):
-    # The writer keeps meta/episodes rows as Arrow batches instead of dicts: any batch size must
-    # give the table (and stats.json) one list of all rows would.
+def test_lerobot_meta_episodes_in_several_files_hold_the_same_table_and_stats(tmp_path, monkeypatch):
+    # The writer streams meta/episodes into files of ROWS episodes each (so its memory does not
+    # grow with the dataset): any file size must give the rows and stats.json one file would.
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
     from s2i.formats import lerobot_write
 
     src = synthetic.write_lerobot(tmp_path / "in_lerobot", synthetic.synthetic_episodes([30, 41, 25, 37, 50], seed=4))
     keys = synthetic.KEYMAPS["lerobot"]
     optimize_dataset(src, tmp_path / "one_lerobot", RunConfig(), keys=keys)
-    monkeypatch.setattr(lerobot_write._EpisodeRows, "BATCH", 2)
-    optimize_dataset(src, tmp_path / "batched_lerobot", RunConfig(), keys=keys)
-    assert checksum(tmp_path / "one_lerobot") == checksum(tmp_path / "batched_lerobot")
+    monkeypatch.setattr(lerobot_write._EpisodeFiles, "ROWS", 2)
+    optimize_dataset(src, tmp_path / "split_lerobot", RunConfig(), keys=keys)
+
+    def meta(root: Path) -> tuple[list[str], "pa.Table"]:
+        files = sorted((root / "meta/episodes").glob("*/*.parquet"))
+        return [f.name for f in files], pa.concat_tables([pq.read_table(f) for f in files])
+
+    names_one, one = meta(tmp_path / "one_lerobot")
+    names_split, split = meta(tmp_path / "split_lerobot")
+    assert names_one == ["file-000.parquet"] and names_split == ["file-000.parquet", "file-001.parquet", "file-002.parquet"]
+    where = ["meta/episodes/chunk_index", "meta/episodes/file_index"]
+    assert split.column(where[1]).to_pylist() == [0, 0, 1, 1, 2] and set(split.column(where[0]).to_pylist()) == {0}
+    assert split.drop_columns(where).equals(one.drop_columns(where))
+    s_one = json.loads((tmp_path / "one_lerobot/meta/stats.json").read_text())
+    s_split = json.loads((tmp_path / "split_lerobot/meta/stats.json").read_text())
+    assert s_one.keys() == s_split.keys()
+    for key in s_one:
+        for stat in s_one[key]:
+            np.testing.assert_allclose(s_split[key][stat], s_one[key][stat], rtol=1e-12, atol=1e-12, err_msg=f"{key}/{stat}")
+
+
+def test_lerobot_meta_episode_files_roll_over_into_chunks(tmp_path, monkeypatch):
+    import pyarrow.parquet as pq
+
+    from s2i.formats import lerobot_write
+
+    monkeypatch.setattr(lerobot_write._EpisodeFiles, "ROWS", 2)
+    files = lerobot_write._EpisodeFiles(tmp_path, chunks_size=2)
+    where = []
+    for i in range(7):
+        where.append(files.next_location())
+        files.append({"episode_index": i, "stats/x/mean": [float(i)]})
+    files.close()
+    assert where == [(0, 0), (0, 0), (0, 1), (0, 1), (1, 0), (1, 0), (1, 1)]
+    for i, (c, f) in enumerate(where):
+        rows = pq.read_table(tmp_path / f"meta/episodes/chunk-{c:03d}/file-{f:03d}.parquet").to_pylist()
+        assert {"episode_index": i, "stats/x/mean": [float(i)]} in rows
+
+
+def test_lerobot_meta_episode_files_share_the_first_files_schema(tmp_path, monkeypatch):
+    # LeRobot loads every meta/episodes file as one table: a later file whose rows lack a
+    # column gets it as nulls of the same type; one with a column the first lacked is refused.
+    import pyarrow.parquet as pq
+
+    from s2i.formats import lerobot_write
+
+    monkeypatch.setattr(lerobot_write._EpisodeFiles, "ROWS", 2)
+    files = lerobot_write._EpisodeFiles(tmp_path, chunks_size=1000)
+    for row in ({"a": 1, "b": [0.5]}, {"a": 2, "b": [1.5]}, {"a": 3}):
+        files.append(row)
+    files.close()
+    first, second = (pq.read_table(tmp_path / f"meta/episodes/chunk-000/file-00{i}.parquet") for i in (0, 1))
+    assert second.schema.equals(first.schema) and second.to_pylist() == [{"a": 3, "b": None}]
+    files = lerobot_write._EpisodeFiles(tmp_path / "bad", chunks_size=1000)
+    with pytest.raises(DataError, match="other metadata or stats"):
+        for row in ({"a": 1}, {"a": 2}, {"a": 3, "new": 1.0}):
+            files.append(row)
+        files.close()
+
+
+def test_running_stats_equal_the_two_pass_aggregate():
+    # reference: aggregate_stats over the list of every episode's stats (two-pass pooled variance)
+    from s2i.formats.lerobot_write import _RunningStats, aggregate_stats, feature_stats
+
+    rng = np.random.default_rng(0)
+    eps = [feature_stats(rng.normal(loc=rng.uniform(-3, 3, 4), scale=rng.uniform(0.01, 2, 4), size=(n, 4)) + 1e3)
+           for n in (3, 40, 1, 17, 250)]
+    acc = _RunningStats()
+    for st in eps:
+        acc.add(st)
+    ref, got = aggregate_stats(eps), acc.result(len(eps))
+    assert got.keys() == ref.keys()
+    for k in ref:
+        np.testing.assert_allclose(got[k], ref[k], rtol=1e-10, err_msg=k)
+    assert acc.result(len(eps) + 1) is None  # an episode without stats: no dataset stats
+    partial = _RunningStats()
+    for i, st in enumerate(eps):
+        partial.add({k: v for k, v in st.items() if not (i == 2 and k == "q10")})
+    assert "q10" not in partial.result(len(eps)) and "q90" in partial.result(len(eps))
 
 
 def test_run_on_a_columnar_format_records_every_demo(tmp_path):

@@ -1,7 +1,9 @@
 """Writing an annotated LeRobot v3.0 dataset (from a v2.x or v3.0 source).
 
 Episodes stream from the source one at a time into data files of at most
-``data_files_size_in_mb`` (LeRobot's own limit, default 100 MiB). Per frame, s2i adds the
+``data_files_size_in_mb`` (LeRobot's own limit, default 100 MiB), and their ``meta/episodes``
+rows into files of 1000 episodes, with ``meta/stats.json`` aggregated as they pass, so memory
+does not grow with the number of episodes. Per frame, s2i adds the
 features below (LeRobot naming: one name per feature, shape (1,) for scalars)::
 
     action               relabeled actions (section III-D); the input's where not optimized
@@ -39,7 +41,7 @@ from s2i.formats.lerobot import (
 
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
-EPISODES_PATH = "meta/episodes/chunk-000/file-000.parquet"
+EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 QUANTILES = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
 SCALAR_FEATURES = {
     base.SEGMENT_INDEX: "int32", base.QUALITY: "int8", base.SCORE: "float32", base.KEPT: "bool", base.WEIGHT: "float32",
@@ -99,54 +101,103 @@ def _aggregate(counts: np.ndarray, arr: Callable[[str], np.ndarray | None]) -> d
     return out
 
 
-def _column_stats(episodes, key: str) -> dict[str, list] | None:
-    """:func:`aggregate_stats` of feature ``key`` over the ``stats/<key>/<stat>`` columns of the
-    episodes table, or None unless every episode has that feature's stats."""
-    def arr(stat: str) -> np.ndarray | None:
-        name = f"stats/{key}/{stat}"
-        if name not in episodes.column_names or episodes.column(name).null_count:
-            return None
-        return np.array([np.asarray(v, dtype=np.float64) for v in episodes.column(name).to_pylist()])
-
-    counts = arr("count")
-    return None if counts is None else _aggregate(counts[:, 0], arr)
-
-
-class _EpisodeRows:
-    """The ``meta/episodes`` rows, held as Arrow tables of :attr:`BATCH` rows each.
-
-    A row carries every feature's stats (about 150 columns here): as Python dicts and floats that
-    is ~30 KB per episode, as Arrow ~4 KB, so this is what a long dataset keeps in memory.
-    :meth:`table` gives what ``pa.table`` of all row dicts would: columns in first-seen order,
-    types inferred over every row, a missing value null.
-    """
-
-    BATCH = 256
+class _RunningStats:
+    """:func:`aggregate_stats` of one feature, fed one episode's stats at a time (nothing per
+    episode is kept): means and variances merged pairwise (Chan et al.'s update, as stable as
+    the two-pass form), min/max elementwise, quantiles as count-weighted sums."""
 
     def __init__(self) -> None:
+        self.episodes = 0
+        self.complete = True  # every episode had count, min, max, mean and std
+        self.n = 0.0
+        self.sums: dict[str, np.ndarray] = {}
+
+    def add(self, stats: Mapping[str, list]) -> None:
+        self.episodes += 1
+        if not self.complete or not all(k in stats for k in ("count", "min", "max", "mean", "std")):
+            self.complete = False
+            return
+        c = float(stats["count"][0])
+        mean, m2 = np.asarray(stats["mean"], np.float64), c * np.asarray(stats["std"], np.float64) ** 2
+        lo, hi = np.asarray(stats["min"], np.float64), np.asarray(stats["max"], np.float64)
+        if self.n == 0:
+            self.mean, self.m2, self.min, self.max = mean, m2, lo, hi
+        else:
+            n = self.n + c
+            delta = mean - self.mean
+            self.mean = self.mean + delta * (c / n)
+            self.m2 = self.m2 + m2 + delta**2 * (self.n * c / n)
+            self.min, self.max = np.minimum(self.min, lo), np.maximum(self.max, hi)
+        self.n += c
+        for k in QUANTILES:
+            if k in stats and (k in self.sums or self.episodes == 1):
+                self.sums[k] = self.sums.get(k, 0.0) + c * np.asarray(stats[k], np.float64)
+            else:
+                self.sums.pop(k, None)  # a quantile some episode lacks is left out
+
+    def result(self, episodes: int) -> dict[str, list] | None:
+        """The dataset stats, or None unless all ``episodes`` gave complete stats."""
+        if not self.complete or self.episodes != episodes or self.n == 0:
+            return None
+        out = {"min": self.min.tolist(), "max": self.max.tolist(), "mean": self.mean.tolist(),
+               "std": np.sqrt(self.m2 / self.n).tolist(), "count": [int(self.n)]}
+        out.update({k: (v / self.n).tolist() for k, v in self.sums.items()})
+        return out
+
+
+class _EpisodeFiles:
+    """The ``meta/episodes`` table, written as parquet files of :attr:`ROWS` episodes each (LeRobot
+    v3 splits it into chunk/file parts like the data), so the writer holds one file's rows at a time.
+
+    A row carries every feature's stats (about 150 columns here, ~30 KB per episode as Python
+    dicts). Columns are in first-seen order with types inferred over the first file's rows; every
+    later file is written with that schema, since LeRobot loads all the parts as one table.
+    """
+
+    ROWS = 1000
+
+    def __init__(self, root: Path, chunks_size: int) -> None:
+        self.root, self.chunks_size = root, chunks_size
         self._batch: list[dict] = []
-        self._tables: list = []
+        self._schema = None
         self.n = 0
+
+    def next_location(self) -> tuple[int, int]:
+        """(chunk_index, file_index) of the file the next row goes to."""
+        return divmod(self.n // self.ROWS, self.chunks_size)
 
     def append(self, row: dict) -> None:
         self._batch.append(row)
         self.n += 1
-        if len(self._batch) >= self.BATCH:
+        if len(self._batch) == self.ROWS:
             self._flush()
 
     def _flush(self) -> None:
-        pa, _ = _pa()
-        if self._batch:
-            keys = list(dict.fromkeys(k for row in self._batch for k in row))
-            self._tables.append(pa.table({k: [row.get(k) for row in self._batch] for k in keys}))
-            self._batch = []
+        if not self._batch:
+            return
+        pa, pq = _pa()
+        keys = list(dict.fromkeys(k for row in self._batch for k in row))
+        tbl = pa.table({k: [row.get(k) for row in self._batch] for k in keys})
+        if self._schema is None:
+            self._schema = tbl.schema
+        else:
+            extra = [k for k in keys if k not in self._schema.names]
+            try:
+                if extra:
+                    raise ValueError(f"new columns {extra[:3]}")
+                tbl = pa.table({f.name: tbl.column(f.name).cast(f.type) if f.name in keys else pa.nulls(tbl.num_rows, f.type)
+                                for f in self._schema}, schema=self._schema)
+            except (ValueError, pa.ArrowInvalid, pa.ArrowNotImplementedError) as exc:
+                raise DataError(f"the source's episodes {self.n - len(self._batch)}.. carry other metadata or stats than "
+                                f"the episodes before them ({exc}); s2i cannot write them as one meta/episodes table") from exc
+        chunk, file = divmod((self.n - 1) // self.ROWS, self.chunks_size)
+        path = self.root / EPISODES_PATH.format(chunk_index=chunk, file_index=file)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        pq.write_table(tbl, path)
+        self._batch = []
 
-    def table(self):
-        pa, _ = _pa()
+    def close(self) -> None:
         self._flush()
-        if not self._tables:
-            return pa.table({})
-        return pa.concat_tables(self._tables, promote_options="permissive").combine_chunks()
 
 
 # -- schema --------------------------------------------------------------------------------------
@@ -345,7 +396,6 @@ class LeRobotFormat(base.DatasetFormat):
 
 def write_dataset(source: LeRobotReader, tmp: Path, annotations: base.AnnotationStream, metadata: dict) -> None:
     """Write ``source`` plus ``annotations`` as a LeRobot v3.0 dataset into the empty folder ``tmp``."""
-    pa, pq = _pa()
     feats = output_features(source)
     info = copy.deepcopy(source.info)
     chunks_size = int(info.get("chunks_size", DEFAULT_CHUNK_SIZE))
@@ -360,8 +410,8 @@ def write_dataset(source: LeRobotReader, tmp: Path, annotations: base.Annotation
     (tmp / "meta").mkdir()
     files = _DataFiles(tmp, int(info["data_files_size_in_mb"]) << 20, chunks_size)
     schema = None
-    rows = _EpisodeRows()
-    stats_keys: dict[str, None] = {}  # features with per-episode stats, in first-seen order
+    rows = _EpisodeFiles(tmp, chunks_size)
+    running: dict[str, _RunningStats] = {}  # features with per-episode stats, in first-seen order
     copied_videos: set[Path] = set()
     frame = 0
     try:
@@ -403,23 +453,22 @@ def write_dataset(source: LeRobotReader, tmp: Path, annotations: base.Annotation
             for key, s in ep_stats.items():
                 if key not in feats:
                     continue
-                stats_keys[key] = None
+                running.setdefault(key, _RunningStats()).add(s)
                 for stat, value in s.items():
                     row[f"stats/{key}/{stat}"] = [int(c) for c in value] if stat == "count" else _floats(value)
-            row.update({"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0,
+            meta_chunk, meta_file = rows.next_location()
+            row.update({"meta/episodes/chunk_index": meta_chunk, "meta/episodes/file_index": meta_file,
                         EP_DEMO_QUALITY: columns.demo_quality(ann),
                         EP_RELABELED: bool(ann is not None and ann.actions is not None)})
             rows.append(row)
+        rows.close()
     finally:
         files.close()
-    episodes = rows.table()
-    (tmp / EPISODES_PATH).parent.mkdir(parents=True)
-    pq.write_table(episodes, tmp / EPISODES_PATH)
     stats_path = source.path / "meta" / "stats.json"
     global_stats = json.loads(stats_path.read_text()) if stats_path.is_file() else {}
-    for key in stats_keys:
+    for key, acc in running.items():
         if key in changed_features or key not in global_stats:
-            agg = _column_stats(episodes, key)
+            agg = acc.result(rows.n)
             if agg is not None:
                 global_stats[key] = agg
     (tmp / "meta" / "stats.json").write_text(json.dumps(global_stats, indent=4))
