@@ -121,10 +121,10 @@ def test_bad_data_in_a_worker_is_the_same_clear_error(tmp_path):
     assert listing(work) == ["mixed.hdf5"]
 
 
-def _peak_bytes(path: Path, out: Path) -> int:
+def _peak_bytes(path: Path, out: Path, **kwargs) -> int:
     tracemalloc.start()
     try:
-        optimize_dataset(path, out, RunConfig(), workers=1)
+        optimize_dataset(path, out, RunConfig(), workers=1, **kwargs)
         return tracemalloc.get_traced_memory()[1]
     finally:
         tracemalloc.stop()
@@ -138,6 +138,23 @@ def test_memory_does_not_grow_with_the_dataset(tmp_path):
     _peak_bytes(small, tmp_path / "warm.hdf5")  # first-call imports and caches
     p_small = _peak_bytes(small, tmp_path / "s.hdf5")
     p_large = _peak_bytes(large, tmp_path / "l.hdf5")
+    assert p_large < 1.3 * p_small, (p_small, p_large)
+
+
+def test_lerobot_writer_memory_does_not_grow_with_the_episodes(tmp_path, monkeypatch):
+    # Per episode the writer makes a meta/episodes row and reads the source's stats (~10-30 KB
+    # each as Python objects): with 5 rows per file and per read, 6x the episodes must stay
+    # within 1.3x the peak (holding every row, or every source stat, gives ~1.5x and ~2.6x here).
+    from s2i.formats import lerobot, lerobot_write
+
+    monkeypatch.setattr(lerobot_write._EpisodeFiles, "ROWS", 5)
+    monkeypatch.setattr(lerobot.LeRobotReader, "STATS_ROWS", 5)
+    keys = synthetic.KEYMAPS["lerobot"]
+    small = synthetic.write_lerobot(tmp_path / "small", synthetic.synthetic_episodes([300] * 10, seed=3))
+    large = synthetic.write_lerobot(tmp_path / "large", synthetic.synthetic_episodes([300] * 60, seed=3))
+    _peak_bytes(small, tmp_path / "warm_lerobot", keys=keys)
+    p_small = _peak_bytes(small, tmp_path / "s_lerobot", keys=keys)
+    p_large = _peak_bytes(large, tmp_path / "l_lerobot", keys=keys)
     assert p_large < 1.3 * p_small, (p_small, p_large)
 
 

@@ -36,7 +36,7 @@ import io
 import json
 from collections import OrderedDict
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -120,6 +120,9 @@ def _check_info(info: object, info_path: Path) -> None:
 class LeRobotReader(base.DatasetReader):
     """Read-only LeRobot dataset; data files are read one episode's row groups at a time."""
 
+    #: meta/episodes rows read at a time when the writer walks the per-episode stats.
+    STATS_ROWS = 256
+
     def __init__(self, path: Path, keys: KeyMap = KeyMap()) -> None:
         self.path = Path(path)
         self.keys = keys
@@ -174,28 +177,29 @@ class LeRobotReader(base.DatasetReader):
                 raise DataError(f"{self.path}: an episode's metadata lacks episode_index or length")
         return sorted(rows, key=lambda r: int(r["episode_index"]))
 
-    def episode_stats(self) -> dict[int, dict[str, dict[str, list]]]:
-        """episode_index -> feature -> stat name -> values, as stored (for the writer)."""
-        out: dict[int, dict[str, dict[str, list]]] = {}
+    def iter_episode_stats(self) -> Iterator[tuple[int, dict[str, dict[str, list]]]]:
+        """(episode_index, feature -> stat name -> values) as stored, for the writer: read
+        :attr:`STATS_ROWS` rows at a time, so a long dataset's stats are never all in memory."""
         if self.version == "v3.0":
             _, pq = _pa()
             for f in sorted((self.path / "meta" / "episodes").glob("*/*.parquet")):
                 cols = [c for c in pq.read_schema(f).names if c.startswith("stats/") or c == "episode_index"]
-                for row in pq.read_table(f, columns=cols).to_pylist():
-                    stats: dict[str, dict[str, list]] = {}
-                    for key, value in row.items():
-                        if key.startswith("stats/") and value is not None:
-                            feat, stat = key[len("stats/"):].rsplit("/", 1)
-                            stats.setdefault(feat, {})[stat] = value
-                    out[int(row["episode_index"])] = stats
+                for batch in pq.ParquetFile(f).iter_batches(batch_size=self.STATS_ROWS, columns=cols):
+                    for row in batch.to_pylist():
+                        stats: dict[str, dict[str, list]] = {}
+                        for key, value in row.items():
+                            if key.startswith("stats/") and value is not None:
+                                feat, stat = key[len("stats/"):].rsplit("/", 1)
+                                stats.setdefault(feat, {})[stat] = value
+                        yield int(row["episode_index"]), stats
         else:
             f = self.path / "meta" / "episodes_stats.jsonl"
             if f.is_file():
-                for line in f.read_text().splitlines():
-                    if line.strip():
-                        row = json.loads(line)
-                        out[int(row["episode_index"])] = row.get("stats", {})
-        return out
+                with f.open() as lines:
+                    for line in lines:
+                        if line.strip():
+                            row = json.loads(line)
+                            yield int(row["episode_index"]), row.get("stats", {})
 
     @property
     def names(self) -> list[str]:

@@ -27,7 +27,7 @@ import json
 import shutil
 import warnings
 from pathlib import Path
-from typing import Callable, Mapping
+from typing import Callable, Iterator, Mapping
 
 import numpy as np
 
@@ -261,6 +261,23 @@ def _floats(x):
     return float(x)
 
 
+class _StatsAhead:
+    """The source's per-episode stats looked up in the order the writer needs them, reading the
+    source's stream only as far as the requested episode (stats met early wait in a buffer,
+    which stays empty when the source stores them in episode order, as LeRobot does)."""
+
+    def __init__(self, stream: Iterator[tuple[int, dict]]) -> None:
+        self._stream, self._ahead = stream, {}
+
+    def pop(self, index: int) -> dict:
+        while index not in self._ahead:
+            nxt = next(self._stream, None)
+            if nxt is None:
+                return {}
+            self._ahead[nxt[0]] = nxt[1]
+        return self._ahead.pop(index)
+
+
 # -- writing -------------------------------------------------------------------------------------
 class _DataFiles:
     """Parquet data files rolled over at a size limit; tells where each episode landed."""
@@ -405,7 +422,7 @@ def write_dataset(source: LeRobotReader, tmp: Path, annotations: base.Annotation
     info.setdefault("video_files_size_in_mb", 200)
     for legacy in ("total_chunks", "total_videos"):
         info.pop(legacy, None)
-    src_stats = source.episode_stats()
+    src_stats = _StatsAhead(source.iter_episode_stats())
     changed_features = {ACTION_ORIGINAL, *SCALAR_FEATURES}
     (tmp / "meta").mkdir()
     files = _DataFiles(tmp, int(info["data_files_size_in_mb"]) << 20, chunks_size)
@@ -445,7 +462,7 @@ def write_dataset(source: LeRobotReader, tmp: Path, annotations: base.Annotation
                 if rel not in copied_videos:
                     _copy_video(src, tmp / rel)
                     copied_videos.add(rel)
-            ep_stats = dict(src_stats.get(int(ep["episode_index"]), {}))
+            ep_stats = dict(src_stats.pop(int(ep["episode_index"])))
             ep_stats.update(stats)
             for key, f in feats.items():  # features the source kept no stats for
                 if key not in ep_stats and f.get("dtype") not in ("image", "video", "string"):
