@@ -23,6 +23,7 @@ import hashlib
 import json
 import os
 import platform
+import resource
 import shutil
 import subprocess
 import sys
@@ -58,8 +59,13 @@ class LazyEpisodes(Sequence):
             return [self[j] for j in range(*i.indices(self.n))]
         if not 0 <= i < self.n:
             raise IndexError(i)
-        length = int(np.random.default_rng((self.seed, i)).integers(80, 121))
-        return synthetic.synthetic_episodes([length], seed=self.seed * 1_000_003 + i)[0]
+        return synthetic.synthetic_episodes([self.length(i)], seed=self.seed * 1_000_003 + i)[0]
+
+    def length(self, i: int) -> int:
+        return int(np.random.default_rng((self.seed, i)).integers(80, 121))
+
+    def steps(self) -> int:
+        return sum(self.length(i) for i in range(self.n))
 
 
 def make_dataset(fmt: str, n: int, folder: Path, seed: int = 0) -> Path:
@@ -84,7 +90,10 @@ def digest(path: Path) -> str:
 
 
 def measure(cmd: list[str], env: dict) -> dict:
-    """Run ``cmd``; wall seconds and peak RSS (MB) of the command alone and with its workers."""
+    """Run ``cmd``; wall seconds, CPU seconds (user + system, the command and its workers) and
+    peak RSS (MB) of the command alone and with its workers. CPU seconds barely depend on other
+    load on the machine, wall seconds do."""
+    cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     proc = psutil.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     peak_main = peak_total = 0
@@ -100,7 +109,9 @@ def measure(cmd: list[str], env: dict) -> dict:
     out, err = proc.communicate()
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}): {err.strip()[-2000:]}")
-    return {"wall_s": round(wall, 2), "rss_main_mb": round(peak_main / 2**20, 1),
+    cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
+    return {"wall_s": round(wall, 2), "cpu_s": round(cpu, 2), "rss_main_mb": round(peak_main / 2**20, 1),
             "rss_total_mb": round(peak_total / 2**20, 1)}
 
 
@@ -134,7 +145,9 @@ def main() -> None:
                                *keys]
                         if command == "run":
                             cmd += ["--expert", str(expert), "--checkpoint", str(model), *FAST_RUN]
-                        row = {"format": fmt, "demos": n, "command": command, "workers": w, **measure(cmd, env)}
+                        row = {"format": fmt, "demos": n, "steps": LazyEpisodes(n, 0).steps(), "command": command,
+                               "workers": w, **measure(cmd, env)}
+                        row["cpu_us_per_step"] = round(row["cpu_s"] / row["steps"] * 1e6, 1)
                         digests.add(digest(out))
                         rows.append(row)
                         print(json.dumps(row), flush=True)
@@ -188,10 +201,12 @@ def _goals(rows: list[dict], args) -> list[dict]:
 
 
 def _table(rows: list[dict]) -> str:
-    head = "| format | demos | command | workers | wall s | peak RSS MB (main) | peak RSS MB (with workers) |"
-    lines = [head, "|" + "---|" * 7]
+    head = ("| format | demos | steps | command | workers | wall s | CPU s | CPU µs per step | peak RSS MB (main) | "
+            "peak RSS MB (with workers) |")
+    lines = [head, "|" + "---|" * 10]
     for r in rows:
-        lines.append(f"| {r['format']} | {r['demos']} | {r['command']} | {r['workers']} | {r['wall_s']} | "
+        lines.append(f"| {r['format']} | {r['demos']} | {r.get('steps', '-')} | {r['command']} | {r['workers']} | {r['wall_s']} | "
+                     f"{r.get('cpu_s', '-')} | {r.get('cpu_us_per_step', '-')} | "
                      f"{r['rss_main_mb']} | {r['rss_total_mb']} |")
     return "\n".join(lines)
 
