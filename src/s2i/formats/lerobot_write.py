@@ -147,19 +147,22 @@ class _RunningStats:
 
 class _EpisodeFiles:
     """The ``meta/episodes`` table, written as parquet files of :attr:`ROWS` episodes each (LeRobot
-    v3 splits it into chunk/file parts like the data), so the writer holds one file's rows at a time.
+    v3 splits it into chunk/file parts like the data), in row groups of :attr:`BATCH` rows.
 
-    A row carries every feature's stats (about 150 columns here, ~30 KB per episode as Python
-    dicts). Columns are in first-seen order with types inferred over the first file's rows; every
-    later file is written with that schema, since LeRobot loads all the parts as one table.
+    A row carries every feature's stats (about 150 columns here: ~30 KB per episode as Python
+    dicts, ~4 KB as Arrow), so the writer holds one batch of rows at a time. Columns are in
+    first-seen order with types inferred over the first batch; every later batch is written with
+    that schema, since LeRobot loads all the parts as one table.
     """
 
     ROWS = 1000
+    BATCH = 256
 
     def __init__(self, root: Path, chunks_size: int) -> None:
         self.root, self.chunks_size = root, chunks_size
         self._batch: list[dict] = []
         self._schema = None
+        self._writer = None
         self.n = 0
 
     def next_location(self) -> tuple[int, int]:
@@ -167,9 +170,11 @@ class _EpisodeFiles:
         return divmod(self.n // self.ROWS, self.chunks_size)
 
     def append(self, row: dict) -> None:
+        if not self._batch and self.n % self.ROWS == 0:
+            self._close_file()
         self._batch.append(row)
         self.n += 1
-        if len(self._batch) == self.ROWS:
+        if len(self._batch) == self.BATCH or self.n % self.ROWS == 0:
             self._flush()
 
     def _flush(self) -> None:
@@ -190,14 +195,22 @@ class _EpisodeFiles:
             except (ValueError, pa.ArrowInvalid, pa.ArrowNotImplementedError) as exc:
                 raise DataError(f"the source's episodes {self.n - len(self._batch)}.. carry other metadata or stats than "
                                 f"the episodes before them ({exc}); s2i cannot write them as one meta/episodes table") from exc
-        chunk, file = divmod((self.n - 1) // self.ROWS, self.chunks_size)
-        path = self.root / EPISODES_PATH.format(chunk_index=chunk, file_index=file)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        pq.write_table(tbl, path)
+        if self._writer is None:
+            chunk, file = divmod((self.n - 1) // self.ROWS, self.chunks_size)
+            path = self.root / EPISODES_PATH.format(chunk_index=chunk, file_index=file)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._writer = pq.ParquetWriter(path, self._schema)
+        self._writer.write_table(tbl)
         self._batch = []
+
+    def _close_file(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
 
     def close(self) -> None:
         self._flush()
+        self._close_file()
 
 
 # -- schema --------------------------------------------------------------------------------------
@@ -481,6 +494,7 @@ def write_dataset(source: LeRobotReader, tmp: Path, annotations: base.Annotation
         rows.close()
     finally:
         files.close()
+        rows._close_file()  # after a failure: the open part is closed, the folder is discarded
     stats_path = source.path / "meta" / "stats.json"
     global_stats = json.loads(stats_path.read_text()) if stats_path.is_file() else {}
     for key, acc in running.items():
