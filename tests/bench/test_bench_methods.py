@@ -33,7 +33,7 @@ def _steps(path: Path) -> int:
 @pytest.mark.parametrize("name", list(METHODS))
 def test_every_method_writes_a_trainable_robomimic_file(name: str, mixed_h5: Path, annotated_h5: Path, tmp_path: Path) -> None:
     out = tmp_path / f"{name}.hdf5"
-    if name == "s2i_gt":
+    if name.startswith("s2i_gt"):
         with h5py.File(mixed_h5, "r") as f:
             lengths = {n: len(g["actions"]) for n, g in f["data"].items()}
         rng = np.random.default_rng(1)

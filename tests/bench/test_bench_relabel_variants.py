@@ -210,13 +210,17 @@ def test_gt_labels_swap_only_the_selection(mixed_h5: Path, annotated_h5: Path, t
         anns = {n: annotate_episode(reader.load(n), cfg, "relative", boundaries=b, quality=q)[0] for n, (b, q) in truth_q.items()}
         get_format("robomimic").write(reader, reference, anns, {"config": cfg.to_dict(), "action_type": "relative"})
 
-    res = apply_method("s2i_gt", mixed_h5, tmp_path / "gt.hdf5", annotated_h5)
-    apply_method("s2i", mixed_h5, tmp_path / "ref.hdf5", reference)
-    got, want = _read(tmp_path / "gt.hdf5"), _read(tmp_path / "ref.hdf5")
-    assert res.utilization == 1.0 and len(got) == len(want)
-    for g, w in zip(got, want):
-        assert g["source"] == w["source"]
-        np.testing.assert_array_equal(g["actions"], w["actions"])
+    for gt_method, method in (("s2i_gt", "s2i"), ("s2i_gt_speed", "s2i_speed")):
+        res = apply_method(gt_method, mixed_h5, tmp_path / f"{gt_method}.hdf5", annotated_h5)
+        apply_method(method, mixed_h5, tmp_path / f"ref_{method}.hdf5", reference)
+        got, want = _read(tmp_path / f"{gt_method}.hdf5"), _read(tmp_path / f"ref_{method}.hdf5")
+        assert res.utilization == 1.0 and len(got) == len(want)
+        for g, w in zip(got, want):
+            assert g["source"] == w["source"]
+            np.testing.assert_array_equal(g["actions"], w["actions"])
+    assert any(not np.array_equal(a["actions"], b["actions"])  # the two relabelings differ
+               for a, b in zip(_read(tmp_path / "s2i_gt.hdf5"), _read(tmp_path / "s2i_gt_speed.hdf5")))
+    got = _read(tmp_path / "s2i_gt.hdf5")
     # and it is not the predicted labels' output (the fixture's labels differ from the truth)
     apply_method("s2i", mixed_h5, tmp_path / "pred.hdf5", annotated_h5)
     pred = _read(tmp_path / "pred.hdf5")

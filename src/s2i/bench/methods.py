@@ -31,6 +31,7 @@ s2i_reseq           segment    yes           resequence  high segments + tau' of
                                                          target-relabeled actions
 s2i_weighted        segment    yes           yes         s2i's data, windows drawn by weight
 s2i_gt              truth      yes           yes         S2I with the simulator's ground-truth labels
+s2i_gt_speed        truth      yes           speed       s2i_gt relabeled at the operator's speed
 l2d_oracle          labels     -             -           ``mask/better`` and ``mask/okay`` demos
 pubc                demo (PU)  -             -           demos a PU classifier ensemble accepts
 awe                 -          AWE DP        yes         AWE waypoints, every step relabeled
@@ -352,6 +353,8 @@ METHODS: dict[str, MethodSpec] = {
         MethodSpec("s2i_speed", "S2I, relabeled at the operator's speed", True, _s2i_family("segment", True, True, "speed"), "ours"),
         MethodSpec("s2i_reseq", "S2I, re-sequenced tau'", True, _s2i_family("segment", True, True, "resequence"), "ours"),
         MethodSpec("s2i_gt", "S2I with ground-truth labels", True, _s2i_family("truth", True, True), "ablation"),
+        MethodSpec("s2i_gt_speed", "S2I with ground-truth labels, relabeled at the operator's speed", True,
+                   _s2i_family("truth", True, True, "speed"), "ablation"),
         MethodSpec("s2i_weighted", "S2I, windows drawn by s2i_weight", True,
                    _s2i_family("segment", True, True, "target", weighted=True), "ours", sample_weights=True),
     )
