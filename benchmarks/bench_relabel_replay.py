@@ -1,6 +1,6 @@
 """Open-loop replay of the relabeling variants (issue 11): do the relabeled actions still do the task?
 
-For each method (default: ``original``, ``s2i``, ``s2i_speed``, ``s2i_reseq``, ``s2i_norelabel``)
+For each method (default: ``original``, ``s2i``, ``s2i_target``, ``s2i_reseq``, ``s2i_norelabel``)
 the benchmark's transform is applied to a simulated dataset and its S2I annotation, then every
 written demo is replayed open loop in robosuite from its first recorded state (``s2i.sim``'s
 replay check): the task success at the end, and the grip site's mean distance to the optimized
@@ -32,7 +32,7 @@ import numpy as np  # noqa: E402
 
 from s2i.bench.methods import apply_method  # noqa: E402
 
-DEFAULT_METHODS = ("original", "s2i", "s2i_speed", "s2i_reseq", "s2i_norelabel")
+DEFAULT_METHODS = ("original", "s2i", "s2i_target", "s2i_reseq", "s2i_norelabel")
 
 
 def _resample(path: np.ndarray, n: int) -> np.ndarray:

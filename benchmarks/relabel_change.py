@@ -8,7 +8,7 @@ change of the position action (action units) and the share of steps changed by m
 A false alarm that a method leaves nearly unchanged costs that method little.
 
     python benchmarks/relabel_change.py benchmarks/results/decisive/data/lift-10 \
-        benchmarks/results/decisive/selection_lift-10.json --methods s2i s2i_speed s2i_gt
+        benchmarks/results/decisive/selection_lift-10.json --methods s2i_target s2i s2i_gt_target
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("data", type=Path, help="the grid's data/<setting> folder")
     ap.add_argument("selection", type=Path, help="selection_of_run.py's JSON for that setting")
-    ap.add_argument("--methods", nargs="+", default=["s2i", "s2i_speed", "s2i_gt"])
+    ap.add_argument("--methods", nargs="+", default=["s2i_target", "s2i", "s2i_gt_target"])
     args = ap.parse_args()
     demos = json.loads(args.selection.read_text())["demos"]
     change: dict[tuple[str, str], list[float]] = {}

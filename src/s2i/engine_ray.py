@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import hashlib
 import os
+import signal
 import tempfile
+import threading
 from collections import deque
 from pathlib import Path
 from typing import Callable, Iterator, Sequence
@@ -71,11 +73,18 @@ def ray_map(
     ``2 * workers`` in flight; ``workers`` None = the cluster's CPUs)."""
     ray = _ray()
     if not ray.is_initialized():
+        # ray.init installs a sys.exit SIGTERM handler in the driver and ray.shutdown leaves it:
+        # keep the caller's (s2i's interrupt cleanup, or the default), so Ray does not change how
+        # the caller's process, or a process it forks later, ends on SIGTERM.
+        sigterm = signal.getsignal(signal.SIGTERM) if threading.current_thread() is threading.main_thread() else None
         try:
             ray.init(address=address, num_cpus=workers if address is None else None, include_dashboard=False,
                      log_to_driver=False, configure_logging=False)
         except Exception as exc:  # Ray raises ConnectionError, RuntimeError, ValueError, ...
             raise WorkerError(f"cannot start or reach the Ray cluster {address or '(local)'}: {exc}") from None
+        finally:
+            if sigterm is not None:
+                signal.signal(signal.SIGTERM, sigterm)
     if workers is None:
         workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
     task = ray.remote(max_retries=MAX_RETRIES, retry_exceptions=False)(ray_shard)

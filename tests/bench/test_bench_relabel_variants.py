@@ -1,4 +1,4 @@
-"""The relabeling variants of issue 11 as benchmark methods: s2i_speed, s2i_reseq, s2i_weighted."""
+"""The relabeling variants of issue 11 as benchmark methods: s2i (speed, the default), s2i_target, s2i_reseq, s2i_weighted."""
 
 from __future__ import annotations
 
@@ -32,7 +32,9 @@ def _annotated(path: Path) -> dict[str, dict[str, np.ndarray]]:
 
 def test_reseq_trains_on_tau_prime_with_the_target_actions(mixed_h5: Path, annotated_h5: Path, tmp_path: Path) -> None:
     res = apply_method("s2i_reseq", mixed_h5, tmp_path / "reseq.hdf5", annotated_h5)
+    apply_method("s2i_target", mixed_h5, tmp_path / "target.hdf5", annotated_h5)
     ann = _annotated(annotated_h5)
+    target = {d["source"]: d["actions"] for d in _read(tmp_path / "target.hdf5")}
     demos = _read(tmp_path / "reseq.hdf5")
     assert len(demos) == len(ann) == res.demos_out  # tau' stays one trajectory per demo
     kept_total = sum(int(a["s2i_kept"].sum()) for a in ann.values())
@@ -40,15 +42,15 @@ def test_reseq_trains_on_tau_prime_with_the_target_actions(mixed_h5: Path, annot
     for d in demos:
         a = ann[d["source"]]
         k = a["s2i_kept"].astype(bool)
-        np.testing.assert_allclose(d["actions"], a["actions"][k])  # the pipeline's (target) actions
+        np.testing.assert_allclose(d["actions"], target[d["source"]][k])  # the paper's (target) actions
         np.testing.assert_array_equal(d["pos"], a["obs/robot0_eef_pos"][k])
         assert np.isfinite(d["actions"]).all() and np.abs(d["actions"]).max() <= 1 + 1e-9
 
 
 def test_speed_heads_where_target_does_at_most_as_far(mixed_h5: Path, annotated_h5: Path, tmp_path: Path) -> None:
-    apply_method("s2i_speed", mixed_h5, tmp_path / "speed.hdf5", annotated_h5)
-    apply_method("s2i", mixed_h5, tmp_path / "s2i.hdf5", annotated_h5)
-    speed, target = _read(tmp_path / "speed.hdf5"), _read(tmp_path / "s2i.hdf5")
+    apply_method("s2i_target", mixed_h5, tmp_path / "target.hdf5", annotated_h5)
+    apply_method("s2i", mixed_h5, tmp_path / "s2i.hdf5", annotated_h5)  # the fixture's (default) mode: speed
+    speed, target = _read(tmp_path / "s2i.hdf5"), _read(tmp_path / "target.hdf5")
     ann = _annotated(annotated_h5)
     changed = 0
     for s, t in zip(speed, target):
@@ -210,7 +212,7 @@ def test_gt_labels_swap_only_the_selection(mixed_h5: Path, annotated_h5: Path, t
         anns = {n: annotate_episode(reader.load(n), cfg, "relative", boundaries=b, quality=q)[0] for n, (b, q) in truth_q.items()}
         get_format("robomimic").write(reader, reference, anns, {"config": cfg.to_dict(), "action_type": "relative"})
 
-    for gt_method, method in (("s2i_gt", "s2i"), ("s2i_gt_speed", "s2i_speed")):
+    for gt_method, method in (("s2i_gt", "s2i"), ("s2i_gt_target", "s2i_target")):
         res = apply_method(gt_method, mixed_h5, tmp_path / f"{gt_method}.hdf5", annotated_h5)
         apply_method(method, mixed_h5, tmp_path / f"ref_{method}.hdf5", reference)
         got, want = _read(tmp_path / f"{gt_method}.hdf5"), _read(tmp_path / f"ref_{method}.hdf5")
@@ -219,7 +221,7 @@ def test_gt_labels_swap_only_the_selection(mixed_h5: Path, annotated_h5: Path, t
             assert g["source"] == w["source"]
             np.testing.assert_array_equal(g["actions"], w["actions"])
     assert any(not np.array_equal(a["actions"], b["actions"])  # the two relabelings differ
-               for a, b in zip(_read(tmp_path / "s2i_gt.hdf5"), _read(tmp_path / "s2i_gt_speed.hdf5")))
+               for a, b in zip(_read(tmp_path / "s2i_gt.hdf5"), _read(tmp_path / "s2i_gt_target.hdf5")))
     got = _read(tmp_path / "s2i_gt.hdf5")
     # and it is not the predicted labels' output (the fixture's labels differ from the truth)
     apply_method("s2i", mixed_h5, tmp_path / "pred.hdf5", annotated_h5)

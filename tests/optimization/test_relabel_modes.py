@@ -1,4 +1,4 @@
-"""The relabeling modes of issue 11: "target" (the default), "speed", "resequence" and "none".
+"""The relabeling modes of issue 11: "speed" (the default), "target" (the paper's rule), "resequence" and "none".
 
 Hand-made segments with ideally tracked commands (``p_{t+1} = p_t + s_p a_t``), where the right
 relabeled actions can be worked out by hand.
@@ -136,7 +136,7 @@ def test_resequenced_copy_links_each_kept_state_to_the_next_exactly() -> None:
     ep = Episode("d", actions, pos, quat)
     boundaries = np.array([0, 8, len(pos)])  # two segments, both optimized
     out, kept = optimize_episode(ep, boundaries, np.array([True, True]), OptimizationConfig(relabel_mode="resequence"), "relative")
-    target, _ = optimize_episode(ep, boundaries, np.array([True, True]), OptimizationConfig(), "relative")
+    target, _ = optimize_episode(ep, boundaries, np.array([True, True]), OptimizationConfig(relabel_mode="target"), "relative")
     np.testing.assert_array_equal(out, target)  # the actions are target mode's; the copy is what changes
     idx, acts = resequenced(out, kept)
     assert len(idx) < len(pos)  # the detour was dropped

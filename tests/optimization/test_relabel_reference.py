@@ -168,7 +168,7 @@ def test_optimize_episode_equals_segment_wise_relabeling():
 
     ep, b, flags = _episode_and_segments()
     for theta in (30.0, 75.0, 180.0):
-        cfg = OptimizationConfig(delta_theta=theta, pos_scale=0.03, rot_scale=0.4)
+        cfg = OptimizationConfig(delta_theta=theta, pos_scale=0.03, rot_scale=0.4, relabel_mode="target")
         new, kept = optimize_episode(ep, b, flags, cfg, "relative")
         assert kept.dtype == bool and kept.shape == (60,)
         want_kept = np.ones(60, dtype=bool)

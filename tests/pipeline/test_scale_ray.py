@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import signal
 
 import pytest
 from typer.testing import CliRunner
@@ -19,9 +20,16 @@ FAST = ["--num-positive", "8", "--num-negative", "8", "--epochs", "1", "--backbo
         "--image-size", "32", "-q", "--no-report"]
 
 
+def _init_ray(**kwargs) -> None:
+    # ray.init leaves a sys.exit SIGTERM handler behind: keep the process's, for the tests after these
+    sigterm = signal.getsignal(signal.SIGTERM)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, **kwargs)
+    signal.signal(signal.SIGTERM, sigterm)
+
+
 @pytest.fixture(scope="module")
 def local_ray():
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    _init_ray()
     yield
     ray.shutdown()
 
@@ -90,7 +98,7 @@ def dying_ray(tmp_path, monkeypatch):
 def _restart_ray(env: dict) -> None:
     # Ray workers take their environment from ray.init's runtime_env, fixed per cluster.
     ray.shutdown()
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, runtime_env={"env_vars": env})
+    _init_ray(runtime_env={"env_vars": env})
 
 
 def test_a_ray_worker_that_dies_is_retried_and_the_bytes_are_the_same(tmp_path, local_ray, dying_ray):
@@ -111,3 +119,19 @@ def test_a_ray_worker_that_keeps_dying_is_one_error_and_nothing_is_written(tmp_p
     with pytest.raises(WorkerError, match=f"died .* after {MAX_RETRIES} retries; nothing was written"):
         optimize_dataset(mixed, tmp_path / "out.hdf5", RunConfig(), workers=2, engine="ray")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["died", "mixed.hdf5"]
+
+
+def test_the_ray_engine_keeps_the_callers_sigterm_handler(tmp_path):
+    # s2i starts Ray itself when it is not running; Ray's driver would replace the process's
+    # SIGTERM handler with sys.exit (and keep it after shutdown), so a SIGTERM would no longer
+    # reach s2i's own cleanup, nor end a process forked later the default way.
+    mixed = make_robomimic(tmp_path / "mixed.hdf5", n=4, length=40, seed=1)
+    ray.shutdown()
+    mine = lambda signum, frame: None  # noqa: E731
+    before = signal.signal(signal.SIGTERM, mine)
+    try:
+        optimize_dataset(mixed, tmp_path / "ray.hdf5", RunConfig(), workers=2, engine="ray")
+        assert ray.is_initialized() and signal.getsignal(signal.SIGTERM) is mine
+    finally:
+        ray.shutdown()
+        signal.signal(signal.SIGTERM, before)

@@ -23,15 +23,15 @@ demo_opt            demo       yes           yes         low demos optimized + r
 demo_opt_norelabel  demo       yes           no          low demos' waypoints only
 seg_discard         segment    -             -           the high-quality segments
 s2i_norelabel       segment    yes           no          high segments + low waypoints
-s2i                 segment    yes           yes         S2I: low segments relabeled
+s2i                 segment    yes           yes         S2I: low segments relabeled (the pipeline's default)
+s2i_target          segment    yes           target      S2I with the paper's target relabeling
 s2i_hold            segment    yes           yes         S2I, steps where the fingers move kept on tau' (the
                                                          annotated file's ``relabel_mode``)
-s2i_speed           segment    yes           speed       relabeled at the operator's local speed
 s2i_reseq           segment    yes           resequence  high segments + tau' of the low ones,
                                                          target-relabeled actions
 s2i_weighted        segment    yes           yes         s2i's data, windows drawn by weight
 s2i_gt              truth      yes           yes         S2I with the simulator's ground-truth labels
-s2i_gt_speed        truth      yes           speed       s2i_gt relabeled at the operator's speed
+s2i_gt_target       truth      yes           target      s2i_gt with the paper's target relabeling
 l2d_oracle          labels     -             -           ``mask/better`` and ``mask/okay`` demos
 pubc                demo (PU)  -             -           demos a PU classifier ensemble accepts
 awe                 -          AWE DP        yes         AWE waypoints, every step relabeled
@@ -44,7 +44,9 @@ segment labels), so all its variants share one segmentation and one selection; d
 quality is the length-weighted share of high segments (>= 0.5), as in the paper's section IV-C.
 
 The relabeling variants of issue 11 (see :mod:`s2i.optimization.relabel`) differ from ``s2i``
-in one thing each: ``s2i_speed`` relabels toward the same targets at the operator's speed;
+in one thing each: ``s2i_target`` relabels with the paper's rule (full-scale steps toward the next
+kept target; ``s2i`` follows the pipeline's default, ``speed``: toward the same targets at the
+operator's speed);
 ``s2i_reseq`` trains on tau' alone, so every training window follows the optimized path (the
 official release's Diffusion Policy sampler draws its windows' future frames from the kept
 waypoints only; robomimic's ``SequenceDataset`` reads consecutive steps of a demo, so the
@@ -52,8 +54,10 @@ equivalent is a demo whose steps are tau': its discarded states are not trained 
 utilization is the kept share, as for ``s2i_norelabel``); ``s2i_weighted`` writes ``s2i``'s data
 with each step's ``s2i_weight`` (the segment's vote score) and flags the file so the trainers
 draw each training window with probability proportional to its first step's weight
-(:func:`s2i.bench.policies.sampling_weights`). ``s2i`` itself uses the pipeline's mode (the
-default, ``"target"``), so it follows the default when the measured winner becomes it.
+(:func:`s2i.bench.policies.sampling_weights`). ``s2i``, ``s2i_gt`` and the other variants
+without a mode of their own use the pipeline's mode (the default, ``"speed"``, the measured winner).
+The names ``s2i_speed`` and ``s2i_gt_speed`` of results before 2026-12-17 are today's ``s2i`` and
+``s2i_gt``; the ``s2i`` and ``s2i_gt`` of those results are today's ``s2i_target`` and ``s2i_gt_target``.
 """
 
 from __future__ import annotations
@@ -350,13 +354,13 @@ METHODS: dict[str, MethodSpec] = {
         MethodSpec("s2i", "S2I (ours)", True, _s2i_family("segment", True, True), "ours"),
         MethodSpec("s2i_hold", "S2I, grasp and release steps kept", True,
                    _s2i_family("segment", True, True, gripper_hold=GRIPPER_HOLD), "ablation"),
-        MethodSpec("s2i_speed", "S2I, relabeled at the operator's speed", True, _s2i_family("segment", True, True, "speed"), "ours"),
+        MethodSpec("s2i_target", "S2I, the paper's target relabeling", True, _s2i_family("segment", True, True, "target"), "ours"),
         MethodSpec("s2i_reseq", "S2I, re-sequenced tau'", True, _s2i_family("segment", True, True, "resequence"), "ours"),
         MethodSpec("s2i_gt", "S2I with ground-truth labels", True, _s2i_family("truth", True, True), "ablation"),
-        MethodSpec("s2i_gt_speed", "S2I with ground-truth labels, relabeled at the operator's speed", True,
-                   _s2i_family("truth", True, True, "speed"), "ablation"),
+        MethodSpec("s2i_gt_target", "S2I with ground-truth labels, the paper's target relabeling", True,
+                   _s2i_family("truth", True, True, "target"), "ablation"),
         MethodSpec("s2i_weighted", "S2I, windows drawn by s2i_weight", True,
-                   _s2i_family("segment", True, True, "target", weighted=True), "ours", sample_weights=True),
+                   _s2i_family("segment", True, True, weighted=True), "ours", sample_weights=True),
     )
 }
 

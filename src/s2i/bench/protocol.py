@@ -219,7 +219,7 @@ PROFILES: dict[str, Profile] = {
         checkpoint_every=4000,
         episodes=50,
         description="issue 11's decisive grid: Lift-10 and Can-30; Original, S2I (and with the grasp held), "
-        "L2D (oracle), AWE, demo- and segment-level selection (add s2i_speed, sal, deminf with --methods); "
+        "L2D (oracle), AWE, demo- and segment-level selection (add s2i_target, sal, deminf with --methods); "
         "seeds 1, 42, 233; BC-RNN 16k iterations of batch 32 at lr 1e-3; 50 start states at 4k, 8k, 12k, 16k; last 2",
     ),
     # Diffusion Policy on the quick grid: its own (CPU-sized) network, optimizer settings and checkpoints.

@@ -75,8 +75,9 @@ ActionTypeOpt = typer.Option("auto", "--action-type", help="relative, absolute o
 PosScaleOpt = typer.Option(0.05, "--pos-scale", help="Metres per unit of a relative position action (robosuite OSC: 0.05).")
 RotScaleOpt = typer.Option(0.5, "--rot-scale", help="Radians per unit of a relative rotation action (robosuite OSC: 0.5).")
 RelabelModeOpt = typer.Option(
-    "target", "--relabel-mode",
-    help="Relabeling of discarded steps: target (the paper's rule), speed (at the operator's local speed), none. "
+    "speed", "--relabel-mode",
+    help="Relabeling of discarded steps: speed (toward the paper's target at the operator's local speed; the "
+         "default, measured better with predicted labels), target (the paper's rule), none. "
          "(Training on tau' alone is the benchmark method s2i_reseq; the output's s2i_kept mask marks tau'.)",
 )
 GripperHoldOpt = typer.Option(

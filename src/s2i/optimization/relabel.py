@@ -20,14 +20,17 @@ The same targets (:func:`commanded_targets`) turn a relative-action dataset into
 Gripper dimensions are never relabeled: segments are cut at gripper changes, and moving a
 grasp in time would change what the demo does.
 
-**Relabeling modes** (``OptimizationConfig.relabel_mode``; issue 11 compares them on the policy
-benchmark before any becomes the default):
+**Relabeling modes** (``OptimizationConfig.relabel_mode``; chosen on the policy benchmark,
+docs/results.md "Decisive comparison", sixth stage):
 
-* ``"target"`` (default): the rule above; a discarded step's action points at the next kept
-  step's commanded target, at full scale when that target is farther than one step.
-* ``"speed"`` (:func:`relabel_actions_speed`): the same direction, but the magnitude is the
-  operator's own local commanded speed (a moving median of the recorded action norms), never
-  past the target and never above full scale.
+* ``"speed"`` (default, :func:`relabel_actions_speed`): the direction of the rule above, but
+  the magnitude is the operator's own local commanded speed (a moving median of the recorded
+  action norms), never past the target and never above full scale. With the selector's labels
+  it trained better BC-RNN policies than ``"target"`` (Lift-10, 3 seeds x 50: +30 % paired, CI
+  above 0), because a clean segment flagged low by mistake keeps nearly its recorded actions.
+* ``"target"``: the paper's rule above; a discarded step's action points at the next kept
+  step's commanded target, at full scale when that target is farther than one step. Better
+  when the labels are right (the same benchmark with the simulator's true labels).
 * ``"resequence"``: the actions are those of ``"target"``; what changes is what is trained on:
   tau' alone, the kept steps in order (:func:`resequenced`), so each kept state's action leads
   to the next kept state and no training window walks through the discarded detour (the official
@@ -70,7 +73,7 @@ class OptimizationConfig:
         rot_scale: radians per unit of a relative rotation action (robosuite OSC: 0.5).
         relabel: relabel the discarded steps' actions (the paper's choice); if False only the
             kept mask is computed and actions are left unchanged.
-        relabel_mode: how (see the module docstring): ``"target"``, ``"speed"``,
+        relabel_mode: how (see the module docstring): ``"speed"`` (default), ``"target"``,
             ``"resequence"`` or ``"none"``.
         speed_window: steps of the centred moving median of the operator's speed (``"speed"``).
         gripper_hold: if > 0, steps whose finger joints move by more than this (summed over
@@ -86,7 +89,7 @@ class OptimizationConfig:
     pos_scale: float = 0.05
     rot_scale: float = 0.5
     relabel: bool = True
-    relabel_mode: str = "target"
+    relabel_mode: str = "speed"
     speed_window: int = 5
     gripper_hold: float = 0.0
 
