@@ -137,6 +137,7 @@ def main() -> None:
             model = work / f"model_{fmt}.pt"
             for n in args.sizes:
                 data = make_dataset(fmt, n, work)
+                steps = LazyEpisodes(n, 0).steps()  # make_dataset's seed
                 for command in args.commands:
                     digests = set()
                     for w in args.workers:
@@ -145,7 +146,7 @@ def main() -> None:
                                *keys]
                         if command == "run":
                             cmd += ["--expert", str(expert), "--checkpoint", str(model), *FAST_RUN]
-                        row = {"format": fmt, "demos": n, "steps": LazyEpisodes(n, 0).steps(), "command": command,
+                        row = {"format": fmt, "demos": n, "steps": steps, "command": command,
                                "workers": w, **measure(cmd, env)}
                         row["cpu_us_per_step"] = round(row["cpu_s"] / row["steps"] * 1e6, 1)
                         digests.add(digest(out))

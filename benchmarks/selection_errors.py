@@ -16,10 +16,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from suite_selection import _metrics  # noqa: E402
 
 
 def segment_rows(path: Path) -> list[tuple[str, str, str, bool]]:
@@ -78,9 +82,7 @@ def main() -> None:
         print("  false alarms by level/place:", ", ".join(f"{a}/{b} {alarm[a, b]}/{clean[a, b]}" for a, b in sorted(clean)))
     for n in sorted({f["experts"] for f in fits}):
         scores = np.mean([f["scores"] for f in fits if f["experts"] == n], axis=0)
-        pred = scores < 0.5
-        tp, fp, fn = np.sum(pred & truth), np.sum(pred & ~truth), np.sum(~pred & truth)
-        f1 = 2 * tp / max(2 * tp + fp + fn, 1)
+        f1 = _metrics(scores < 0.5, truth)["f1"]
         print(f"{args.label} experts {n}, ensemble of {sum(f['experts'] == n for f in fits)} seeds: F1 {f1:.3f}, "
               f"AUC {auc(scores, truth):.3f}")
 

@@ -212,7 +212,7 @@ def test_lerobot_meta_episode_files_roll_over_into_chunks(tmp_path, monkeypatch)
     files = lerobot_write._EpisodeFiles(tmp_path, chunks_size=2)
     where = []
     for i in range(7):
-        where.append(files.next_location())
+        where.append(files.location(files.n))
         files.append({"episode_index": i, "stats/x/mean": [float(i)]})
     files.close()
     assert where == [(0, 0), (0, 0), (0, 1), (0, 1), (1, 0), (1, 0), (1, 1)]

@@ -165,9 +165,9 @@ class _EpisodeFiles:
         self._writer = None
         self.n = 0
 
-    def next_location(self) -> tuple[int, int]:
-        """(chunk_index, file_index) of the file the next row goes to."""
-        return divmod(self.n // self.ROWS, self.chunks_size)
+    def location(self, row: int) -> tuple[int, int]:
+        """(chunk_index, file_index) of the file that row number ``row`` goes to."""
+        return divmod(row // self.ROWS, self.chunks_size)
 
     def append(self, row: dict) -> None:
         if not self._batch and self.n % self.ROWS == 0:
@@ -196,7 +196,7 @@ class _EpisodeFiles:
                 raise DataError(f"the source's episodes {self.n - len(self._batch)}.. carry other metadata or stats than "
                                 f"the episodes before them ({exc}); s2i cannot write them as one meta/episodes table") from exc
         if self._writer is None:
-            chunk, file = divmod((self.n - 1) // self.ROWS, self.chunks_size)
+            chunk, file = self.location(self.n - 1)
             path = self.root / EPISODES_PATH.format(chunk_index=chunk, file_index=file)
             path.parent.mkdir(parents=True, exist_ok=True)
             self._writer = pq.ParquetWriter(path, self._schema)
@@ -486,7 +486,7 @@ def write_dataset(source: LeRobotReader, tmp: Path, annotations: base.Annotation
                 running.setdefault(key, _RunningStats()).add(s)
                 for stat, value in s.items():
                     row[f"stats/{key}/{stat}"] = [int(c) for c in value] if stat == "count" else _floats(value)
-            meta_chunk, meta_file = rows.next_location()
+            meta_chunk, meta_file = rows.location(rows.n)
             row.update({"meta/episodes/chunk_index": meta_chunk, "meta/episodes/file_index": meta_file,
                         EP_DEMO_QUALITY: columns.demo_quality(ann),
                         EP_RELABELED: bool(ann is not None and ann.actions is not None)})
