@@ -110,3 +110,36 @@ def test_resolve_names(tiny_hdf5):
         assert r.resolve_names("demo_1, demo_3") == ["demo_1", "demo_3"]
         with pytest.raises(FormatError, match="no episode or filter key"):
             r.resolve_names("nope")
+
+
+def test_reopening_the_file_every_few_demos_changes_nothing(tmp_path, monkeypatch):
+    """The reader and writer reopen the HDF5 file every REOPEN_EVERY demos (HDF5 memory): with a
+    reopen every 2 visits, reading, the duplicate-link check and writing give what one handle gives."""
+    import s2i.formats.robomimic as rm
+
+    src = make_robomimic(tmp_path / "in.hdf5", n=7)
+
+    def read_and_write(out):
+        with open_dataset(src) as r:
+            eps = [r.load(n) for n in r.names]
+            anns = {ep.name: Annotation(boundaries=np.array([0, 25, ep.length]), quality=np.array([1, 0], np.int8),
+                                        score=np.array([0.8, 0.2], np.float32), actions=ep.actions * 0.5,
+                                        kept=np.arange(ep.length) % 3 > 0) for ep in eps}
+            get_format("robomimic").write(r, out, anns)
+        with h5py.File(out) as f:
+            stored = {f"{n}/{k}": f[f"data/{n}/{k}"][()] for n in f["data"] for k in ("actions", QUALITY, "s2i_kept")}
+        return eps, stored
+
+    eps_one, one = read_and_write(tmp_path / "one.hdf5")
+    monkeypatch.setattr(rm, "REOPEN_EVERY", 2)
+    eps_re, re = read_and_write(tmp_path / "reopened.hdf5")
+    for a, b in zip(eps_one, eps_re):
+        assert a.name == b.name
+        np.testing.assert_array_equal(a.actions, b.actions)
+        np.testing.assert_array_equal(a.eef_pos, b.eef_pos)
+    assert one.keys() == re.keys() and all(np.array_equal(one[k], re[k]) for k in one)
+    # A second link to demo_0 is still found when a reopen falls between the two names.
+    with h5py.File(src, "a") as f:
+        f["data/demo_9"] = f["data/demo_0"]
+    with pytest.raises(DataError, match="same demo"):
+        open_dataset(src)

@@ -29,6 +29,12 @@ from s2i.formats.keys import DictSource, load_pose
 METADATA_CACHE = 2 << 20
 
 
+#: Demo groups a reader visits before it reopens its file. HDF5 keeps ~1.1 KB per object header
+#: visited for as long as a file stays open (measured with HDF5 2.0: +18 MB after 16k demo
+#: groups, within the 2 MiB metadata cache, not returned by malloc_trim); reopening bounds it.
+REOPEN_EVERY = 1024
+
+
 def small_metadata_cache(f: h5py.File) -> h5py.File:
     """Bound ``f``'s HDF5 metadata cache to :data:`METADATA_CACHE` bytes (contents unaffected)."""
     config = f.id.get_mdc_config()
@@ -49,18 +55,22 @@ class RobomimicReader(base.DatasetReader):
         self.keys = keys
         if not h5py.is_hdf5(self.path):
             raise FormatError(f"{self.path} is not an HDF5 file; give a robomimic .hdf5 dataset")
-        self._file = small_metadata_cache(h5py.File(self.path, "r"))
+        self._visits = 0
+        self._open()
         if "data" not in self._file:
             self._file.close()
             raise DataError(f"{self.path} has no 'data' group; it is not a robomimic dataset")
-        self._data = self._file["data"]
-        self._names = sorted((k for k in self._data.keys() if isinstance(self._data[k], h5py.Group)), key=_natural_key)
+        links = list(self._data.keys())  # listed first: a visit may reopen the file under an iteration
+        self._names = sorted((k for k in links if isinstance(self._visit(k), h5py.Group)), key=_natural_key)
         if not self._names:
             self._file.close()
             raise DataError(f"{self.path}: 'data' holds no demos")
-        seen: dict[object, str] = {}
+        # Keyed by the object's file name and address, not its h5py id (which would keep every
+        # group open at once) nor HDF5's file number (which changes when the file is reopened).
+        seen: dict[tuple, str] = {}
         for name in self._names:
-            first = seen.setdefault(self._data[name].id, name)
+            group = self._visit(name)
+            first = seen.setdefault((group.file.filename, tuple(h5py.h5g.get_objinfo(group.id).objno)), name)
             if first != name:
                 self._file.close()
                 raise DataError(
@@ -87,10 +97,23 @@ class RobomimicReader(base.DatasetReader):
         demo = self._data[name or self._names[0]]
         return sorted(demo["obs"].keys()) if "obs" in demo else []
 
+    def _open(self) -> None:
+        self._file = small_metadata_cache(h5py.File(self.path, "r"))
+        self._data = self._file.get("data")
+
+    def _visit(self, name: str) -> object:
+        """``data/name``, reopening the file every :data:`REOPEN_EVERY` visits (everything read
+        from the file is read eagerly, so no caller holds an object of the old handle)."""
+        self._visits += 1
+        if self._visits % REOPEN_EVERY == 0:
+            self._file.close()
+            self._open()
+        return self._data[name]
+
     def _demo(self, name: str) -> h5py.Group:
         if name not in self._data:
             raise DataError(f"{self.path}: no demo named {name!r}")
-        return self._data[name]
+        return self._visit(name)
 
     def load(self, name: str) -> Episode:
         demo = self._demo(name)
@@ -216,15 +239,20 @@ class RobomimicFormat(base.DatasetFormat):
 
     def write_into(self, source: RobomimicReader, tmp: Path, annotations: base.AnnotationStream, metadata: dict) -> None:
         shutil.copyfile(source.path, tmp)
-        with small_metadata_cache(h5py.File(tmp, "r+")) as f:
-            data = f["data"]
-            for name, ann in annotations:  # one demo in memory at a time
-                write_annotation(data[name], ann)
+        f = small_metadata_cache(h5py.File(tmp, "r+"))
+        try:
+            for i, (name, ann) in enumerate(annotations, 1):  # one demo in memory at a time
+                write_annotation(f["data"][name], ann)
+                if i % REOPEN_EVERY == 0:  # bounds HDF5's per-visited-object memory, as in the reader
+                    f.close()
+                    f = small_metadata_cache(h5py.File(tmp, "r+"))
             masks = f.require_group("mask")
             for key, names in annotations.masks().items():
                 _replace(masks, key, np.array(names, dtype="S"))
             # Always present: it marks the file as s2i's own, which --overwrite may replace.
-            data.attrs["s2i"] = json.dumps(metadata)
+            f["data"].attrs["s2i"] = json.dumps(metadata)
+        finally:
+            f.close()
 
 
 base.register(RobomimicFormat())
