@@ -13,7 +13,7 @@ Goals (issue 13): peak memory flat (16x demos < 1.3x memory), time linear in dem
 least 1.6x faster than 1 (which needs 2 idle cores).
 
 Usage: python benchmarks/bench_scale.py [--sizes 1000 4000 16000] [--formats robomimic lerobot]
-       [--commands optimize run] [--workers 1 2] [--work DIR] [--out benchmarks/results/bench_scale.json]
+       [--commands optimize run] [--workers 1 2] [--image-size 32] [--work DIR] [--out benchmarks/results/bench_scale.json]
 """
 
 from __future__ import annotations
@@ -39,8 +39,7 @@ import psutil
 from s2i.formats import synthetic
 
 RESULTS = Path(__file__).parent / "results"
-FAST_RUN = ["--num-positive", "16", "--num-negative", "16", "--epochs", "2", "--backbone", "small",
-            "--image-size", "32", "--no-report"]
+FAST_RUN = ["--num-positive", "16", "--num-negative", "16", "--epochs", "2", "--backbone", "small", "--no-report"]
 LEROBOT_KEYS = ["--eef-pos-key", "observation.state[0:3]", "--eef-quat-key", "observation.state[3:7]",
                 "--gripper-key", "observation.state[7:9]"]
 
@@ -123,6 +122,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--work", type=Path, default=None, help="where datasets go (default: a temporary folder)")
     ap.add_argument("--out", type=Path, default=RESULTS / "bench_scale.json")
+    ap.add_argument("--image-size", type=int, default=32,
+                    help="segment image side for run (the default selector's is 64; 32 keeps the benchmark short)")
     args = ap.parse_args()
 
     work = args.work or Path(tempfile.mkdtemp(prefix="s2i_bench_scale_"))
@@ -134,7 +135,7 @@ def main() -> None:
         for fmt in args.formats:
             keys = LEROBOT_KEYS if fmt == "lerobot" else []
             expert = make_dataset(fmt, 3, work, seed=99)
-            model = work / f"model_{fmt}.pt"
+            model = work / f"model_{fmt}{'' if args.image_size == 32 else f'_{args.image_size}px'}.pt"
             for n in args.sizes:
                 data = make_dataset(fmt, n, work)
                 steps = LazyEpisodes(n, 0).steps()  # make_dataset's seed
@@ -145,9 +146,9 @@ def main() -> None:
                         cmd = [*s2i, command, str(data), "-o", str(out), "--workers", str(w), "-q", "--overwrite",
                                *keys]
                         if command == "run":
-                            cmd += ["--expert", str(expert), "--checkpoint", str(model), *FAST_RUN]
-                        row = {"format": fmt, "demos": n, "steps": steps, "command": command,
-                               "workers": w, **measure(cmd, env)}
+                            cmd += ["--expert", str(expert), "--checkpoint", str(model), *FAST_RUN, "--image-size", str(args.image_size)]
+                        row = {"format": fmt, "demos": n, "steps": steps, "command": command, "workers": w,
+                               **({"image_size": args.image_size} if command == "run" else {}), **measure(cmd, env)}
                         row["cpu_us_per_step"] = round(row["cpu_s"] / row["steps"] * 1e6, 1)
                         digests.add(digest(out))
                         rows.append(row)

@@ -149,6 +149,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--epochs", type=int, default=None, help="override SelectionConfig.epochs")
     ap.add_argument("--image-size", type=int, default=None, help="override SelectionConfig.image_size")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--image-keys", nargs="+", default=[],
+                    help="sim suite: camera keys to judge on (data from `s2i sim generate --images`); the path "
+                         "is projected with the cameras the simulator recorded")
     ap.add_argument("--set", nargs="+", default=[], metavar="KEY=JSON",
                     help="override SelectionConfig fields, e.g. --set context_length=15 'path_frame=\"chord\"'")
     ap.add_argument("--seeds", type=int, nargs="+", default=None,

@@ -17,6 +17,7 @@ import sys
 import time
 from datetime import date
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -32,16 +33,36 @@ def _metrics(pred: np.ndarray, true: np.ndarray) -> dict[str, float]:
             "false_alarm": fp / (fp + tn) if fp + tn else 0.0, "tp": tp, "fp": fp, "fn": fn, "tn": tn}
 
 
-def _load(label: str, path: Path, max_experts: int):
+def camera_calibration(path: Path, keys: Sequence[str]) -> dict:
+    """``SelectionConfig.camera_calibration`` from a ``s2i sim generate --images`` file: each
+    camera's recorded intrinsics and its world-to-camera transform (fixed cameras only)."""
+    import h5py
+
+    out = {}
+    with h5py.File(path, "r") as f:
+        for key in keys:
+            cam = key.removesuffix("_image")
+            if f"cameras/{cam}" not in f:
+                raise SystemExit(f"error: {path} has no cameras/{cam} (generate it with --images)")
+            ext = f[f"data/{next(iter(f['data']))}/camera_extrinsics/{cam}"][()]
+            if not np.allclose(ext, ext[0], atol=1e-6):
+                raise SystemExit(f"error: camera {cam} moves during a demo; only fixed cameras have one calibration")
+            out[key] = {"K": f[f"cameras/{cam}"].attrs["intrinsics"].tolist(), "world_to_camera": ext[0].tolist()}
+    return out
+
+
+def _load(label: str, path: Path, max_experts: int, image_keys: Sequence[str] = ()):
     """Segments of one dataset: (expert segment lists, query segments, per-segment info arrays)."""
+    from s2i.episode import KeyMap
     from s2i.formats import open_dataset
     from s2i.segmentation import segment_episode, segments_of
     from s2i.sim import load_ground_truth, segment_ground_truth
 
     gt = load_ground_truth(path.with_suffix(".gt.hdf5"))
-    with open_dataset(path.with_name(path.stem + "_expert.hdf5")) as r:
+    keys = KeyMap(images=tuple(image_keys))
+    with open_dataset(path.with_name(path.stem + "_expert.hdf5"), keys=keys) as r:
         experts = list(r.episodes(r.names[:max_experts]))
-    with open_dataset(path) as r:
+    with open_dataset(path, keys=keys) as r:
         mixed = list(r.episodes())
     if len(experts) < max_experts:
         raise SystemExit(f"error: {label}: only {len(experts)} expert demos, asked for {max_experts}")
@@ -127,9 +148,10 @@ def run_suite(args: argparse.Namespace) -> int:
         label, _, path = item.rpartition("=")
         specs.append((label or Path(path).stem, Path(path)))
     data, meta = {}, {}
+    specs_path = dict(specs)
     for label, path in specs:
         t0 = time.perf_counter()
-        data[label] = _load(label, path, max(args.experts))
+        data[label] = _load(label, path, max(args.experts), args.image_keys)
         info = data[label][2]
         meta[label] = {"path": str(path), "segments": int(info["true"].size), "low_segments": int(info["true"].sum()),
                        "low_segments_min5": int(info["true_min5"].sum()),
@@ -167,6 +189,9 @@ def run_suite(args: argparse.Namespace) -> int:
                     expert_segs, queries, info = data[label]
                     segs = [s for demo in expert_segs[:n_exp] for s in demo]
                     overrides = {**getattr(args, "overrides", {}), "backbone": backbone, "seed": seed}
+                    if args.image_keys:
+                        overrides.update(image_keys=tuple(args.image_keys),
+                                         camera_calibration=camera_calibration(specs_path[label], args.image_keys))
                     if args.epochs is not None:
                         overrides["epochs"] = args.epochs
                     if args.image_size is not None:
