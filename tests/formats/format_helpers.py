@@ -93,29 +93,39 @@ def raw_arrays(fmt: str, path: Path, index: int) -> dict[str, object]:
 
 def stored_actions(fmt: str, path: Path, index: int) -> np.ndarray:
     """The actions a policy trainer would read for episode ``index`` (the relabeled ones)."""
+    return stored_column(fmt, path, index, "action")
+
+
+def stored_column(fmt: str, path: Path, index: int, key: str) -> np.ndarray | None:
+    """Episode ``index``'s stored per-step array ``key`` read without s2i ("action": the actions
+    a trainer reads); None where the episode does not store it."""
     if fmt == "robomimic":
         import h5py
 
         with h5py.File(path, "r") as f:
-            return f[f"data/demo_{index}/actions"][()]
+            demo = f[f"data/demo_{index}"]
+            name = "actions" if key == "action" else key
+            return demo[name][()] if name in demo else None
     if fmt == "npz":
         with np.load(path / f"episode_{index}.npz") as z:
-            return z["actions"]
+            name = "actions" if key == "action" else key
+            return z[name] if name in z.files else None
     if fmt == "zarr":
         import zarr
 
         root = zarr.open_group(str(path), mode="r")
         ends = np.concatenate([[0], root["meta/episode_ends"][:]])
-        return root["data/action"][int(ends[index]) : int(ends[index + 1])]
+        return root[f"data/{key}"][int(ends[index]) : int(ends[index + 1])] if f"data/{key}" in root else None
     if fmt == "lerobot":
         import pyarrow as pa
         import pyarrow.parquet as pq
 
-        tbl = pa.concat_tables([pq.read_table(f, columns=["episode_index", "action"])
-                                for f in sorted(path.glob("data/*/*.parquet"))])
+        tbl = pa.concat_tables([pq.read_table(f) for f in sorted(path.glob("data/*/*.parquet"))])
+        if key not in tbl.column_names:
+            return None
         rows = tbl.filter(pa.compute.equal(tbl["episode_index"], index))
-        return np.array(rows.column("action").to_pylist(), dtype=np.float32)  # the feature dtype
-    raise AssertionError(f"no action reader for {fmt}")
+        return np.array(rows.column(key).to_pylist(), dtype=np.float32)  # the feature dtype
+    raise AssertionError(f"no column reader for {fmt}")
 
 
 def corrupt(fmt: str, path: Path, kind: str) -> str:

@@ -6,11 +6,13 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from format_helpers import checksum, corrupt, dataset_path, make_dataset, raw_arrays, stored_actions  # noqa: F401
+from format_helpers import (  # noqa: F401
+    checksum, corrupt, dataset_path, make_dataset, raw_arrays, stored_actions, stored_column)
 
 from s2i.episode import HIGH, LOW, Annotation
 from s2i.errors import DataError, S2IError
 from s2i.formats import MASK_HIGH, MASK_LOW, formats, get_format, open_dataset
+from s2i.formats.base import NOT_SCORED, SCORE
 
 FORMATS = sorted(formats())
 
@@ -71,6 +73,25 @@ def test_noop_roundtrip_is_lossless(make_dataset, tmp_path, fmt):
             np.testing.assert_array_equal(ann.boundaries, anns[e.name].boundaries)
             np.testing.assert_array_equal(ann.quality, anns[e.name].quality)
             assert np.isnan(ann.score).all() and ann.actions is None
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_unscored_segments_are_stored_without_nan(make_dataset, tmp_path, fmt):
+    # NaN is the in-memory "not scored"; on disk it would turn a user's stats over the column NaN.
+    made = make_dataset(fmt)
+    out = dataset_path(tmp_path, fmt, "out")
+    with open_dataset(made.path, keys=made.keys) as src:
+        eps = list(src.episodes())
+        scored = _relabeling(eps[1])
+        anns = {eps[0].name: Annotation.unlabeled(np.array([0, 3, eps[0].length])), eps[1].name: scored}
+        get_format(fmt).write(src, out, anns)
+    with open_dataset(out, keys=made.keys) as back:
+        assert np.isnan(back.annotation(eps[0].name).score).all()
+        np.testing.assert_allclose(back.annotation(eps[1].name).score, scored.score)
+    np.testing.assert_array_equal(stored_column(fmt, out, 0, SCORE), np.full(eps[0].length, NOT_SCORED))
+    np.testing.assert_allclose(stored_column(fmt, out, 1, SCORE), scored.per_step(scored.score))
+    third = stored_column(fmt, out, 2, SCORE)  # not annotated: absent, or the neutral value
+    assert third is None or (third == NOT_SCORED).all()
 
 
 @pytest.mark.parametrize("fmt", FORMATS)

@@ -13,6 +13,8 @@ import json
 from pathlib import Path
 from typing import Iterable, Iterator, Mapping, Sequence, Union
 
+import numpy as np
+
 from s2i.episode import UNLABELED, Annotation, Episode, KeyMap
 from s2i.errors import DataError, FormatError
 from s2i.io import atomic_path
@@ -21,11 +23,27 @@ from s2i.io import atomic_path
 ORIGINAL_ACTIONS = "actions_original"  # the input's actions, where `actions` were relabeled
 SEGMENT_INDEX = "s2i_segment_index"  # (T,) int32
 QUALITY = "s2i_quality"  # (T,) int8: 1 high, 0 low, -1 unlabeled
-SCORE = "s2i_score"  # (T,) float32: weighted positive share of the segment's vote
+SCORE = "s2i_score"  # (T,) float32: weighted positive share of the segment's vote, NOT_SCORED if none
 KEPT = "s2i_kept"  # (T,) bool: step lies on the optimized path tau'
 WEIGHT = "s2i_weight"  # (T,) float32: per-step weight for weighted BC (the segment's score)
 BOUNDARIES = "s2i_boundaries"  # (S+1,) int64 segment offsets
 MASK_HIGH, MASK_LOW = "s2i_high", "s2i_low"  # demo-level filter keys
+#: Stored ``s2i_score`` of a segment that was not scored (an expert demo's, an unannotated
+#: episode's). A vote share lies in [0, 1]; NaN (the in-memory value) is never written, since a
+#: user's statistics or normalization over the column would turn NaN.
+NOT_SCORED = -1.0
+
+
+def stored_score(score: np.ndarray) -> np.ndarray:
+    """float32 copy of ``score`` with NaN (not scored) replaced by :data:`NOT_SCORED`."""
+    score = np.asarray(score, np.float32)
+    return np.where(np.isnan(score), np.float32(NOT_SCORED), score)
+
+
+def loaded_score(score: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`stored_score`: :data:`NOT_SCORED` back to NaN (older outputs hold NaN already)."""
+    score = np.asarray(score, np.float32)
+    return np.where(score == np.float32(NOT_SCORED), np.float32(np.nan), score)
 
 
 class DatasetReader(abc.ABC):

@@ -4,7 +4,7 @@ robomimic stores an annotation only in the demos that have one. Formats whose pe
 span every episode (LeRobot's parquet columns, the zarr replay buffer's ``data/`` arrays) need a
 value for every step, so an episode s2i did not annotate gets neutral values:
 ``s2i_segment_index = -1`` (which also marks it as not annotated), quality -1 (unlabeled),
-score NaN, kept True and weight 1. :func:`annotation_from_columns` inverts :func:`step_columns`.
+score :data:`~s2i.formats.base.NOT_SCORED`, kept True and weight 1. :func:`annotation_from_columns` inverts :func:`step_columns`.
 """
 
 from __future__ import annotations
@@ -46,14 +46,14 @@ def step_columns(ann: Annotation | None, length: int) -> dict[str, np.ndarray]:
         return {
             base.SEGMENT_INDEX: np.full(length, NOT_ANNOTATED, np.int32),
             base.QUALITY: np.full(length, UNLABELED, np.int8),
-            base.SCORE: np.full(length, np.nan, np.float32),
+            base.SCORE: np.full(length, base.NOT_SCORED, np.float32),
             base.KEPT: np.ones(length, np.bool_),
             base.WEIGHT: np.ones(length, np.float32),
         }
     return {
         base.SEGMENT_INDEX: ann.segment_index.astype(np.int32),
         base.QUALITY: ann.per_step(ann.quality).astype(np.int8),
-        base.SCORE: ann.per_step(ann.score).astype(np.float32),
+        base.SCORE: base.stored_score(ann.per_step(ann.score)),
         base.KEPT: (ann.kept if ann.kept is not None else np.ones(length, bool)).astype(np.bool_),
         base.WEIGHT: step_weights(ann),
     }
@@ -82,7 +82,7 @@ def annotation_from_columns(
     return Annotation(
         boundaries=boundaries,
         quality=np.asarray(quality)[starts].astype(np.int8),
-        score=np.asarray(score)[starts].astype(np.float32),
+        score=base.loaded_score(np.asarray(score)[starts]),
         actions=actions,
         # An all-True mask is what "nothing optimized" writes too; keep the array either way so
         # a reader sees exactly what is stored.

@@ -125,7 +125,7 @@ class NpzReader(base.DatasetReader):
             return Annotation(
                 boundaries=b,
                 quality=z[base.QUALITY][starts].astype(np.int8),
-                score=z[base.SCORE][starts].astype(np.float32),
+                score=base.loaded_score(z[base.SCORE][starts]),
                 actions=z["actions"] if base.ORIGINAL_ACTIONS in z.files else None,
                 kept=z[base.KEPT].astype(bool) if base.KEPT in z.files else None,
             )

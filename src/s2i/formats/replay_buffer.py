@@ -314,9 +314,10 @@ def _annotate(root, source: ReplayBufferReader, annotations: base.AnnotationStre
         )
     chunk = (max(1, min(total, _COLUMN_CHUNK)),)
     cols = {}
+    neutral = columns.step_columns(None, 1)
     for key, dtype in columns.DTYPES.items():
-        fill = np.nan if np.dtype(dtype).kind == "f" else 0
-        cols[key] = data.create_array(key, shape=(total,), dtype=dtype, chunks=chunk, fill_value=fill, overwrite=True)
+        cols[key] = data.create_array(key, shape=(total,), dtype=dtype, chunks=chunk, fill_value=neutral[key][0],
+                                      overwrite=True)
     n = len(source.names)
     demo_q = np.full(n, -1, np.int8)
     relabeled = np.zeros(n, bool)

@@ -167,7 +167,7 @@ class RobomimicReader(base.DatasetReader):
         return Annotation(
             boundaries=b,
             quality=demo[base.QUALITY][()][starts].astype(np.int8),
-            score=demo[base.SCORE][()][starts].astype(np.float32),
+            score=base.loaded_score(demo[base.SCORE][()][starts]),
             actions=demo["actions"][()] if base.ORIGINAL_ACTIONS in demo else None,
             kept=demo[base.KEPT][()].astype(bool) if base.KEPT in demo else None,
         )
@@ -195,7 +195,7 @@ def write_annotation(demo: h5py.Group, ann: Annotation) -> None:
     elif base.ORIGINAL_ACTIONS in demo:  # input was relabeled by an earlier run: restore its originals
         del demo["actions"]
         demo.move(base.ORIGINAL_ACTIONS, "actions")
-    score = ann.per_step(ann.score).astype(np.float32)
+    score = base.stored_score(ann.per_step(ann.score))
     quality = ann.per_step(ann.quality).astype(np.int8)
     kept = ann.kept if ann.kept is not None else np.ones(t, dtype=bool)
     _replace(demo, base.BOUNDARIES, ann.boundaries.astype(np.int64))
