@@ -129,3 +129,48 @@ def test_lerobot_decodes_the_videos_of_our_output(make_dataset, tmp_path, versio
             if i == 1:
                 np.testing.assert_allclose(item["action"].numpy(), ann.actions[t], atol=1e-6)
         start += len(truth["actions"])
+
+
+def test_episodes_share_row_groups_and_the_data_does_not_depend_on_their_size(make_dataset, tmp_path, monkeypatch):
+    # One row group per episode made the parquet writer's footer (held in memory until close)
+    # grow with the episodes per file; the grouping must not change a single value.
+    import pyarrow.parquet as pq
+
+    from s2i.formats import lerobot_write
+
+    made = make_dataset("lerobot")
+    default, tables, groups = lerobot_write.ROW_GROUP_ROWS, {}, {}
+    for rows in (default, 1, 25):
+        monkeypatch.setattr(lerobot_write, "ROW_GROUP_ROWS", rows)
+        out = tmp_path / f"out{rows}"
+        _write(made, out)
+        files = sorted((out / "data").glob("*/*.parquet"))
+        tables[rows] = [pq.read_table(f) for f in files]
+        groups[rows] = sum(pq.ParquetFile(f).num_row_groups for f in files)
+    n_eps = len(made.episodes)
+    assert groups[default] == 1 and groups[1] == n_eps
+    assert 1 < groups[25] < n_eps, "the test episodes must span more than one group of 25 rows"
+    for rows in (1, 25):
+        assert len(tables[rows]) == len(tables[default])
+        for a, b in zip(tables[rows], tables[default]):
+            assert a.equals(b)
+
+
+@pytest.mark.parametrize("with_nan", [False, True])
+def test_episode_stats_match_a_per_column_reference(with_nan):
+    from s2i.formats.lerobot_write import QUANTILES, feature_stats
+
+    rng = np.random.default_rng(3)
+    v = rng.normal(size=(37, 4)) * np.array([1.0, 10.0, 0.1, 3.0]) + np.array([0.0, 5.0, -2.0, 1e3])
+    if with_nan:
+        v[rng.random(v.shape) < 0.2] = np.nan
+        v[:, 2] = np.nan  # no finite value at all: 0
+    got = feature_stats(v)
+    for j in range(v.shape[1]):
+        x = v[np.isfinite(v[:, j]), j]
+        want = ({"min": x.min(), "max": x.max(), "mean": x.mean(), "std": x.std(),
+                 **{k: np.quantile(x, q) for k, q in QUANTILES.items()}} if x.size else
+                dict.fromkeys(["min", "max", "mean", "std", *QUANTILES], 0.0))
+        for k, w in want.items():
+            assert got[k][j] == pytest.approx(w, rel=1e-12, abs=1e-12), (k, j)
+    assert got["count"] == [37]

@@ -52,20 +52,23 @@ SCALAR_FEATURES = {
 def feature_stats(values: np.ndarray) -> dict[str, list]:
     """LeRobot per-episode stats of (T,) or (T, D) values: min/max/mean/std/count and quantiles.
 
-    NaN (unscored segments) is ignored; a column with no finite value gets 0 so the JSON stays
-    valid for strict parsers.
+    NaN is ignored; a column with no finite value gets 0 so the JSON stays valid for strict
+    parsers.
     """
     v = np.asarray(values, dtype=np.float64)
     v = v.reshape(v.shape[0], -1)
     finite = np.isfinite(v)
+    qs = list(QUANTILES.values())
+    if finite.all():  # the usual case, and ~30x faster: nanquantile loops over the columns in Python
+        stats = {"min": v.min(axis=0), "max": v.max(axis=0), "mean": v.mean(axis=0), "std": v.std(axis=0),
+                 **dict(zip(QUANTILES, np.quantile(v, qs, axis=0)))}
+    else:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns: replaced by 0 below
+            stats = {"min": np.nanmin(v, axis=0), "max": np.nanmax(v, axis=0),
+                     "mean": np.nanmean(v, axis=0), "std": np.nanstd(v, axis=0),
+                     **dict(zip(QUANTILES, np.nanquantile(v, qs, axis=0)))}
     out: dict[str, list] = {}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns: replaced by 0 below
-        stats = {
-            "min": np.nanmin(v, axis=0), "max": np.nanmax(v, axis=0),
-            "mean": np.nanmean(v, axis=0), "std": np.nanstd(v, axis=0),
-            **{k: np.nanquantile(v, q, axis=0) for k, q in QUANTILES.items()},
-        }
     for k, s in stats.items():
         out[k] = np.where(finite.any(axis=0), s, 0.0).astype(float).tolist()
     out["count"] = [int(v.shape[0])]
@@ -292,18 +295,39 @@ class _StatsAhead:
 
 
 # -- writing -------------------------------------------------------------------------------------
+#: Rows (frames) per parquet row group of the data files, and a byte cap for wide rows.
+ROW_GROUP_ROWS = 10_000
+ROW_GROUP_BYTES = 16 << 20
+
+
 class _DataFiles:
-    """Parquet data files rolled over at a size limit; tells where each episode landed."""
+    """Parquet data files rolled over at a size limit; tells where each episode landed.
+
+    Episodes are gathered into row groups of about :data:`ROW_GROUP_ROWS` rows (or
+    :data:`ROW_GROUP_BYTES`), not one each: a parquet writer holds every row group's metadata
+    until the file is closed, ~25 KB for one short episode (measured: 4,000 one-episode row groups
+    cost ~100 MB of memory), so one-episode groups made memory grow with the episodes per file.
+    """
 
     def __init__(self, root: Path, limit_bytes: int, chunks_size: int) -> None:
         self.root, self.limit, self.chunks_size = root, limit_bytes, chunks_size
         self.chunk = self.file = 0
         self.size = 0
         self.writer = None
+        self.pending: list = []
+        self.pending_rows = self.pending_bytes = 0
+
+    def _flush(self) -> None:
+        if self.pending:
+            pa, _ = _pa()
+            tbl = pa.concat_tables(self.pending)
+            self.writer.write_table(tbl, row_group_size=max(1, tbl.num_rows))
+            self.pending, self.pending_rows, self.pending_bytes = [], 0, 0
 
     def write(self, tbl) -> tuple[int, int]:
         _, pq = _pa()
         if self.writer is not None and self.size and self.size + tbl.nbytes > self.limit:
+            self._flush()
             self.writer.close()
             self.writer, self.size = None, 0
             self.file += 1
@@ -313,13 +337,25 @@ class _DataFiles:
             path = self.root / DATA_PATH.format(chunk_index=self.chunk, file_index=self.file)
             path.parent.mkdir(parents=True, exist_ok=True)
             self.writer = pq.ParquetWriter(path, tbl.schema, compression="snappy")
-        self.writer.write_table(tbl)
+        self.pending.append(tbl)
+        self.pending_rows += tbl.num_rows
+        self.pending_bytes += tbl.nbytes
+        if self.pending_rows >= ROW_GROUP_ROWS or self.pending_bytes >= ROW_GROUP_BYTES:
+            self._flush()
         self.size += tbl.nbytes
         return self.chunk, self.file
 
     def close(self) -> None:
+        """Write what is pending and close the file."""
+        if self.writer is not None:
+            self._flush()
+            self.abort()
+
+    def abort(self) -> None:
+        """Close the open file without writing what is pending (after a failure; idempotent)."""
         if self.writer is not None:
             self.writer.close()
+            self.writer, self.pending = None, []
 
 
 def _annotated_table(source: LeRobotReader, name: str, ann: Annotation | None):
@@ -492,9 +528,10 @@ def write_dataset(source: LeRobotReader, tmp: Path, annotations: base.Annotation
                         EP_RELABELED: bool(ann is not None and ann.actions is not None)})
             rows.append(row)
         rows.close()
-    finally:
         files.close()
-        rows._close_file()  # after a failure: the open part is closed, the folder is discarded
+    finally:
+        files.abort()
+        rows._close_file()  # after a failure: the open parts are closed, the folder is discarded
     stats_path = source.path / "meta" / "stats.json"
     global_stats = json.loads(stats_path.read_text()) if stats_path.is_file() else {}
     for key, acc in running.items():
