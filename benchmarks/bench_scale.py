@@ -6,14 +6,17 @@ LeRobot v3.0 (:func:`s2i.formats.synthetic.synthetic_episodes`, 80-120 steps per
 lazily so the generator holds one demo at a time), then runs each command as its own process with
 ``--workers 1`` and ``--workers 2`` and samples, every 20 ms, the resident memory of the command
 and of its workers (psutil). ``run`` reuses one segment model (``--checkpoint``, trained by the
-first run) so its time is the per-episode work, not the fit. Also checks that 1 and 2 workers
-wrote the same bytes.
+first run) so its time is the per-episode work, not the fit. ``--engines local ray`` adds the same
+runs as Ray tasks on a local Ray cluster started by the command (``--engine ray``, as many CPUs as
+workers; its raylet and workers are counted as the command's children). Also checks that every
+worker count and engine wrote the same bytes.
 
 Goals (issue 13): peak memory flat (16x demos < 1.3x memory), time linear in demos, 2 workers at
 least 1.6x faster than 1 (which needs 2 idle cores).
 
 Usage: python benchmarks/bench_scale.py [--sizes 1000 4000 16000] [--formats robomimic lerobot]
-       [--commands optimize run] [--workers 1 2] [--image-size 32] [--work DIR] [--out benchmarks/results/bench_scale.json]
+       [--commands optimize run] [--workers 1 2] [--engines local ray] [--image-size 32] [--work DIR]
+       [--out benchmarks/results/bench_scale.json]
 """
 
 from __future__ import annotations
@@ -120,6 +123,7 @@ def main() -> None:
     ap.add_argument("--formats", nargs="+", default=["robomimic", "lerobot"], choices=["robomimic", "lerobot"])
     ap.add_argument("--commands", nargs="+", default=["optimize", "run"], choices=["optimize", "run"])
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--engines", nargs="+", default=["local"], choices=["local", "ray"])
     ap.add_argument("--work", type=Path, default=None, help="where datasets go (default: a temporary folder)")
     ap.add_argument("--out", type=Path, default=RESULTS / "bench_scale.json")
     ap.add_argument("--image-size", type=int, default=32,
@@ -141,13 +145,14 @@ def main() -> None:
                 steps = LazyEpisodes(n, 0).steps()  # make_dataset's seed
                 for command in args.commands:
                     digests = set()
-                    for w in args.workers:
-                        out = work / (f"out_{fmt}_{n}_{command}_{w}" + (".hdf5" if fmt == "robomimic" else ""))
-                        cmd = [*s2i, command, str(data), "-o", str(out), "--workers", str(w), "-q", "--overwrite",
-                               *keys]
+                    for engine, w in [(e, w) for e in args.engines for w in args.workers]:
+                        out = work / (f"out_{fmt}_{n}_{command}_{engine}_{w}" + (".hdf5" if fmt == "robomimic" else ""))
+                        cmd = [*s2i, command, str(data), "-o", str(out), "--workers", str(w), "--engine", engine,
+                               "-q", "--overwrite", *keys]
                         if command == "run":
                             cmd += ["--expert", str(expert), "--checkpoint", str(model), *FAST_RUN, "--image-size", str(args.image_size)]
-                        row = {"format": fmt, "demos": n, "steps": steps, "command": command, "workers": w,
+                        row = {"format": fmt, "demos": n, "steps": steps, "command": command, "engine": engine,
+                               "workers": w,
                                **({"image_size": args.image_size} if command == "run" else {}), **measure(cmd, env)}
                         row["cpu_us_per_step"] = round(row["cpu_s"] / row["steps"] * 1e6, 1)
                         digests.add(digest(out))
@@ -185,9 +190,9 @@ def _goals(rows: list[dict], args) -> list[dict]:
         return out
     for fmt in args.formats:
         for command in args.commands:
-            def cell(n, w, key):
-                return next(r[key] for r in rows if (r["format"], r["command"], r["demos"], r["workers"]) ==
-                            (fmt, command, n, w))
+            def cell(n, w, key, engine=args.engines[0]):
+                return next(r[key] for r in rows if (r["format"], r["command"], r["demos"], r["workers"],
+                                                     r.get("engine", "local")) == (fmt, command, n, w, engine))
             w1 = min(args.workers)
             mem = cell(hi, w1, "rss_main_mb") / cell(lo, w1, "rss_main_mb")
             out.append({"what": f"{fmt} {command}: peak RSS {hi} / {lo} demos, {w1} worker",
@@ -199,15 +204,20 @@ def _goals(rows: list[dict], args) -> list[dict]:
                 speedup = cell(hi, 1, "wall_s") / cell(hi, 2, "wall_s")
                 out.append({"what": f"{fmt} {command}: speed-up of 2 workers at {hi} demos",
                             "value": round(speedup, 2), "met": speedup >= 1.6})
+                if "ray" in args.engines:
+                    speedup = cell(hi, 1, "wall_s") / cell(hi, 2, "wall_s", "ray")
+                    out.append({"what": f"{fmt} {command}: speed-up of a 2-CPU local Ray cluster at {hi} demos",
+                                "value": round(speedup, 2), "met": speedup >= 1.6})
     return out
 
 
 def _table(rows: list[dict]) -> str:
-    head = ("| format | demos | steps | command | workers | wall s | CPU s | CPU µs per step | peak RSS MB (main) | "
-            "peak RSS MB (with workers) |")
-    lines = [head, "|" + "---|" * 10]
+    head = ("| format | demos | steps | command | engine | workers | wall s | CPU s | CPU µs per step | "
+            "peak RSS MB (main) | peak RSS MB (with workers) |")
+    lines = [head, "|" + "---|" * 11]
     for r in rows:
-        lines.append(f"| {r['format']} | {r['demos']} | {r.get('steps', '-')} | {r['command']} | {r['workers']} | {r['wall_s']} | "
+        lines.append(f"| {r['format']} | {r['demos']} | {r.get('steps', '-')} | {r['command']} | "
+                     f"{r.get('engine', 'local')} | {r['workers']} | {r['wall_s']} | "
                      f"{r.get('cpu_s', '-')} | {r.get('cpu_us_per_step', '-')} | "
                      f"{r['rss_main_mb']} | {r['rss_total_mb']} |")
     return "\n".join(lines)
