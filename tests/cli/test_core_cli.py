@@ -140,3 +140,23 @@ def test_missing_key_error(tmp_path):
     path = make_robomimic(tmp_path / "d.hdf5", n=1)
     r = invoke("segment", path, "-o", tmp_path / "o.hdf5", "--eef-pos-key", "nope")
     assert r.exit_code == 2 and "no key 'nope'" in r.output
+
+
+@pytest.mark.parametrize("chosen", [None, "system"])
+def test_the_command_uses_a_pool_that_returns_memory_unless_the_user_chose_one(chosen):
+    # mimalloc, Arrow's default, kept every parquet row group's buffers: LeRobot runs grew 1.5x.
+    import subprocess
+    import sys
+
+    pa = pytest.importorskip("pyarrow")
+    if chosen is None:
+        try:
+            pa.jemalloc_memory_pool()
+        except NotImplementedError:
+            pytest.skip("this pyarrow build has no jemalloc (Arrow then keeps its default pool)")
+    env = {k: v for k, v in os.environ.items() if k != "ARROW_DEFAULT_MEMORY_POOL"}
+    if chosen:
+        env["ARROW_DEFAULT_MEMORY_POOL"] = chosen
+    code = "import s2i.cli.main, pyarrow as pa; print(pa.default_memory_pool().backend_name)"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == (chosen or "jemalloc")

@@ -2,10 +2,17 @@
 
 from __future__ import annotations
 
-import typer
+import os
 
-from s2i.cli import bench, common, core, report, run, sim
-from s2i.cli.common import handle_errors
+# Before anything imports pyarrow: Arrow's default mimalloc pool keeps the freed buffers of every
+# parquet row group resident, so a LeRobot run's peak memory grew with the episodes (1.49x from 1k
+# to 16k; docs/results.md, "LeRobot writer"). A pool the user chose is kept.
+os.environ.setdefault("ARROW_DEFAULT_MEMORY_POOL", "jemalloc")
+
+import typer  # noqa: E402
+
+from s2i.cli import bench, common, core, report, run, sim  # noqa: E402
+from s2i.cli.common import handle_errors  # noqa: E402
 
 app = typer.Typer(
     name="s2i",
