@@ -70,13 +70,15 @@ class LazyEpisodes(Sequence):
         return sum(self.length(i) for i in range(self.n))
 
 
-def make_dataset(fmt: str, n: int, folder: Path, seed: int = 0) -> Path:
-    path = folder / (f"mixed_{n}.hdf5" if fmt == "robomimic" else f"mixed_{n}_lerobot")
+def make_dataset(fmt: str, n: int, folder: Path, seed: int = 0, meta_row_group: int | None = None) -> Path:
+    suffix = "" if meta_row_group is None else f"_meta{meta_row_group}"
+    path = folder / (f"mixed_{n}.hdf5" if fmt == "robomimic" else f"mixed_{n}_lerobot{suffix}")
     if not path.exists():
         if fmt == "robomimic":
             synthetic.write_robomimic(path, LazyEpisodes(n, seed))
         else:  # LeRobot's own layout: many episodes per data file
-            synthetic.write_lerobot(path, LazyEpisodes(n, seed), episodes_per_file=500, row_group_rows=1000)
+            synthetic.write_lerobot(path, LazyEpisodes(n, seed), episodes_per_file=500, row_group_rows=1000,
+                                    meta_row_group_rows=meta_row_group)
     return path
 
 
@@ -124,6 +126,10 @@ def main() -> None:
     ap.add_argument("--commands", nargs="+", default=["optimize", "run"], choices=["optimize", "run"])
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--engines", nargs="+", default=["local"], choices=["local", "ray"])
+    ap.add_argument("--lerobot-meta-row-group", type=int, default=None,
+                    help="rows per row group of the LeRobot input's meta/episodes (default: one group, as "
+                         "pandas writes it; LeRobot's recorder writes 10). Parquet decodes a whole group, so "
+                         "the reader holds the largest one")
     ap.add_argument("--work", type=Path, default=None, help="where datasets go (default: a temporary folder)")
     ap.add_argument("--out", type=Path, default=RESULTS / "bench_scale.json")
     ap.add_argument("--image-size", type=int, default=32,
@@ -141,7 +147,7 @@ def main() -> None:
             expert = make_dataset(fmt, 3, work, seed=99)
             model = work / f"model_{fmt}{'' if args.image_size == 32 else f'_{args.image_size}px'}.pt"
             for n in args.sizes:
-                data = make_dataset(fmt, n, work)
+                data = make_dataset(fmt, n, work, meta_row_group=args.lerobot_meta_row_group)
                 steps = LazyEpisodes(n, 0).steps()  # make_dataset's seed
                 for command in args.commands:
                     digests = set()

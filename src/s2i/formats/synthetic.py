@@ -170,13 +170,17 @@ def _lerobot_features(ep: Arrays, image_feature: str | None, fps: int) -> dict:
 
 
 def write_lerobot(path: Path, episodes: Sequence[Arrays], version: str = "v3.0", image_feature: str | None = None,
-                  fps: int = 20, episodes_per_file: int = 2, row_group_rows: int = 5) -> Path:
+                  fps: int = 20, episodes_per_file: int = 2, row_group_rows: int = 5,
+                  meta_row_group_rows: int | None = None) -> Path:
     """A LeRobot dataset (``v3.0`` or ``v2.1``) of ``episodes``, as LeRobot lays it out.
 
     ``observation.state`` (T, 9) packs eef pos, quat and gripper (names :data:`STATE_NAMES`);
     ``observation.environment_state`` holds ``object``; ``image_feature`` ``"image"`` or
     ``"video"`` adds ``observation.images.agentview``. v3.0 puts ``episodes_per_file`` episodes
-    in each data file, in row groups of ``row_group_rows``, so readers must locate episodes.
+    in each data file, in row groups of ``row_group_rows``, so readers must locate episodes;
+    ``meta/episodes`` is one file in row groups of ``meta_row_group_rows`` (None: a single group,
+    as pandas' ``to_parquet`` and LeRobot's dataset aggregation write it; LeRobot's recorder
+    writes groups of 10).
     """
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -238,7 +242,8 @@ def write_lerobot(path: Path, episodes: Sequence[Arrays], version: str = "v3.0",
                 v.parent.mkdir(parents=True, exist_ok=True)
                 encode_frames(v, frames, fps)
         (path / "meta/episodes/chunk-000").mkdir(parents=True)
-        pq.write_table(pa.Table.from_pylist(rows), path / "meta/episodes/chunk-000/file-000.parquet")
+        pq.write_table(pa.Table.from_pylist(rows), path / "meta/episodes/chunk-000/file-000.parquet",
+                       row_group_size=meta_row_group_rows)
         info.update(data_files_size_in_mb=100, video_files_size_in_mb=200,
                     data_path="data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
                     video_path="videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4" if video else None)
