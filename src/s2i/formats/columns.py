@@ -4,7 +4,8 @@ robomimic stores an annotation only in the demos that have one. Formats whose pe
 span every episode (LeRobot's parquet columns, the zarr replay buffer's ``data/`` arrays) need a
 value for every step, so an episode s2i did not annotate gets neutral values:
 ``s2i_segment_index = -1`` (which also marks it as not annotated), quality -1 (unlabeled),
-score :data:`~s2i.formats.base.NOT_SCORED`, kept True and weight 1. :func:`annotation_from_columns` inverts :func:`step_columns`.
+score :data:`~s2i.formats.base.NOT_SCORED`, kept True and weight 1.
+:func:`annotation_from_columns` inverts :func:`step_columns`.
 """
 
 from __future__ import annotations
