@@ -292,7 +292,7 @@ def _s2i_family(
         pieces = _s2i_pieces(ctx)
         if not weighted:
             return pieces
-        from s2i.formats.robomimic import step_weights
+        from s2i.formats.columns import step_weights
 
         w = {n: step_weights(ctx.annotation(n)) for n in {p.source for p in pieces}}
         return [replace(p, weights=w[p.source][p.indices]) for p in pieces]

@@ -16,7 +16,6 @@ from s2i.episode import UNLABELED, Annotation
 from s2i.errors import DataError
 from s2i.formats import base
 from s2i.formats.base import demo_quality
-from s2i.formats.robomimic import step_weights
 
 #: dtype of each per-step array.
 DTYPES = {
@@ -39,6 +38,12 @@ def check_annotation(ann: Annotation, length: int, num_actions: int, where: str)
         )
     if ann.kept is not None and ann.kept.shape != (length,):
         raise DataError(f"{where}: kept mask has shape {ann.kept.shape}, expected {(length,)}")
+
+
+def step_weights(ann: Annotation) -> np.ndarray:
+    """(T,) float32 per-step weights for weighted BC: the segment's vote score, 1 where unscored."""
+    w = ann.per_step(ann.score).astype(np.float32)
+    return np.where(np.isnan(w), 1.0, w).astype(np.float32)
 
 
 def step_columns(ann: Annotation | None, length: int) -> dict[str, np.ndarray]:
@@ -98,5 +103,5 @@ def output_actions(original: np.ndarray, ann: Annotation | None) -> np.ndarray:
     return np.asarray(ann.actions).astype(original.dtype, copy=False).reshape(original.shape)
 
 
-__all__ = ["DTYPES", "NOT_ANNOTATED", "check_annotation", "step_columns", "annotation_from_columns",
+__all__ = ["DTYPES", "NOT_ANNOTATED", "check_annotation", "step_weights", "step_columns", "annotation_from_columns",
            "output_actions", "demo_quality"]

@@ -19,7 +19,7 @@ import numpy as np
 
 from s2i.episode import HIGH, Annotation, Episode, KeyMap, float_actions
 from s2i.errors import DataError, FormatError
-from s2i.formats import base
+from s2i.formats import base, columns
 from s2i.formats.keys import DictSource, load_pose
 
 
@@ -195,21 +195,9 @@ def write_annotation(demo: h5py.Group, ann: Annotation) -> None:
     elif base.ORIGINAL_ACTIONS in demo:  # input was relabeled by an earlier run: restore its originals
         del demo["actions"]
         demo.move(base.ORIGINAL_ACTIONS, "actions")
-    score = base.stored_score(ann.per_step(ann.score))
-    quality = ann.per_step(ann.quality).astype(np.int8)
-    kept = ann.kept if ann.kept is not None else np.ones(t, dtype=bool)
     _replace(demo, base.BOUNDARIES, ann.boundaries.astype(np.int64))
-    _replace(demo, base.SEGMENT_INDEX, ann.segment_index)
-    _replace(demo, base.QUALITY, quality)
-    _replace(demo, base.SCORE, score)
-    _replace(demo, base.KEPT, kept.astype(bool))
-    _replace(demo, base.WEIGHT, step_weights(ann))
-
-
-def step_weights(ann: Annotation) -> np.ndarray:
-    """(T,) float32 per-step weights for weighted BC: the segment's vote score, 1 where unscored."""
-    w = ann.per_step(ann.score).astype(np.float32)
-    return np.where(np.isnan(w), 1.0, w).astype(np.float32)
+    for key, values in columns.step_columns(ann, t).items():
+        _replace(demo, key, values)
 
 
 class RobomimicFormat(base.DatasetFormat):
@@ -257,4 +245,4 @@ class RobomimicFormat(base.DatasetFormat):
 
 base.register(RobomimicFormat())
 
-__all__ = ["RobomimicFormat", "RobomimicReader", "write_annotation", "step_weights", "HIGH"]
+__all__ = ["RobomimicFormat", "RobomimicReader", "write_annotation", "HIGH"]
