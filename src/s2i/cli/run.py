@@ -40,6 +40,9 @@ def run(
     image_size: Optional[int] = typer.Option(None, help="Side of the rendered segment images, pixels."),
     k: Optional[int] = typer.Option(None, "--k", help="Neighbours in the distance-weighted vote (paper: 64)."),
     delta_c: Optional[float] = typer.Option(None, help="Vote threshold for high quality (paper: 0.5)."),
+    smoothness_weight: Optional[float] = typer.Option(
+        None, help="Weight of the roughness check beside the vote (ours, not in the paper; 0 = the vote alone): "
+        "a segment smoother than the experts' of its gripper phase scores higher, a rougher one lower."),
     num_positive: Optional[int] = typer.Option(None, help="Positive augmentations per expert demo (paper: 500)."),
     num_negative: Optional[int] = typer.Option(None, help="Negative augmentations per expert demo (paper: 500)."),
     pretrained_weights: Optional[Path] = typer.Option(None, help="Local torchvision state dict for ResNet backbones."),
@@ -78,7 +81,7 @@ def run(
 
     chosen = {
         "backbone": backbone, "epochs": epochs, "image_size": image_size, "k": k, "delta_c": delta_c,
-        "n_positive_per_demo": num_positive, "n_negative_per_demo": num_negative,
+        "smoothness_weight": smoothness_weight, "n_positive_per_demo": num_positive, "n_negative_per_demo": num_negative,
         "pretrained_weights": None if pretrained_weights is None else str(pretrained_weights),
         "image_keys": tuple(image_key) if image_key else None, "seed": seed,
     }

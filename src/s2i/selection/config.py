@@ -170,6 +170,10 @@ class SelectionConfig:
         mismatch_fraction: share of negatives made by pairing a segment's start image with
             another expert segment's end image (image data only: for state-based data both end
             images are white, such a pair would equal a positive).
+        smoothness_weight: lambda of the roughness check beside the vote (``smoothness.py``;
+            ours, not in the paper): each score becomes clip(s - lambda (r / r*_phase - 1), 0, 1),
+            r the segment path's roughness and r*_phase the roughest expert segment of its
+            gripper phase. 0 = the paper's vote alone.
         seed: seeds augmentation, initialisation and batch order.
         train_threads: torch threads while the encoder trains (the caller's count is restored
             after). Fixed, not the machine's core count: CPU kernels split the batch sums of the
@@ -218,6 +222,7 @@ class SelectionConfig:
     max_compose: int = 3
     noise_scale: float = 1.0
     mismatch_fraction: float = 0.25
+    smoothness_weight: float = 0.0
     seed: int = 0
     train_threads: int = 2
 
@@ -245,7 +250,8 @@ class SelectionConfig:
             raise ConfigError(f"embedding_dim must be even (half per branch), got {self.embedding_dim}")
         if self.batch_size < 2:
             raise ConfigError("batch_size must be >= 2: the contrastive loss needs pairs")
-        for name in ("delta_c", "lr", "temperature", "line_width", "noise_scale", "momentum", "weight_decay"):
+        for name in ("delta_c", "lr", "temperature", "line_width", "noise_scale", "momentum", "weight_decay",
+                     "smoothness_weight"):
             if not np.isfinite(getattr(self, name)):
                 raise ConfigError(f"{name} must be a finite number, got {getattr(self, name)}")
         if not 0.0 <= self.delta_c <= 1.0:
@@ -254,7 +260,7 @@ class SelectionConfig:
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
         for name in ("momentum", "weight_decay", "workspace_margin", "chord_rotation_deg", "view_rotation_deg",
-                     "view_shift", "time_scale", "view_scale", "pace_warp", "style_bow"):
+                     "view_shift", "time_scale", "view_scale", "pace_warp", "style_bow", "smoothness_weight"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not 0.0 <= self.style_profile <= 1.0:

@@ -27,6 +27,7 @@ from s2i.selection.augment import Sample, augment
 from s2i.selection.config import SelectionConfig
 from s2i.selection.model import SegmentEncoder
 from s2i.selection.render import RenderFrame, SegmentRenderer
+from s2i.selection.smoothness import RoughnessReference, adjust_scores
 from s2i.selection.train import train_encoder
 from s2i.selection.vote import knn_vote
 
@@ -100,6 +101,8 @@ class SegmentSelector:
         model_: the trained ``SegmentEncoder`` (eval mode).
         labeled_embeddings_: (M, D) float32 representations of experts, positives, negatives.
         labeled_kinds_: (M,) str, ``"expert"`` | ``"positive"`` | ``"negative"``.
+        roughness_: ``RoughnessReference`` of the expert segments (used when
+            ``config.smoothness_weight`` > 0).
         train_losses_: mean loss per epoch.
         timings_: seconds per stage (render, augment, train, embed_labeled; embed, vote after
             the latest ``score``).
@@ -154,6 +157,7 @@ class SegmentSelector:
         t3 = time.perf_counter()
         self.labeled_embeddings_ = self._embed_tensors(start, end)
         self.labeled_kinds_ = np.array([s.kind for s in samples])
+        self.roughness_ = RoughnessReference.fit(segs)
         t4 = time.perf_counter()
         self.timings_ = {"augment_s": t1 - t0, "render_s": t2 - t1, "train_s": t3 - t2, "embed_labeled_s": t4 - t3}
         return self
@@ -209,17 +213,22 @@ class SegmentSelector:
         """The vote scores (N,) float64 and the representations z (N, D) float32 of ``segments``.
 
         A score is the weighted positive share of the segment's distance-weighted k-NN vote
-        among the labeled set (section III-C).
+        among the labeled set (section III-C), moved by the roughness check when
+        ``config.smoothness_weight`` > 0 (``smoothness.py``).
         """
         z = self.embed(segments)
         t0 = time.perf_counter()
         positive = self.labeled_kinds_ != "negative"
         s = knn_vote(z, self.labeled_embeddings_, positive, k=self.config.k)
+        w = self.config.smoothness_weight
+        if w > 0:
+            segs = [context_window(x, self.config.context_length) for x in segments]
+            s = adjust_scores(s, self.roughness_.ratio(segs), w)
         self.timings_["vote_s"] = time.perf_counter() - t0
         return s, z
 
     def score(self, segments: Sequence[Segment]) -> np.ndarray:
-        """(N,) float64 weighted positive share of each segment's distance-weighted k-NN vote."""
+        """(N,) float64 scores in [0, 1] of ``segments`` (see :meth:`score_and_embed`)."""
         return self.score_and_embed(segments)[0]
 
     def labels(self, scores: np.ndarray) -> np.ndarray:
@@ -246,6 +255,7 @@ class SegmentSelector:
             "labeled_embeddings": torch.from_numpy(np.ascontiguousarray(self.labeled_embeddings_)),
             "labeled_kinds": [str(k) for k in self.labeled_kinds_],
             "train_losses": [float(x) for x in self.train_losses_],
+            "roughness": self.roughness_.to_dict(),
         }
         with atomic_path(path) as tmp:
             torch.save(state, tmp)
@@ -285,4 +295,6 @@ class SegmentSelector:
         sel.labeled_embeddings_ = state["labeled_embeddings"].numpy().astype(np.float32)
         sel.labeled_kinds_ = np.array(state["labeled_kinds"])
         sel.train_losses_ = list(state["train_losses"])
+        # Files written before the roughness check have neither the reference nor the option (so weight 0).
+        sel.roughness_ = RoughnessReference.from_dict(state["roughness"]) if "roughness" in state else None
         return sel
