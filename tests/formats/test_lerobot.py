@@ -174,3 +174,37 @@ def test_episode_stats_match_a_per_column_reference(with_nan):
         for k, w in want.items():
             assert got[k][j] == pytest.approx(w, rel=1e-12, abs=1e-12), (k, j)
     assert got["count"] == [37]
+
+
+@pytest.mark.parametrize("meta_groups", [None, 3])
+def test_episode_stats_stream_equals_the_whole_table(tmp_path, monkeypatch, meta_groups):
+    """The reader streams the source's per-episode stats in row groups and slices; every episode's
+    values must come out as the whole ``meta/episodes`` table holds them, missing ones left out."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from s2i.formats import lerobot
+    from s2i.formats.synthetic import write_lerobot
+
+    path = write_lerobot(tmp_path / "src", synthetic_episodes(lengths=(6, 7, 8, 9, 10, 11, 12)),
+                         meta_row_group_rows=meta_groups)
+    (f,) = sorted((path / "meta" / "episodes").glob("*/*.parquet"))
+    tbl = pq.read_table(f)
+    col = "stats/observation.state/mean"
+    marked = [None if i == 4 else [float(i) + 0.5] * 9 for i in range(tbl.num_rows)]  # episode 4: no stats
+    tbl = tbl.set_column(tbl.schema.get_field_index(col), col, pa.array(marked, type=tbl.schema.field(col).type))
+    pq.write_table(tbl, f, row_group_size=meta_groups or tbl.num_rows)
+    monkeypatch.setattr(lerobot.LeRobotReader, "STATS_ROWS", 2)
+    expect = {}
+    for row in tbl.to_pylist():
+        stats = {}
+        for key, value in row.items():
+            if key.startswith("stats/") and value is not None:
+                feat, stat = key[len("stats/"):].rsplit("/", 1)
+                stats.setdefault(feat, {})[stat] = value
+        expect[row["episode_index"]] = stats
+    with open_dataset(path) as r:
+        got = dict(r.iter_episode_stats())
+    assert got == expect
+    assert got[3]["observation.state"]["mean"] == [3.5] * 9 and "mean" not in got[4]["observation.state"]
+    assert pq.ParquetFile(f).num_row_groups == (3 if meta_groups else 1)

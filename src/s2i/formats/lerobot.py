@@ -178,20 +178,29 @@ class LeRobotReader(base.DatasetReader):
         return sorted(rows, key=lambda r: int(r["episode_index"]))
 
     def iter_episode_stats(self) -> Iterator[tuple[int, dict[str, dict[str, list]]]]:
-        """(episode_index, feature -> stat name -> values) as stored, for the writer: read
-        :attr:`STATS_ROWS` rows at a time, so a long dataset's stats are never all in memory."""
+        """(episode_index, feature -> stat name -> values) as stored, for the writer.
+
+        Parquet decodes a row group whole, so one row group is held at a time, read one column
+        at a time (decoding all columns together needs about twice the memory: 16k episodes in
+        one group peaked 30 MB higher), and turned into Python values :attr:`STATS_ROWS` rows
+        at a time."""
         if self.version == "v3.0":
             _, pq = _pa()
             for f in sorted((self.path / "meta" / "episodes").glob("*/*.parquet")):
-                cols = [c for c in pq.read_schema(f).names if c.startswith("stats/") or c == "episode_index"]
-                for batch in pq.ParquetFile(f).iter_batches(batch_size=self.STATS_ROWS, columns=cols):
-                    for row in batch.to_pylist():
-                        stats: dict[str, dict[str, list]] = {}
-                        for key, value in row.items():
-                            if key.startswith("stats/") and value is not None:
-                                feat, stat = key[len("stats/"):].rsplit("/", 1)
-                                stats.setdefault(feat, {})[stat] = value
-                        yield int(row["episode_index"]), stats
+                pf = pq.ParquetFile(f)
+                cols = [c for c in pf.schema_arrow.names if c.startswith("stats/")]
+                keys = [tuple(c[len("stats/"):].rsplit("/", 1)) for c in cols]
+                for g in range(pf.num_row_groups):
+                    index = pf.read_row_group(g, columns=["episode_index"]).column(0)
+                    group = [pf.read_row_group(g, columns=[c]).column(0) for c in cols]
+                    for lo in range(0, len(index), self.STATS_ROWS):
+                        values = [col.slice(lo, self.STATS_ROWS).to_pylist() for col in group]
+                        for i, ep in enumerate(index.slice(lo, self.STATS_ROWS).to_pylist()):
+                            stats: dict[str, dict[str, list]] = {}
+                            for (feat, stat), column in zip(keys, values):
+                                if column[i] is not None:
+                                    stats.setdefault(feat, {})[stat] = column[i]
+                            yield int(ep), stats
         else:
             f = self.path / "meta" / "episodes_stats.jsonl"
             if f.is_file():
