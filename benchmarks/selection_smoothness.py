@@ -42,11 +42,11 @@ def main() -> None:
     if not fits:
         raise SystemExit(f"error: no fit of {args.label} with {args.experts} experts in {args.suite}")
     expert_segs, queries, info = _load(args.label, args.data, args.experts)
-    ref = RoughnessReference.fit([s for segs in expert_segs for s in segs])
-    ratio = ref.ratio(queries)
     low = info["true"].astype(bool)
     if any(len(f["scores"]) != len(low) for f in fits):
         raise SystemExit(f"error: the suite's fits do not have {len(low)} segments, as {args.data} has")
+    ref = RoughnessReference.fit([s for segs in expert_segs for s in segs])
+    ratio = ref.ratio(queries)
     rows = []
     print(f"{args.label}: {len(low)} segments, {int(low.sum())} low; expert roughness per phase "
           f"{ {k: round(v, 3) for k, v in ref.per_phase.items()} }")

@@ -10,7 +10,7 @@ import pytest
 from s2i.episode import Episode, Segment
 from s2i.errors import ConfigError
 from s2i.selection import SegmentSelector
-from s2i.selection.smoothness import RoughnessReference, adjust_scores, gripper_phase, roughness
+from s2i.selection.smoothness import RoughnessReference, adjust_scores, gripper_phase, gripper_phases, roughness
 from s2i.selection.vote import knn_vote
 
 from selection_data import expert_segments, tiny_config
@@ -83,6 +83,10 @@ def test_reference_per_phase_and_for_an_unknown_phase() -> None:
     q = [Segment(other, 0, 10, 0), Segment(other, 34, 40, 1)]
     expect = [roughness(q[0].eef_pos) / r[0], roughness(q[1].eef_pos) / max(r)]
     np.testing.assert_allclose(ref.ratio(q), expect, rtol=1e-12)
+    # Episodes with different gripper changes in one call: each gets its own phases.
+    mixed = [segs[3], q[1], segs[1]]
+    np.testing.assert_allclose(ref.ratio(mixed), np.concatenate([ref.ratio([m]) for m in mixed]), rtol=1e-12)
+    assert gripper_phases(mixed) == [2, 3, 1]
     again = RoughnessReference.from_dict(ref.to_dict())
     assert again.per_phase == ref.per_phase and again.overall == ref.overall
 

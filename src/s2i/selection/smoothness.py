@@ -48,11 +48,22 @@ def roughness(eef_pos: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(step, axis=0), axis=1).mean() / speed)
 
 
+def gripper_phases(segments: Sequence[Segment]) -> list[int]:
+    """Number of gripper changes (the default segmentation's gripper keyframes) at or before each
+    segment's start; each episode's keyframes are found once, however many of its segments come."""
+    keyframes: dict[int, np.ndarray] = {}
+    out = []
+    for s in segments:
+        ep = s.episode
+        if id(ep) not in keyframes:
+            keyframes[id(ep)] = gripper_keyframes(ep.actions, ep.gripper, SegmentationConfig())
+        out.append(int(np.searchsorted(keyframes[id(ep)], s.start, side="right")))
+    return out
+
+
 def gripper_phase(segment: Segment) -> int:
-    """Number of gripper changes (the default segmentation's gripper keyframes) at or before the segment's start."""
-    ep = segment.episode
-    keys = gripper_keyframes(ep.actions, ep.gripper, SegmentationConfig())
-    return int(np.searchsorted(keys, segment.start, side="right"))
+    """:func:`gripper_phases` of one segment."""
+    return gripper_phases([segment])[0]
 
 
 class RoughnessReference:
@@ -70,17 +81,15 @@ class RoughnessReference:
     @classmethod
     def fit(cls, expert_segments: Sequence[Segment]) -> "RoughnessReference":
         per_phase: dict[int, float] = {}
-        for s in expert_segments:
-            ph = gripper_phase(s)
+        for s, ph in zip(expert_segments, gripper_phases(expert_segments)):
             per_phase[ph] = max(per_phase.get(ph, 0.0), roughness(s.eef_pos))
         return cls(per_phase, max(per_phase.values(), default=0.0))
 
     def ratio(self, segments: Sequence[Segment]) -> np.ndarray:
         """(N,) float64 r / r*_phase of each segment."""
         out = np.empty(len(segments), dtype=np.float64)
-        for i, s in enumerate(segments):
-            ref = self.per_phase.get(gripper_phase(s), self.overall)
-            out[i] = roughness(s.eef_pos) / max(ref, _MIN_REFERENCE)
+        for i, (s, ph) in enumerate(zip(segments, gripper_phases(segments))):
+            out[i] = roughness(s.eef_pos) / max(self.per_phase.get(ph, self.overall), _MIN_REFERENCE)
         return out
 
     def to_dict(self) -> dict[str, Any]:
