@@ -208,3 +208,38 @@ def test_episode_stats_stream_equals_the_whole_table(tmp_path, monkeypatch, meta
     assert got == expect
     assert got[3]["observation.state"]["mean"] == [3.5] * 9 and "mean" not in got[4]["observation.state"]
     assert pq.ParquetFile(f).num_row_groups == (3 if meta_groups else 1)
+
+
+def _open_paths() -> set[str]:
+    fds = "/proc/self/fd"
+    return {os.path.realpath(os.path.join(fds, fd)) for fd in os.listdir(fds)}
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="lists open files through /proc")
+def test_episode_stats_stream_closes_the_meta_files_and_removes_its_copy(tmp_path, monkeypatch):
+    """While the writer walks the stats, no meta/episodes file stays open (its parsed footer is what
+    held the memory), the temporary copy lives outside the dataset, and it is gone once the stream
+    is dropped half-way or runs to its end."""
+    import tempfile
+
+    from s2i.formats.synthetic import write_lerobot
+
+    path = write_lerobot(tmp_path / "src", synthetic_episodes(lengths=(6, 7, 8, 9, 10)), meta_row_group_rows=2)
+    before = sorted((p.relative_to(path), p.read_bytes()) for p in path.rglob("*") if p.is_file())
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
+    meta = os.path.realpath(path / "meta" / "episodes")
+    with open_dataset(path) as r:
+        for stop_after in (1, None):
+            stream = r.iter_episode_stats()
+            got = [next(stream)]
+            assert not [p for p in _open_paths() if p.startswith(meta)]
+            (copy,) = scratch.iterdir()
+            assert copy.name.startswith("s2i-lerobot-stats-") and any(copy.iterdir())
+            if stop_after is None:
+                got += list(stream)
+                assert [ep for ep, _ in got] == [0, 1, 2, 3, 4]
+            stream.close()
+            assert not any(scratch.iterdir())
+    assert sorted((p.relative_to(path), p.read_bytes()) for p in path.rglob("*") if p.is_file()) == before

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import io
 import json
+import tempfile
 from collections import OrderedDict
 from pathlib import Path
 from typing import Iterator, Mapping, Sequence
@@ -45,6 +46,7 @@ from s2i.errors import DataError, FormatError, MissingDependencyError
 from s2i.formats import base, columns
 from s2i.formats.keys import DictSource, load_pose
 from s2i.formats.video import decode_frames
+from s2i.io import release_freed_memory
 
 ACTION = "action"
 ACTION_ORIGINAL = "s2i_action_original"
@@ -100,6 +102,16 @@ def _decode_images(col) -> np.ndarray:
             raise DataError("an image feature holds no embedded bytes; s2i reads images stored in the parquet files")
         frames.append(np.asarray(Image.open(io.BytesIO(raw)).convert("RGB")))
     return np.stack(frames)
+
+
+def _episode_rows(f: Path) -> list[dict]:
+    """The rows of one ``meta/episodes`` parquet file without its ``stats/*`` columns, read row group by
+    row group (a whole-file read of LeRobot's recorder layout, row groups of 10 episodes, held 100 MB
+    more at 16k episodes)."""
+    _, pq = _pa()
+    with pq.ParquetFile(f) as pf:
+        cols = [c for c in pf.schema_arrow.names if not c.startswith("stats/")]
+        return [row for g in range(pf.num_row_groups) for row in pf.read_row_group(g, columns=cols).to_pylist()]
 
 
 def _check_info(info: object, info_path: Path) -> None:
@@ -159,14 +171,8 @@ class LeRobotReader(base.DatasetReader):
     def _load_episodes_meta(self) -> list[dict]:
         """Per-episode metadata rows, without the bulky per-episode stats."""
         if self.version == "v3.0":
-            _, pq = _pa()
-            files = sorted((self.path / "meta" / "episodes").glob("*/*.parquet"))
-            if not files:
-                raise DataError(f"{self.path} has no meta/episodes/*/*.parquet")
-            rows: list[dict] = []
-            for f in files:
-                cols = [c for c in pq.read_schema(f).names if not c.startswith("stats/")]
-                rows.extend(pq.read_table(f, columns=cols).to_pylist())
+            rows = [row for f in self._episodes_files() for row in _episode_rows(f)]
+            release_freed_memory()  # the parsed footers
         else:
             f = self.path / "meta" / "episodes.jsonl"
             if not f.is_file():
@@ -177,31 +183,24 @@ class LeRobotReader(base.DatasetReader):
                 raise DataError(f"{self.path}: an episode's metadata lacks episode_index or length")
         return sorted(rows, key=lambda r: int(r["episode_index"]))
 
+    def _episodes_files(self) -> list[Path]:
+        files = sorted((self.path / "meta" / "episodes").glob("*/*.parquet"))
+        if not files:
+            raise DataError(f"{self.path} has no meta/episodes/*/*.parquet")
+        return files
+
     def iter_episode_stats(self) -> Iterator[tuple[int, dict[str, dict[str, list]]]]:
         """(episode_index, feature -> stat name -> values) as stored, for the writer.
 
-        Parquet decodes a row group whole, so one row group is held at a time, read one column
-        at a time (decoding all columns together needs about twice the memory: 16k episodes in
-        one group peaked 30 MB higher), and turned into Python values :attr:`STATS_ROWS` rows
-        at a time."""
-        if self.version == "v3.0":
-            _, pq = _pa()
-            for f in sorted((self.path / "meta" / "episodes").glob("*/*.parquet")):
-                pf = pq.ParquetFile(f)
-                cols = [c for c in pf.schema_arrow.names if c.startswith("stats/")]
-                keys = [tuple(c[len("stats/"):].rsplit("/", 1)) for c in cols]
-                for g in range(pf.num_row_groups):
-                    index = pf.read_row_group(g, columns=["episode_index"]).column(0)
-                    group = [pf.read_row_group(g, columns=[c]).column(0) for c in cols]
-                    for lo in range(0, len(index), self.STATS_ROWS):
-                        values = [col.slice(lo, self.STATS_ROWS).to_pylist() for col in group]
-                        for i, ep in enumerate(index.slice(lo, self.STATS_ROWS).to_pylist()):
-                            stats: dict[str, dict[str, list]] = {}
-                            for (feat, stat), column in zip(keys, values):
-                                if column[i] is not None:
-                                    stats.setdefault(feat, {})[stat] = column[i]
-                            yield int(ep), stats
-        else:
+        For v3.0 the stats columns of ``meta/episodes`` are first copied into a temporary Arrow
+        file (zstd, :attr:`STATS_ROWS` rows a batch) and the parquet files closed, then streamed
+        from that copy a batch at a time. A parquet footer is parsed whole and held while its file
+        is open, and LeRobot's recorder writes row groups of 10 episodes: at 16k episodes that
+        footer is 9 MB on disk and 61 MB parsed, which would stay for the whole write. The copy
+        needs a parquet row group in memory at a time, read one column at a time (decoding all
+        columns together needs about twice the memory). It is deleted when the stream ends or is
+        dropped."""
+        if self.version != "v3.0":
             f = self.path / "meta" / "episodes_stats.jsonl"
             if f.is_file():
                 with f.open() as lines:
@@ -209,6 +208,38 @@ class LeRobotReader(base.DatasetReader):
                         if line.strip():
                             row = json.loads(line)
                             yield int(row["episode_index"]), row.get("stats", {})
+            return
+        pa, _ = _pa()
+        with tempfile.TemporaryDirectory(prefix="s2i-lerobot-stats-") as tmp:
+            copies = [self._copy_stats(f, Path(tmp) / f"{i}.arrow") for i, f in enumerate(self._episodes_files())]
+            release_freed_memory()  # the parsed footers
+            for copy in copies:
+                with pa.OSFile(str(copy)) as src:
+                    batches = pa.ipc.open_file(src)
+                    keys = [tuple(c[len("stats/"):].rsplit("/", 1)) for c in batches.schema.names[1:]]
+                    for b in range(batches.num_record_batches):
+                        batch = batches.get_batch(b)
+                        values = [col.to_pylist() for col in batch.columns[1:]]
+                        for i, ep in enumerate(batch.column(0).to_pylist()):
+                            stats: dict[str, dict[str, list]] = {}
+                            for (feat, stat), column in zip(keys, values):
+                                if column[i] is not None:
+                                    stats.setdefault(feat, {})[stat] = column[i]
+                            yield int(ep), stats
+
+    def _copy_stats(self, f: Path, dest: Path) -> Path:
+        """Copy ``episode_index`` and the ``stats/*`` columns of the parquet file ``f`` to the Arrow
+        IPC file ``dest``, one row group at a time."""
+        pa, pq = _pa()
+        with pq.ParquetFile(f) as pf:
+            cols = ["episode_index", *(c for c in pf.schema_arrow.names if c.startswith("stats/"))]
+            schema = pa.schema([pf.schema_arrow.field(c) for c in cols])
+            options = pa.ipc.IpcWriteOptions(compression="zstd")
+            with pa.OSFile(str(dest), "wb") as sink, pa.ipc.new_file(sink, schema, options=options) as out:
+                for g in range(pf.num_row_groups):
+                    group = pa.table([pf.read_row_group(g, columns=[c]).column(0) for c in cols], schema=schema)
+                    out.write_table(group, max_chunksize=self.STATS_ROWS)
+        return dest
 
     @property
     def names(self) -> list[str]:
