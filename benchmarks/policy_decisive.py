@@ -1,0 +1,70 @@
+"""Issue 11's summary file, ``benchmarks/results/policy_decisive.json``, from the decisive grid's cells.
+
+Reads the finished cells under ``benchmarks/results/decisive/cells`` and keeps those trained to
+their setting's budget (Lift-10: 16k iterations, the decisive profile; Can-30: 48k, where the
+budget probe's Original curve flattened, ``benchmarks/results/can_budget``). Success at the last
+checkpoint with a 95 % bootstrap CI over seeds x start states, and each method's gain over
+Original paired on the seeds both finished, are the library's (``s2i.bench.stats.decisive_summary``,
+the figures of ``s2i bench table``). The file says which cells of the grid (the issue's six
+methods x 3 seeds x 2 settings) are still missing; other methods with finished cells (ablations,
+SAL, DemInf) are reported too::
+
+    python benchmarks/policy_decisive.py            # writes benchmarks/results/policy_decisive.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from datetime import date
+from pathlib import Path
+
+RESULTS = Path(__file__).resolve().parent / "results"
+BUDGET = {"lift-10": 16_000, "can-30": 48_000}
+GRID_METHODS = ("original", "s2i", "l2d_oracle", "awe", "demo_discard", "seg_discard")
+GRID_SEEDS = (1, 42, 233)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cells", type=Path, default=RESULTS / "decisive")
+    ap.add_argument("--out", type=Path, default=RESULTS / "policy_decisive.json")
+    args = ap.parse_args()
+    from s2i.bench.protocol import cell_records
+    from s2i.bench.stats import decisive_summary
+    from s2i.io import atomic_path
+
+    records = [r for r in cell_records(args.cells)
+               if r["setting"] in BUDGET and max(c["iteration"] for c in r["checkpoints"]) == BUDGET[r["setting"]]]
+    done = {(r["setting"], r["method"], int(r["seed"])) for r in records}
+    missing = [f"{s}/{m}/seed_{k}" for s in BUDGET for m in GRID_METHODS for k in GRID_SEEDS if (s, m, k) not in done]
+    summary = decisive_summary(records)
+    for setting, entry in summary["settings"].items():
+        for method, row in entry.items():
+            if method not in ("gains", "gain"):
+                row["utilization"] = next(r["utilization"] for r in records
+                                          if (r["setting"], r["method"]) == (setting, method))
+    result = {
+        **summary,
+        "complete": not missing,
+        "missing": missing,
+        "budget_iterations": BUDGET,
+        "policy": "bc_rnn",
+        "date": str(date.today()),
+        "command": "python benchmarks/policy_decisive.py",
+    }
+    with atomic_path(args.out) as tmp:
+        tmp.write_text(json.dumps(result, indent=1))
+    for setting, entry in sorted(summary["settings"].items()):
+        for method, row in entry.items():
+            if method in ("gains", "gain"):
+                continue
+            gain = entry.get("gains", {}).get(method)
+            g = f"  gain {100 * gain['mean']:+.1f}% [{100 * gain['ci95'][0]:+.1f}, {100 * gain['ci95'][1]:+.1f}]" if gain else ""
+            print(f"{setting:8s} {method:14s} {row['mean']:.3f} [{row['ci95'][0]:.3f}, {row['ci95'][1]:.3f}] "
+                  f"n={row['n_seeds']}x{row['episodes']}{g}")
+    print(f"{len(missing)} grid cells missing; wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
