@@ -196,3 +196,21 @@ def test_v2_experts_are_better_operators_without_mistakes(tmp_path: Path) -> Non
                          expert_source="operators")
     with pytest.raises(ConfigError, match="--expert-source must be one of"):
         generate_dataset("lift", seed=0, out=tmp_path / "x.hdf5", demo_ids=[1], expert_demos=1, expert_source="human")
+
+
+def test_all_levels_experts_take_every_level_in_turn_without_mistakes() -> None:
+    """``expert_source="all_levels"``: demos 1-3 by the first better, okay and worse operator, 4-6 by
+    the second ones, then round again; habits as drawn, mistakes off."""
+    from dataclasses import replace
+
+    from s2i.sim.generate import _expert_profile, operator_profiles
+
+    ops = operator_profiles("can", 3, "v2")
+    want = ["better_0", "okay_0", "worse_0", "better_1", "okay_1", "worse_1", "better_0"]
+    got = [_expert_profile(ops, i, "all_levels") for i in range(1, 8)]
+    assert [p.name for p in got] == want
+    for p in got:
+        assert p.p_phase == 0.0 and p.p_regrasp == 0.0
+        assert p == replace(next(o for o in ops if o.name == p.name), p_phase=0.0, p_regrasp=0.0)
+    assert any(o.p_phase > 0 for o in ops if o.level != "better")  # the mistakes really were switched off
+    assert [_expert_profile(ops, i).name for i in (1, 2, 3)] == ["better_0", "better_1", "better_0"]

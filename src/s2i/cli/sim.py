@@ -44,7 +44,8 @@ def generate(
     ),
     expert_source: Optional[str] = typer.Option(
         None, "--expert-source", help="Who records the --expert-demos: operators (v2's default: the better operators, "
-        "mistakes off, habits kept) or scripted (the bare scripted expert; v1's only choice)."
+        "mistakes off, habits kept), all_levels (the operators of every level in turn, mistakes off, habits kept) "
+        "or scripted (the bare scripted expert; v1's only choice)."
     ),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),

@@ -34,7 +34,7 @@ from s2i.sim.subsets import pool_assignment, subset_rule
 
 EXPERT_LEVEL = "expert"
 #: Who records the expert reference set (``--expert-source``); see :func:`_expert_profile`.
-EXPERT_SOURCES = ("operators", "scripted")
+EXPERT_SOURCES = ("operators", "all_levels", "scripted")
 #: Operator models (``--operators``): v1 perturbs a closed-loop expert's commands (it recovers);
 #: v2 operators move themselves and own their recoveries (:mod:`s2i.sim.operators_v2`).
 OPERATOR_MODELS = {"v1": operators_v1, "v2": operators_v2}
@@ -221,17 +221,26 @@ def check_reference_set(path: Path, operators: str, what: str) -> None:
         )
 
 
-def _expert_profile(profiles: Sequence[Any], demo_id: int) -> OperatorProfileV2:
-    """The operator recording expert demo ``demo_id``: a ``better`` operator, its mistakes off.
+def _expert_profile(profiles: Sequence[Any], demo_id: int, source: str = "operators") -> OperatorProfileV2:
+    """The operator recording expert demo ``demo_id``, its mistakes off: a ``better`` operator
+    (``source="operators"``), or (``"all_levels"``) the operators of every level in turn: demos 1, 2,
+    3 by the first ``better``, ``okay`` and ``worse`` operator, 4, 5, 6 by the second ones.
 
     Why not the bare scripted expert: the paper's expert demos D* are human demos of the same
     task (robomimic MH in simulation), so they share the operators' style (pace, speed profile,
     path curvature, tremor). Three demos of a noiseless, constant-speed script show none of it,
     and a selector trained on them reads every operator's habits as mistakes (docs/results.md,
-    "Segment selection on v2 data").
+    "Segment selection on v2 data"). ``all_levels`` shows the selector every level's habits
+    without a mistake: it measures how much of the selector's false alarms is D*'s single style.
     """
-    better = [p for p in profiles if p.level == LEVELS[0]]
-    return dataclasses.replace(better[(demo_id - 1) % len(better)], p_phase=0.0, p_regrasp=0.0)
+    if source == "all_levels":
+        by_level = [[p for p in profiles if p.level == lv] for lv in LEVELS]
+        i = demo_id - 1
+        chosen = by_level[i % len(LEVELS)][(i // len(LEVELS)) % len(by_level[0])]
+    else:
+        better = [p for p in profiles if p.level == LEVELS[0]]
+        chosen = better[(demo_id - 1) % len(better)]
+    return dataclasses.replace(chosen, p_phase=0.0, p_regrasp=0.0)
 
 
 def expert_output_path(out: Path) -> Path:
@@ -349,8 +358,9 @@ def generate_dataset(
         operators: operator model, ``v2`` (default: operators own their motion and recoveries) or
             ``v1`` (perturbations of the expert's commands; its output is unchanged by v2).
         expert_source: who records the reference set: ``operators`` (v2's default: the two
-            ``better`` operators, alternately, with their habits and without mistakes) or
-            ``scripted`` (the bare scripted expert; v1's default and only choice).
+            ``better`` operators, alternately, with their habits and without mistakes),
+            ``all_levels`` (the operators of all three levels in turn, habits kept, mistakes off)
+            or ``scripted`` (the bare scripted expert; v1's default and only choice).
     """
     task, ids = resolve_demo_ids(task, num_demos, subset, demo_ids)
     if operators not in OPERATOR_MODELS:
@@ -364,8 +374,8 @@ def generate_dataset(
     expert_source = expert_source or default_expert_source(operators)
     if expert_source not in EXPERT_SOURCES:
         raise ConfigError(f"--expert-source must be one of {', '.join(EXPERT_SOURCES)}, got {expert_source!r}")
-    if expert_source == "operators" and operators == "v1":
-        raise ConfigError("--expert-source operators needs --operators v2 (v1 operators have no habits "
+    if expert_source != "scripted" and operators == "v1":
+        raise ConfigError(f"--expert-source {expert_source} needs --operators v2 (v1 operators have no habits "
                           "apart from their mistakes); use --expert-source scripted")
     out = check_output_path(Path(out), overwrite=overwrite)
     check_output_path(ground_truth_path(out), overwrite=overwrite)
@@ -406,7 +416,7 @@ def generate_dataset(
             exp_attrs["expert_source"] = expert_source
         outputs.append(_Output(exp_path, {**gt_attrs, "operators": []}, exp_attrs, masks=False))
         all_jobs += [(1, DemoJob(task, int(seed), i, ROLE_EXPERT, EXPERT_LEVEL,
-                                 _expert_profile(profiles, i) if expert_source == "operators" else None,
+                                 _expert_profile(profiles, i, expert_source) if expert_source != "scripted" else None,
                                  images, max_attempts))
                      for i in range(1, expert_demos + 1)]
     _write(outputs, all_jobs, workers, progress)
