@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import h5py
 from typer.testing import CliRunner
 
 from s2i.cli.bench import app
@@ -28,6 +29,12 @@ def test_transform_writes_and_refuses_bad_input(mixed_h5: Path, tmp_path: Path) 
     assert r.exit_code == 2 and "already exists" in r.output
     r = runner.invoke(app, ["transform", "s2i", str(mixed_h5), "-o", str(tmp_path / "s.hdf5")])
     assert r.exit_code == 2 and "annotation" in r.output
+    r = runner.invoke(app, ["transform", "sal", str(mixed_h5), "-o", str(tmp_path / "sal.hdf5"), "--keep-fraction", "1"])
+    assert r.exit_code == 0, r.output
+    with h5py.File(mixed_h5, "r") as f:
+        assert f"sal: {len(f['data'])} demos" in r.stdout
+    r = runner.invoke(app, ["transform", "sal", str(mixed_h5), "-o", str(tmp_path / "x.hdf5"), "--keep-fraction", "1.5"])
+    assert r.exit_code == 2 and "(0, 1]" in r.output and not (tmp_path / "x.hdf5").exists()
 
 
 def test_run_rejects_a_bad_profile_before_any_work(tmp_path: Path) -> None:

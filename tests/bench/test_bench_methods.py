@@ -55,6 +55,29 @@ def test_every_method_writes_a_trainable_robomimic_file(name: str, mixed_h5: Pat
         assert int(f["data"].attrs["total"]) == res.steps_out
 
 
+def test_demo_filters_keep_the_fraction_they_are_given(mixed_h5: Path, annotated_h5: Path, tmp_path: Path) -> None:
+    """SAL and DemInf keep ceil(fraction x demos) of the demos, their paper's share unless told; the
+    kept ones are the best-scored at that fraction; other methods refuse a keep fraction."""
+    from s2i.bench import curation
+    from s2i.errors import ConfigError
+    from s2i.formats.robomimic import RobomimicReader
+
+    with RobomimicReader(mixed_h5) as r:
+        n = len(r.names)
+        sal = curation.sal_scores([r.load(name).eef_pos for name in r.names])
+        names = list(r.names)
+    for fraction, want in ((None, int(np.ceil(n * METHODS["sal"].keep_fraction))), (0.5, int(np.ceil(n * 0.5))), (1.0, n)):
+        res = apply_method("sal", mixed_h5, tmp_path / f"sal_{fraction}.hdf5", keep_fraction=fraction)
+        assert res.demos_out == want
+        kept = [name for name, k in zip(names, curation.keep_best(sal, fraction or METHODS["sal"].keep_fraction)) if k]
+        assert sorted(str(d["source"]) for d in _demos(tmp_path / f"sal_{fraction}.hdf5").values()) == sorted(kept)
+    assert apply_method("deminf", mixed_h5, tmp_path / "deminf.hdf5", keep_fraction=0.25).demos_out == int(np.ceil(n * 0.25))
+    with pytest.raises(ConfigError, match=r"\(0, 1\]"):
+        apply_method("sal", mixed_h5, tmp_path / "bad.hdf5", keep_fraction=0.0)
+    with pytest.raises(ConfigError, match="only to the demo filters"):
+        apply_method("original", mixed_h5, tmp_path / "bad2.hdf5", keep_fraction=0.5)
+
+
 def test_full_utilization_methods_keep_every_step(mixed_h5: Path, annotated_h5: Path, tmp_path: Path) -> None:
     for name in ("original", "awe", "opt_all", "demo_opt", "s2i"):
         assert apply_method(name, mixed_h5, tmp_path / f"{name}.hdf5", annotated_h5).utilization == 1.0

@@ -127,6 +127,7 @@ class MethodSpec:
     group: str = "baseline"  # "reference", "baseline", "ablation" or "ours" (table sections)
     needs_expert: bool = False
     sample_weights: bool = False  # trainers draw windows in proportion to the written s2i_weight
+    keep_fraction: float | None = None  # demo filters: the share of demos kept unless told otherwise
 
 
 @dataclass
@@ -138,6 +139,7 @@ class TransformContext:
     expert: Path | None = None
     optimization: OptimizationConfig = field(default_factory=OptimizationConfig)
     action_type: str = "auto"
+    keep_fraction: float | None = None  # a demo filter's share of demos kept (None: the method's own)
 
     def resolved_action_type(self) -> str:
         if self.action_type != "auto":
@@ -251,7 +253,8 @@ def _pubc(ctx: TransformContext) -> list[Piece]:
 
 
 def _demo_filter(score: str, fraction: float) -> Callable[[TransformContext], list[Piece]]:
-    """Keep the best-scored ``fraction`` of demos under SAL or DemInf (:mod:`s2i.bench.curation`)."""
+    """Keep the best-scored ``fraction`` of demos (``ctx.keep_fraction`` if given) under SAL or
+    DemInf (:mod:`s2i.bench.curation`)."""
 
     def build(ctx: TransformContext) -> list[Piece]:
         from s2i.bench import curation
@@ -265,7 +268,7 @@ def _demo_filter(score: str, fraction: float) -> Callable[[TransformContext], li
             with h5py.File(ctx.reader.path, "r") as f:
                 states = [np.concatenate([f["data"][n][f"obs/{k}"][()] for k in OBS_KEYS], axis=1) for n in names]
             scores = curation.deminf_scores(states, [ctx.reader.load(n).actions for n in names])
-        keep = curation.keep_best(scores, fraction)
+        keep = curation.keep_best(scores, fraction if ctx.keep_fraction is None else ctx.keep_fraction)
         return [whole(ctx.reader.load(n)) for n, k in zip(names, keep) if k]
 
     return build
@@ -342,8 +345,8 @@ METHODS: dict[str, MethodSpec] = {
         MethodSpec("l2d_oracle", "L2D (Oracle)", False, _l2d_oracle, "baseline"),
         MethodSpec("pubc", "PUBC", False, _pubc, "baseline", needs_expert=True),
         MethodSpec("awe", "AWE", False, _awe, "baseline"),
-        MethodSpec("sal", "SAL smoothness filter", False, _demo_filter("sal", SAL_KEEP), "baseline"),
-        MethodSpec("deminf", "DemInf", False, _demo_filter("deminf", DEMINF_KEEP), "baseline"),
+        MethodSpec("sal", "SAL smoothness filter", False, _demo_filter("sal", SAL_KEEP), "baseline", keep_fraction=SAL_KEEP),
+        MethodSpec("deminf", "DemInf", False, _demo_filter("deminf", DEMINF_KEEP), "baseline", keep_fraction=DEMINF_KEEP),
         MethodSpec("opt_all", "Optimization w/o selection", True, _s2i_family("none", True, True), "ablation"),
         MethodSpec("opt_all_norelabel", "Optimization w/o selection, w/o relabeling", True, _s2i_family("none", True, False), "ablation"),
         MethodSpec("demo_discard", "Demo-level selection", True, _s2i_family("demo", False, False), "ablation"),
@@ -487,7 +490,7 @@ def check_annotation(annotated: Path, config: Mapping[str, object]) -> None:
 
 def apply_method(
     name: str, mixed: Path, out: Path, annotated: Path | None = None, action_type: str = "auto",
-    expert: Path | None = None,
+    expert: Path | None = None, keep_fraction: float | None = None,
 ) -> MethodResult:
     """Transform ``mixed`` with method ``name`` into ``out``.
 
@@ -495,8 +498,16 @@ def apply_method(
         annotated: the S2I pipeline's output for ``mixed`` (needed by the S2I family).
         expert: the expert demos D* (needed by PUBC).
         action_type: ``relative``, ``absolute`` or ``auto`` (the annotated file's, else a guess).
+        keep_fraction: for the demo filters (SAL, DemInf), the share of demos kept, in (0, 1];
+            None keeps the method's own (:attr:`MethodSpec.keep_fraction`, its paper's).
     """
     spec = method_spec(name)
+    if keep_fraction is not None:
+        if spec.keep_fraction is None:
+            filters = ", ".join(m.name for m in METHODS.values() if m.keep_fraction is not None)
+            raise ConfigError(f"a keep fraction applies only to the demo filters ({filters}), not to {name!r}")
+        if not 0.0 < keep_fraction <= 1.0:
+            raise ConfigError(f"the keep fraction must lie in (0, 1], got {keep_fraction}")
     for other in (mixed, annotated, expert):
         if other is not None and Path(other).resolve() == Path(out).resolve():
             raise ConfigError(f"the output {out} would replace an input of method {name!r}; choose another path")
@@ -513,7 +524,8 @@ def apply_method(
     with RobomimicReader(Path(mixed)) as reader:
         if anns is not None and set(anns) != set(reader.names):
             raise DataError(f"{annotated} annotates other demos than {mixed} holds; was it made from this dataset?")
-        ctx = TransformContext(reader, anns, expert=Path(expert) if expert else None, optimization=opt, action_type=kind)
+        ctx = TransformContext(reader, anns, expert=Path(expert) if expert else None, optimization=opt, action_type=kind,
+                               keep_fraction=keep_fraction)
         pieces = spec.build(ctx)
         meta = {"method": name, "source": str(mixed), "sample_weights": spec.sample_weights}
         demos, steps = write_pieces(Path(mixed), Path(out), pieces, meta)

@@ -120,13 +120,17 @@ def transform(
     mixed: Path = typer.Argument(..., help="Mixed-quality robomimic HDF5."),
     out: Path = typer.Option(..., "--out", "-o", help="Training set to write (robomimic HDF5)."),
     annotated: Optional[Path] = typer.Option(None, "--annotated", help="`s2i run` output of MIXED (S2I family)."),
+    keep_fraction: Optional[float] = typer.Option(
+        None, "--keep-fraction", help="Demo filters (sal, deminf): share of demos kept, in (0, 1] (default: the "
+        "method's paper's, sal 1/6, deminf 1/2)."
+    ),
 ) -> None:
     """Apply one method to a dataset and print its utilization."""
     from s2i.bench.methods import apply_method
     from s2i.io import check_output_path
 
     check_output_path(out, inputs=(mixed,))
-    res = apply_method(method, mixed, out, annotated)
+    res = apply_method(method, mixed, out, annotated, keep_fraction=keep_fraction)
     typer.echo(f"{method}: {res.demos_out} demos, {res.steps_out} of {res.steps_in} steps, utilization {100 * res.utilization:.2f}% -> {out}")
 
 
