@@ -55,7 +55,7 @@ def test_every_method_writes_a_trainable_robomimic_file(name: str, mixed_h5: Pat
         assert int(f["data"].attrs["total"]) == res.steps_out
 
 
-def test_demo_filters_keep_the_fraction_they_are_given(mixed_h5: Path, annotated_h5: Path, tmp_path: Path) -> None:
+def test_demo_filters_keep_the_fraction_they_are_given(mixed_h5: Path, tmp_path: Path) -> None:
     """SAL and DemInf keep ceil(fraction x demos) of the demos, their paper's share unless told; the
     kept ones are the best-scored at that fraction; other methods refuse a keep fraction."""
     from s2i.bench import curation
@@ -63,9 +63,9 @@ def test_demo_filters_keep_the_fraction_they_are_given(mixed_h5: Path, annotated
     from s2i.formats.robomimic import RobomimicReader
 
     with RobomimicReader(mixed_h5) as r:
-        n = len(r.names)
-        sal = curation.sal_scores([r.load(name).eef_pos for name in r.names])
         names = list(r.names)
+        sal = curation.sal_scores([r.load(name).eef_pos for name in names])
+    n = len(names)
     for fraction, want in ((None, int(np.ceil(n * METHODS["sal"].keep_fraction))), (0.5, int(np.ceil(n * 0.5))), (1.0, n)):
         res = apply_method("sal", mixed_h5, tmp_path / f"sal_{fraction}.hdf5", keep_fraction=fraction)
         assert res.demos_out == want

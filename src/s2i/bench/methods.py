@@ -139,7 +139,7 @@ class TransformContext:
     expert: Path | None = None
     optimization: OptimizationConfig = field(default_factory=OptimizationConfig)
     action_type: str = "auto"
-    keep_fraction: float | None = None  # a demo filter's share of demos kept (None: the method's own)
+    keep_fraction: float | None = None  # a demo filter's share of demos kept (apply_method sets it)
 
     def resolved_action_type(self) -> str:
         if self.action_type != "auto":
@@ -252,9 +252,8 @@ def _pubc(ctx: TransformContext) -> list[Piece]:
     return [whole(ctx.reader.load(n)) for n, k in zip(names, keep) if k]
 
 
-def _demo_filter(score: str, fraction: float) -> Callable[[TransformContext], list[Piece]]:
-    """Keep the best-scored ``fraction`` of demos (``ctx.keep_fraction`` if given) under SAL or
-    DemInf (:mod:`s2i.bench.curation`)."""
+def _demo_filter(score: str) -> Callable[[TransformContext], list[Piece]]:
+    """Keep the best-scored ``ctx.keep_fraction`` of demos under SAL or DemInf (:mod:`s2i.bench.curation`)."""
 
     def build(ctx: TransformContext) -> list[Piece]:
         from s2i.bench import curation
@@ -268,7 +267,7 @@ def _demo_filter(score: str, fraction: float) -> Callable[[TransformContext], li
             with h5py.File(ctx.reader.path, "r") as f:
                 states = [np.concatenate([f["data"][n][f"obs/{k}"][()] for k in OBS_KEYS], axis=1) for n in names]
             scores = curation.deminf_scores(states, [ctx.reader.load(n).actions for n in names])
-        keep = curation.keep_best(scores, fraction if ctx.keep_fraction is None else ctx.keep_fraction)
+        keep = curation.keep_best(scores, ctx.keep_fraction)
         return [whole(ctx.reader.load(n)) for n, k in zip(names, keep) if k]
 
     return build
@@ -345,8 +344,8 @@ METHODS: dict[str, MethodSpec] = {
         MethodSpec("l2d_oracle", "L2D (Oracle)", False, _l2d_oracle, "baseline"),
         MethodSpec("pubc", "PUBC", False, _pubc, "baseline", needs_expert=True),
         MethodSpec("awe", "AWE", False, _awe, "baseline"),
-        MethodSpec("sal", "SAL smoothness filter", False, _demo_filter("sal", SAL_KEEP), "baseline", keep_fraction=SAL_KEEP),
-        MethodSpec("deminf", "DemInf", False, _demo_filter("deminf", DEMINF_KEEP), "baseline", keep_fraction=DEMINF_KEEP),
+        MethodSpec("sal", "SAL smoothness filter", False, _demo_filter("sal"), "baseline", keep_fraction=SAL_KEEP),
+        MethodSpec("deminf", "DemInf", False, _demo_filter("deminf"), "baseline", keep_fraction=DEMINF_KEEP),
         MethodSpec("opt_all", "Optimization w/o selection", True, _s2i_family("none", True, True), "ablation"),
         MethodSpec("opt_all_norelabel", "Optimization w/o selection, w/o relabeling", True, _s2i_family("none", True, False), "ablation"),
         MethodSpec("demo_discard", "Demo-level selection", True, _s2i_family("demo", False, False), "ablation"),
@@ -525,7 +524,7 @@ def apply_method(
         if anns is not None and set(anns) != set(reader.names):
             raise DataError(f"{annotated} annotates other demos than {mixed} holds; was it made from this dataset?")
         ctx = TransformContext(reader, anns, expert=Path(expert) if expert else None, optimization=opt, action_type=kind,
-                               keep_fraction=keep_fraction)
+                               keep_fraction=spec.keep_fraction if keep_fraction is None else keep_fraction)
         pieces = spec.build(ctx)
         meta = {"method": name, "source": str(mixed), "sample_weights": spec.sample_weights}
         demos, steps = write_pieces(Path(mixed), Path(out), pieces, meta)
