@@ -1,6 +1,8 @@
 """Issue 11's summary file, ``benchmarks/results/policy_decisive.json``, from the decisive grid's cells.
 
-Reads the finished cells under ``benchmarks/results/decisive/cells`` and keeps those trained to
+Reads the finished cells under ``benchmarks/results/decisive/cells`` (Lift-10, 16k iterations)
+and ``benchmarks/results/decisive_can/cells`` (Can-30, the same profile at 48k iterations with a
+checkpoint every 16k; a profile's folder holds one configuration) and keeps those trained to
 their setting's budget (Lift-10: 16k iterations, the decisive profile; Can-30: 48k, where the
 budget probe's Original curve flattened, ``benchmarks/results/can_budget``). Success at the last
 checkpoint with a 95 % bootstrap CI over seeds x start states, and each method's gain over
@@ -27,14 +29,15 @@ GRID_SEEDS = (1, 42, 233)
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cells", type=Path, default=RESULTS / "decisive")
+    ap.add_argument("--cells", type=Path, nargs="+", default=[RESULTS / "decisive", RESULTS / "decisive_can"],
+                    help="benchmark output folders to read (a missing one holds no cells)")
     ap.add_argument("--out", type=Path, default=RESULTS / "policy_decisive.json")
     args = ap.parse_args()
     from s2i.bench.protocol import cell_records
     from s2i.bench.stats import decisive_summary
     from s2i.io import atomic_path
 
-    records = [r for r in cell_records(args.cells)
+    records = [r for folder in args.cells for r in cell_records(folder)
                if r["setting"] in BUDGET and max(c["iteration"] for c in r["checkpoints"]) == BUDGET[r["setting"]]]
     done = {(r["setting"], r["method"], int(r["seed"])) for r in records}
     missing = [f"{s}/{m}/seed_{k}" for s in BUDGET for m in GRID_METHODS for k in GRID_SEEDS if (s, m, k) not in done]

@@ -164,3 +164,29 @@ def test_reach_profile_is_the_minimum_jerk_blend() -> None:
     assert len(positive_view(p, np.random.default_rng(0), cfg, FRAME)) > 0
     with pytest.raises(Exception, match="style_profile"):
         SelectionConfig(style_profile=1.5)
+
+
+def test_shift_start_moves_the_start_and_fades_out_by_the_minimum_jerk_curve() -> None:
+    """Hand-checked on an unevenly timed straight move: point k moves by (1 - h(u_k)) d, u_k its
+    share of the path length, h the minimum-jerk curve; the end and the gripper column stay."""
+    from s2i.selection.augment import shift_start
+
+    x = np.array([0.0, 0.1, 0.25, 0.5, 0.8, 1.0])
+    p = np.column_stack([x, np.zeros(6), np.ones(6), np.arange(6.0)])
+    q = shift_start(p, np.random.default_rng(3), 0.2)
+    d = q[:, :3] - p[:, :3]
+    np.testing.assert_array_equal(q[:, 3], p[:, 3])
+    np.testing.assert_allclose(d[-1], 0.0, atol=1e-12)
+    assert 0 < np.linalg.norm(d[0]) <= 0.2
+    for k, u in enumerate(x):  # a plain loop over the points, u = x on this 1 m path
+        np.testing.assert_allclose(d[k], (1 - (10 * u**3 - 15 * u**4 + 6 * u**5)) * d[0], atol=1e-12)
+    # no speed added at either end (zero slope of h): the path's first and last step barely change
+    line = np.column_stack([np.linspace(0, 1, 400), np.zeros(400), np.zeros(400)])  # constant speed
+    added = np.linalg.norm(np.diff(shift_start(line, np.random.default_rng(3), 0.2) - line, axis=0), axis=1)
+    assert added[0] < 1e-3 * added.max() and added[-1] < 1e-3 * added.max()  # a linear fade: ~0.5
+    still = np.tile([0.1, 0.2, 0.3], (5, 1))
+    np.testing.assert_array_equal(shift_start(still, np.random.default_rng(0), 0.2), still)
+    cfg = SelectionConfig(start_shift=0.5)
+    assert len(positive_view(p, np.random.default_rng(0), cfg, FRAME)) == 6
+    with pytest.raises(Exception, match="start_shift"):
+        SelectionConfig(start_shift=-0.1)

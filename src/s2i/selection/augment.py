@@ -153,6 +153,8 @@ def positive_view(points: np.ndarray, rng: np.random.Generator, config: Selectio
     scale = np.exp(rng.uniform(np.log(1 - config.view_scale), np.log(1 + config.view_scale)))
     out = scale * out @ rotation_matrix(random_unit(rng)[0], ang).T + start
     p[:, :3] = out + random_unit(rng)[0] * rng.uniform(0, 1) * config.view_shift * frame.half_extent
+    if config.start_shift > 0:
+        p = shift_start(p, rng, config.start_shift * frame.half_extent)
     if config.style_bow > 0:
         p = bow(p, rng, config.style_bow)
     if config.style_profile > 0 and len(p) > 3:
@@ -170,6 +172,31 @@ def positive_view(points: np.ndarray, rng: np.random.Generator, config: Selectio
         a = int(rng.integers(0, len(p) - size + 1))
         p = p[a : a + size]
     return p
+
+
+def shift_start(p: np.ndarray, rng: np.random.Generator, radius: float) -> np.ndarray:
+    """The same move to the same end from another start (a positive).
+
+    Each point moves by ``(1 - h(u)) d``: u its share of the path length, h the minimum-jerk
+    curve ``10 u^3 - 15 u^4 + 6 u^5`` and d a random vector of length uniform in 0..``radius``.
+    h has zero slope at both ends, so the shift adds no speed where the move starts or stops,
+    and the end point is unchanged.
+
+    Args:
+        p: (L, D) path.
+
+    Returns:
+        (L, D) path starting at ``p[0] + d``.
+    """
+    xyz = p[:, :3]
+    steps = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
+    if steps.sum() < 1e-12:
+        return p
+    u = np.concatenate([[0.0], np.cumsum(steps)]) / steps.sum()
+    h = u**3 * (10.0 - 15.0 * u + 6.0 * u**2)
+    out = p.copy()
+    out[:, :3] += (1.0 - h)[:, None] * (random_unit(rng)[0] * rng.uniform(0.0, radius))
+    return out
 
 
 def bow(p: np.ndarray, rng: np.random.Generator, amount: float) -> np.ndarray:

@@ -159,6 +159,11 @@ class SelectionConfig:
         style_bow: positives also bow sideways by up to this fraction of their chord
             (``augment.bow``; ours): a person's free-space moves are curved, by an amount that
             is their habit, not a mistake. 0 = off.
+        start_shift: positives also start elsewhere: the start moves by up to this x the
+            workspace half-extent in a random direction and the shift fades out along the path by
+            the minimum-jerk curve, so the end stays put (``augment.shift_start``; ours): where a
+            move starts is where the previous phase left the arm, which three demos cover
+            sparsely; where it ends is the task's. 0 = off.
         style_profile: positives are also retimed towards the bell-shaped speed profile of
             human reaching by a blend of up to this (``augment.reach_profile``; ours): slow at
             both ends and fast in the middle, where a servoing script moves at constant speed.
@@ -218,6 +223,7 @@ class SelectionConfig:
     positive_crop: float = 1.0
     style_bow: float = 0.0
     style_profile: float = 0.0
+    start_shift: float = 0.0
     noise_kinds: tuple[str, ...] = NOISE_KINDS
     max_compose: int = 3
     noise_scale: float = 1.0
@@ -260,7 +266,7 @@ class SelectionConfig:
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
         for name in ("momentum", "weight_decay", "workspace_margin", "chord_rotation_deg", "view_rotation_deg",
-                     "view_shift", "time_scale", "view_scale", "pace_warp", "style_bow", "smoothness_weight"):
+                     "view_shift", "time_scale", "view_scale", "pace_warp", "style_bow", "start_shift", "smoothness_weight"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not 0.0 <= self.style_profile <= 1.0:
