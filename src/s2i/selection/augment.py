@@ -174,6 +174,11 @@ def positive_view(points: np.ndarray, rng: np.random.Generator, config: Selectio
     return p
 
 
+def min_jerk_share(u: np.ndarray) -> np.ndarray:
+    """The minimum-jerk curve ``10 u^3 - 15 u^4 + 6 u^5``: (N,) shares of a move done at (N,) times u in [0, 1]."""
+    return u**3 * (10.0 - 15.0 * u + 6.0 * u**2)
+
+
 def shift_start(p: np.ndarray, rng: np.random.Generator, radius: float) -> np.ndarray:
     """The same move to the same end from another start (a positive).
 
@@ -193,7 +198,7 @@ def shift_start(p: np.ndarray, rng: np.random.Generator, radius: float) -> np.nd
     if steps.sum() < 1e-12:
         return p
     u = np.concatenate([[0.0], np.cumsum(steps)]) / steps.sum()
-    h = u**3 * (10.0 - 15.0 * u + 6.0 * u**2)
+    h = min_jerk_share(u)
     out = p.copy()
     out[:, :3] += (1.0 - h)[:, None] * (random_unit(rng)[0] * rng.uniform(0.0, radius))
     return out
@@ -242,7 +247,7 @@ def reach_profile(p: np.ndarray, rng: np.random.Generator, amount: float) -> np.
     n = len(p)
     u = np.linspace(0.0, 1.0, n)
     s = rng.uniform(0.0, amount)
-    phi = (1.0 - s) * u + s * u**3 * (10.0 - 15.0 * u + 6.0 * u**2)
+    phi = (1.0 - s) * u + s * min_jerk_share(u)
     return resample(p, phi * (n - 1))
 
 
