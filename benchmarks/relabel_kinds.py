@@ -14,7 +14,6 @@ their small actions is still a pause in the training data::
 from __future__ import annotations
 
 import argparse
-import json
 from dataclasses import replace
 from pathlib import Path
 
@@ -35,8 +34,7 @@ def main() -> int:
     from s2i.sim import ground_truth_path, load_ground_truth, segment_ground_truth
 
     gt = load_ground_truth(ground_truth_path(args.mixed))
-    with h5py.File(ground_truth_path(args.mixed), "r") as f:
-        kinds = json.loads(f.attrs["kinds"])
+    kinds = gt.kinds
     with open_dataset(args.mixed) as reader:
         episodes = list(reader.episodes())
     with h5py.File(args.annotated, "r") as f:

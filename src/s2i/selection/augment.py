@@ -174,6 +174,14 @@ def positive_view(points: np.ndarray, rng: np.random.Generator, config: Selectio
     return p
 
 
+def path_share(xyz: np.ndarray) -> np.ndarray | None:
+    """(L,) share of the path length covered at each of the (L, 3) points, 0 to 1; None for a path that does not move."""
+    steps = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
+    if steps.sum() < 1e-12:
+        return None
+    return np.concatenate([[0.0], np.cumsum(steps)]) / steps.sum()
+
+
 def min_jerk_share(u: np.ndarray) -> np.ndarray:
     """The minimum-jerk curve ``10 u^3 - 15 u^4 + 6 u^5``: (N,) shares of a move done at (N,) times u in [0, 1]."""
     return u**3 * (10.0 - 15.0 * u + 6.0 * u**2)
@@ -193,11 +201,9 @@ def shift_start(p: np.ndarray, rng: np.random.Generator, radius: float) -> np.nd
     Returns:
         (L, D) path starting at ``p[0] + d``.
     """
-    xyz = p[:, :3]
-    steps = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
-    if steps.sum() < 1e-12:
+    u = path_share(p[:, :3])
+    if u is None:
         return p
-    u = np.concatenate([[0.0], np.cumsum(steps)]) / steps.sum()
     h = min_jerk_share(u)
     out = p.copy()
     out[:, :3] += (1.0 - h)[:, None] * (random_unit(rng)[0] * rng.uniform(0.0, radius))
@@ -220,10 +226,9 @@ def bow(p: np.ndarray, rng: np.random.Generator, amount: float) -> np.ndarray:
     xyz = p[:, :3]
     chord = xyz[-1] - xyz[0]
     length = float(np.linalg.norm(chord))
-    steps = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
-    if length < 1e-9 or steps.sum() < 1e-12:
+    u = path_share(xyz)
+    if length < 1e-9 or u is None:
         return p
-    u = np.concatenate([[0.0], np.cumsum(steps)]) / steps.sum()
     n = _perpendicular(chord / length, rng)
     out = p.copy()
     out[:, :3] += (rng.uniform(0.0, amount) * length * np.sin(np.pi * u))[:, None] * n
