@@ -20,7 +20,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-RULES = {"speed": {}, "speed, window 25": {"speed_window": 25}, "target": {"relabel_mode": "target"}}
+RULES = {"speed": {}, "speed, window 25": {"speed_window": 25}, "pace": {"relabel_mode": "pace"}, "target": {"relabel_mode": "target"}}
 
 
 def main() -> int:

@@ -47,6 +47,25 @@ def test_reseq_trains_on_tau_prime_with_the_target_actions(mixed_h5: Path, annot
         assert np.isfinite(d["actions"]).all() and np.abs(d["actions"]).max() <= 1 + 1e-9
 
 
+def test_pace_moves_at_least_as_far_as_speed_and_at_most_as_far_as_target(
+    mixed_h5: Path, annotated_h5: Path, tmp_path: Path
+) -> None:
+    for m in ("s2i", "s2i_pace", "s2i_target"):
+        apply_method(m, mixed_h5, tmp_path / f"{m}.hdf5", annotated_h5)
+    speed, pace, target = (_read(tmp_path / f"{m}.hdf5") for m in ("s2i", "s2i_pace", "s2i_target"))
+    faster = 0
+    for s, p, t in zip(speed, pace, target):
+        assert s["source"] == p["source"] == t["source"]
+        ns, npace, nt = (np.linalg.norm(d["actions"][:, :3], axis=1) for d in (s, p, t))
+        assert np.all(ns <= npace + 1e-9) and np.all(npace <= nt + 1e-9)
+        live = (ns > 1e-9) & (npace > 1e-9)  # same direction as speed (both shorten the one to the target)
+        np.testing.assert_allclose(np.einsum("ij,ij->i", s["actions"][live, :3], p["actions"][live, :3]),
+                                   ns[live] * npace[live], rtol=1e-9, atol=1e-12)
+        np.testing.assert_array_equal(p["actions"][:, 6], s["actions"][:, 6])
+        faster += int((npace > ns + 1e-9).sum())
+    assert faster > 0  # somewhere a slow step was raised to its demo's median pace
+
+
 def test_speed_heads_where_target_does_at_most_as_far(mixed_h5: Path, annotated_h5: Path, tmp_path: Path) -> None:
     apply_method("s2i_target", mixed_h5, tmp_path / "target.hdf5", annotated_h5)
     apply_method("s2i", mixed_h5, tmp_path / "s2i.hdf5", annotated_h5)  # the fixture's (default) mode: speed
@@ -212,7 +231,7 @@ def test_gt_labels_swap_only_the_selection(mixed_h5: Path, annotated_h5: Path, t
         anns = {n: annotate_episode(reader.load(n), cfg, "relative", boundaries=b, quality=q)[0] for n, (b, q) in truth_q.items()}
         get_format("robomimic").write(reader, reference, anns, {"config": cfg.to_dict(), "action_type": "relative"})
 
-    for gt_method, method in (("s2i_gt", "s2i"), ("s2i_gt_target", "s2i_target")):
+    for gt_method, method in (("s2i_gt", "s2i"), ("s2i_gt_target", "s2i_target"), ("s2i_gt_pace", "s2i_pace")):
         res = apply_method(gt_method, mixed_h5, tmp_path / f"{gt_method}.hdf5", annotated_h5)
         apply_method(method, mixed_h5, tmp_path / f"ref_{method}.hdf5", reference)
         got, want = _read(tmp_path / f"{gt_method}.hdf5"), _read(tmp_path / f"ref_{method}.hdf5")

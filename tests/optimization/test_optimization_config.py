@@ -30,7 +30,7 @@ def test_valid_options_are_accepted(kwargs):
     (dict(pos_scale=1e-320), r"^pos_scale must be a finite number in \[1e-06, 1000\], got 1e-320$"),
     (dict(rot_scale=float("inf")), r"^rot_scale must be a finite number in \[1e-06, 1000\], got inf$"),
     (dict(gripper_hold=-1.0), r"^gripper_hold must be a finite number >= 0, got -1.0$"),
-    (dict(relabel_mode="jump"), r"^relabel_mode must be one of target, speed, resequence, none, got 'jump'$"),
+    (dict(relabel_mode="jump"), r"^relabel_mode must be one of target, speed, pace, resequence, none, got 'jump'$"),
 ])
 def test_invalid_options_are_rejected_with_their_reason(kwargs, message):
     with pytest.raises(ConfigError, match=message):

@@ -1,4 +1,4 @@
-"""The relabeling modes of issue 11: "speed" (the default), "target" (the paper's rule), "resequence" and "none".
+"""The relabeling modes of issue 11: "speed" (the default), "pace", "target" (the paper's rule), "resequence" and "none".
 
 Hand-made segments with ideally tracked commands (``p_{t+1} = p_t + s_p a_t``), where the right
 relabeled actions can be worked out by hand.
@@ -106,6 +106,53 @@ def test_speed_mode_uses_the_local_median_and_never_overshoots_the_target() -> N
     np.testing.assert_allclose(pos[near] + S_P * out[near, :3], np.tile(pos[13], (len(near), 1)), atol=1e-12)
     # and the median differs from the step's own speed somewhere (else the window is untested)
     assert any(not np.isclose(np.median(speed[t - 1: t + 2]), speed[t]) for t in range(2, 12))
+
+
+def test_pace_mode_moves_a_pause_on_at_the_demos_median_pace() -> None:
+    pos, actions, _ = _tracked(DETOUR)
+    actions[4:7, :3] *= 0.1  # a three-step near-stop on the way up the detour: commands of 0.02
+    src = relabel_sources(np.array(DETOUR_KEPT), len(pos))
+    speed = relabel_actions_speed(actions, pos, None, src, "relative", OptimizationConfig(rot_dims=(), speed_window=3))
+    pace = relabel_actions_speed(
+        actions, pos, None, src, "relative", OptimizationConfig(rot_dims=(), relabel_mode="pace", speed_window=3)
+    )
+    # the target (3, 0) cm is at least sqrt(5) cm = 0.45 away from the pause: "speed" keeps it at
+    # its local median 0.02, "pace" at the demo's median command length, 0.2 (13 of 16 steps)
+    np.testing.assert_allclose(np.linalg.norm(speed[4:7, :3], axis=1), 0.02, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(pace[4:7, :3], axis=1), 0.2, atol=1e-12)
+    np.testing.assert_allclose(pace[5, :3], 0.2 * np.array([1.0, -3.0, 0]) / np.sqrt(10.0), atol=1e-12)  # from (2, 3) cm
+    # steps already at the demo's pace are the same in both modes, and so is every kept step
+    for t in (2, 3, 7, 8, 9, 10, 11):
+        np.testing.assert_allclose(pace[t], speed[t], atol=1e-12, err_msg=f"step {t}")
+    np.testing.assert_array_equal(pace[12:], actions[12:])
+
+
+def test_pace_mode_matches_a_plain_loop_with_uneven_speeds_and_rotations() -> None:
+    rng = np.random.default_rng(11)
+    pos, actions, _ = _tracked(DETOUR)
+    actions[:, :3] *= rng.uniform(0.05, 6.0, len(pos))[:, None]
+    actions[:, 3:6] = rng.uniform(-0.6, 0.6, size=(len(pos), 3))
+    quat = rot.normalize(rng.normal(size=(len(pos), 4)))
+    src = relabel_sources(np.array(DETOUR_KEPT), len(pos))
+    cfg = OptimizationConfig(relabel_mode="pace", speed_window=3)
+    out = relabel_actions_speed(actions, pos, quat, src, "relative", cfg)
+    p_len, r_len = np.linalg.norm(actions[:, :3], axis=1), np.linalg.norm(actions[:, 3:6], axis=1)
+    q12 = rot.multiply(rot.from_rotvec(0.5 * actions[12:13, 3:6]), quat[12:13])  # target orientation of step 12
+    for t in range(len(pos)):
+        if src[t] == t:
+            np.testing.assert_array_equal(out[t], actions[t])
+            continue
+        for dims, d, lengths in (
+            (slice(0, 3), (pos[12] + S_P * actions[12, :3] - pos[t]) / S_P, p_len),
+            (slice(3, 6), rot.to_rotvec(rot.multiply(q12, rot.conjugate(quat[t:t + 1])))[0] / 0.5, r_len),
+        ):
+            m = max(np.median(lengths[max(t - 1, 0): t + 2]), np.median(lengths))
+            want = d / np.linalg.norm(d) * min(np.linalg.norm(d), m)
+            np.testing.assert_allclose(out[t, dims], want / max(1.0, np.abs(want).max()), atol=1e-9, err_msg=f"step {t}")
+    # the floor was reached somewhere, and somewhere the local median was above it
+    moved = src != np.arange(len(src))
+    local = local_speed(p_len, 3)[moved]
+    assert (local < np.median(p_len)).any() and (local > np.median(p_len)).any()
 
 
 def test_local_speed_is_a_centred_median_clipped_at_the_ends() -> None:

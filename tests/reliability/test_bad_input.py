@@ -289,6 +289,7 @@ CASES = [
     Case("relabel-mode-unknown", _h5, (*OPT, "--relabel-mode", "resequence"), error="--relabel-mode"),
     *[Case(f"gripper-hold-{v}", _h5, (*OPT, "--gripper-hold", v), error="gripper_hold") for v in ("nan", "-1")],
     Case("relabel-speed-accepted", _h5, (*OPT, "--relabel-mode", "speed", "--gripper-hold", "0.001")),
+    Case("relabel-pace-accepted", _h5, (*OPT, "--relabel-mode", "pace")),
     *[Case(f"run-{o}-{v}", _h5, (*RUN, o, v), error=rf"\b{name}\b")
       for o, v, name in (("--k", "0", "k"), ("--delta-c", "nan", "delta_c"), ("--delta-c", "1.5", "delta_c"),
                          ("--epochs", "0", "epochs"), ("--num-positive", "0", "n_positive_per_demo"),

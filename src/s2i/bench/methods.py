@@ -25,6 +25,7 @@ seg_discard         segment    -             -           the high-quality segmen
 s2i_norelabel       segment    yes           no          high segments + low waypoints
 s2i                 segment    yes           yes         S2I: low segments relabeled (the pipeline's default)
 s2i_target          segment    yes           target      S2I with the paper's target relabeling
+s2i_pace            segment    yes           pace        S2I, relabeled at least at the demo's median pace
 s2i_hold            segment    yes           yes         S2I, steps where the fingers move kept on tau' (the
                                                          annotated file's ``relabel_mode``)
 s2i_reseq           segment    yes           resequence  high segments + tau' of the low ones,
@@ -46,7 +47,8 @@ quality is the length-weighted share of high segments (>= 0.5), as in the paper'
 The relabeling variants of issue 11 (see :mod:`s2i.optimization.relabel`) differ from ``s2i``
 in one thing each: ``s2i_target`` relabels with the paper's rule (full-scale steps toward the next
 kept target; ``s2i`` follows the pipeline's default, ``speed``: toward the same targets at the
-operator's speed);
+operator's speed); ``s2i_pace`` moves no slower than the demo's median pace, so a pause far from
+the next kept waypoint moves on;
 ``s2i_reseq`` trains on tau' alone, so every training window follows the optimized path (the
 official release's Diffusion Policy sampler draws its windows' future frames from the kept
 waypoints only; robomimic's ``SequenceDataset`` reads consecutive steps of a demo, so the
@@ -357,10 +359,13 @@ METHODS: dict[str, MethodSpec] = {
         MethodSpec("s2i_hold", "S2I, grasp and release steps kept", True,
                    _s2i_family("segment", True, True, gripper_hold=GRIPPER_HOLD), "ablation"),
         MethodSpec("s2i_target", "S2I, the paper's target relabeling", True, _s2i_family("segment", True, True, "target"), "ours"),
+        MethodSpec("s2i_pace", "S2I, pace relabeling", True, _s2i_family("segment", True, True, "pace"), "ours"),
         MethodSpec("s2i_reseq", "S2I, re-sequenced tau'", True, _s2i_family("segment", True, True, "resequence"), "ours"),
         MethodSpec("s2i_gt", "S2I with ground-truth labels", True, _s2i_family("truth", True, True), "ablation"),
         MethodSpec("s2i_gt_target", "S2I with ground-truth labels, the paper's target relabeling", True,
                    _s2i_family("truth", True, True, "target"), "ablation"),
+        MethodSpec("s2i_gt_pace", "S2I with ground-truth labels, pace relabeling", True,
+                   _s2i_family("truth", True, True, "pace"), "ablation"),
         MethodSpec("s2i_weighted", "S2I, windows drawn by s2i_weight", True,
                    _s2i_family("segment", True, True, weighted=True), "ours", sample_weights=True),
     )

@@ -48,8 +48,8 @@ WorkersOpt = typer.Option(
 
 def _relabel_mode(mode: str) -> str:
     """The CLI's relabel modes: "resequence" changes what is trained on, not the written actions."""
-    if mode not in ("target", "speed", "none"):
-        raise ConfigError(f"--relabel-mode must be target, speed or none, got {mode!r}; to train on tau' alone, "
+    if mode not in ("target", "speed", "pace", "none"):
+        raise ConfigError(f"--relabel-mode must be target, speed, pace or none, got {mode!r}; to train on tau' alone, "
                           "keep the steps whose s2i_kept is true (what the benchmark method s2i_reseq does)")
     return mode
 
@@ -77,7 +77,8 @@ RotScaleOpt = typer.Option(0.5, "--rot-scale", help="Radians per unit of a relat
 RelabelModeOpt = typer.Option(
     "speed", "--relabel-mode",
     help="Relabeling of discarded steps: speed (toward the paper's target at the operator's local speed; the "
-         "default, measured better with predicted labels), target (the paper's rule), none. "
+         "default, measured better with predicted labels), pace (speed, but never slower than the demo's median "
+         "pace: pauses far from the next waypoint move on), target (the paper's rule), none. "
          "(Training on tau' alone is the benchmark method s2i_reseq; the output's s2i_kept mask marks tau'.)",
 )
 GripperHoldOpt = typer.Option(

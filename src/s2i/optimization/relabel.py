@@ -28,6 +28,12 @@ docs/results.md "Decisive comparison", sixth stage):
   action norms), never past the target and never above full scale. With the selector's labels
   it trained better BC-RNN policies than ``"target"`` (Lift-10, 3 seeds x 50: +30 % paired, CI
   above 0), because a clean segment flagged low by mistake keeps nearly its recorded actions.
+* ``"pace"``: ``"speed"``, except that a moved step is never slower than the operator's typical
+  pace over the whole demo (the median of its recorded command lengths). A pause or a crawl far
+  from the next kept waypoint then moves on at that pace, while a step near its target still
+  stops on it; a clean segment flagged by mistake gets at most its demo's median pace, not the
+  full-scale steps of ``"target"`` (issue 11: ``"speed"`` keeps a pause's steps at their
+  recorded size, so the pause stays in the training data).
 * ``"target"``: the paper's rule above; a discarded step's action points at the next kept
   step's commanded target, at full scale when that target is farther than one step. Better
   when the labels are right (the same benchmark with the simulator's true labels).
@@ -54,7 +60,7 @@ from s2i.optimization.greedy import greedy_waypoints, relabel_sources
 #: Accepted range of pos_scale / rot_scale (units per full-scale action).
 MIN_SCALE, MAX_SCALE = 1e-6, 1e3
 #: Values of ``OptimizationConfig.relabel_mode`` (see the module docstring).
-RELABEL_MODES = ("target", "speed", "resequence", "none")
+RELABEL_MODES = ("target", "speed", "pace", "resequence", "none")
 
 
 @dataclass(frozen=True)
@@ -73,9 +79,10 @@ class OptimizationConfig:
         rot_scale: radians per unit of a relative rotation action (robosuite OSC: 0.5).
         relabel: relabel the discarded steps' actions (the paper's choice); if False only the
             kept mask is computed and actions are left unchanged.
-        relabel_mode: how (see the module docstring): ``"speed"`` (default), ``"target"``,
-            ``"resequence"`` or ``"none"``.
-        speed_window: steps of the centred moving median of the operator's speed (``"speed"``).
+        relabel_mode: how (see the module docstring): ``"speed"`` (default), ``"pace"``,
+            ``"target"``, ``"resequence"`` or ``"none"``.
+        speed_window: steps of the centred moving median of the operator's speed (``"speed"``,
+            ``"pace"``).
         gripper_hold: if > 0, steps whose finger joints move by more than this (summed over
             joints, per step) are kept waypoints of tau', so the optimized path waits for a grasp
             or release as the demo did (0: the paper's Algorithm 1 on positions alone).
@@ -312,7 +319,7 @@ def optimize_episode(
         sources[a:b] = a + relabel_sources(idx, b - a)
     if not config.relabel or config.relabel_mode == "none":
         return episode.actions.copy(), kept
-    relabel = relabel_actions_speed if config.relabel_mode == "speed" else relabel_actions
+    relabel = relabel_actions_speed if config.relabel_mode in ("speed", "pace") else relabel_actions
     actions = relabel(episode.actions, episode.eef_pos, episode.eef_quat, sources, kind, config)
     if not np.isfinite(actions).all():  # never write a NaN: refuse instead of passing it on to training
         bad = int(np.argwhere(~np.isfinite(actions))[0][0])
@@ -324,7 +331,7 @@ def optimize_episode(
 
 
 # --------------------------------------------------------------------------------------------
-# Alternative relabeling modes (issue 11): "speed" and "resequence"
+# Alternative relabeling modes (issue 11): "speed", "pace" and "resequence"
 
 
 def local_speed(values: np.ndarray, window: int) -> np.ndarray:
@@ -333,6 +340,13 @@ def local_speed(values: np.ndarray, window: int) -> np.ndarray:
     h = window // 2
     padded = np.pad(v, (h, window - 1 - h), mode="edge")
     return np.median(np.lib.stride_tricks.sliding_window_view(padded, window), axis=1)
+
+
+def _pace(lengths: np.ndarray, moved: np.ndarray, config: OptimizationConfig) -> np.ndarray:
+    """How far each moved step may go: (M,) local median of the (T,) command ``lengths``,
+    raised to their median over the whole demo in mode ``"pace"``."""
+    m = local_speed(lengths, config.speed_window)[moved]
+    return np.maximum(m, np.median(lengths)) if config.relabel_mode == "pace" else m
 
 
 def _toward(delta: np.ndarray, speed: np.ndarray) -> np.ndarray:
@@ -350,7 +364,7 @@ def relabel_actions_speed(
     action_type: str,
     config: OptimizationConfig = OptimizationConfig(),
 ) -> np.ndarray:
-    """Relabel toward the next kept waypoint at the operator's own local speed (mode ``"speed"``).
+    """Relabel toward the next kept waypoint at the operator's own speed (modes ``"speed"``, ``"pace"``).
 
     Each moved step t (``sources[t] != t``) heads where :func:`relabel_actions` points it (the
     target commanded at t', which leads into the next kept state), but moves only as far per
@@ -360,7 +374,9 @@ def relabel_actions_speed(
     ``m_t`` is the median of ``|a[pos]|`` (and of ``|a[rot]|`` for the orientation). Absolute
     actions: the position target is ``p_t + min(|a_t'[pos] - p_t|, m_t) u`` with ``m_t`` the
     median of ``|a[pos] - p|``; orientations take the paper's rule (copied from t'), since an
-    absolute orientation's parameterization is not known here.
+    absolute orientation's parameterization is not known here. Mode ``"pace"`` raises ``m_t`` to
+    the median command length over the whole demo (the same lengths, all T steps) wherever the
+    local median is below it.
 
     Args and returns as :func:`relabel_actions`.
     """
@@ -371,20 +387,19 @@ def relabel_actions_speed(
         return out
     s = src[moved]
     pos, rdims = list(config.pos_dims), list(config.rot_dims)
-    w = config.speed_window
     if action_type == "absolute":
         out[np.ix_(moved, rdims)] = actions[np.ix_(s, rdims)]
-        m = local_speed(np.linalg.norm(actions[:, pos] - eef_pos, axis=1), w)[moved]
+        m = _pace(np.linalg.norm(actions[:, pos] - eef_pos, axis=1), moved, config)
         out[np.ix_(moved, pos)] = eef_pos[moved] + _toward(actions[np.ix_(s, pos)] - eef_pos[moved], m)
         return out
     if action_type != "relative":
         raise ConfigError(f"action_type must be absolute or relative here, got {action_type!r}")
     target, q_target = commanded_targets(actions[s], eef_pos[s], None if eef_quat is None else eef_quat[s], config)
-    m = local_speed(np.linalg.norm(actions[:, pos], axis=1), w)[moved]
+    m = _pace(np.linalg.norm(actions[:, pos], axis=1), moved, config)
     out[np.ix_(moved, pos)] = _limit(_toward((target - eef_pos[moved]) / config.pos_scale, m), 1.0)
     if q_target is not None:
         delta = rot.to_rotvec(rot.multiply(q_target, rot.conjugate(rot.normalize(eef_quat[moved]))))
-        m_rot = local_speed(np.linalg.norm(actions[:, rdims], axis=1), w)[moved]
+        m_rot = _pace(np.linalg.norm(actions[:, rdims], axis=1), moved, config)
         out[np.ix_(moved, rdims)] = _limit(_toward(delta / config.rot_scale, m_rot), 1.0)
     return out
 
