@@ -102,3 +102,13 @@ def test_checkpoint_from_another_configuration_is_refused(tmp_path, data):
     r = run(mixed, "--expert", expert, "-o", tmp_path / "c.hdf5", "--checkpoint", ckpt, "--k", "5", *FAST)
     assert r.exit_code == 2 and "another configuration" in r.output
     assert not (tmp_path / "c.hdf5").exists()
+    # the training thread count is part of the model's configuration too
+    r = run(mixed, "--expert", expert, "-o", tmp_path / "d.hdf5", "--checkpoint", ckpt, "--train-threads", "1", *FAST)
+    assert r.exit_code == 2 and "another configuration" in r.output
+
+
+def test_train_threads_is_recorded_and_one_thread_runs(tmp_path, data):
+    mixed, expert = data
+    assert run(mixed, "--expert", expert, "-o", tmp_path / "a.hdf5", "--train-threads", "1", *FAST).exit_code == 0
+    summary = json.loads((tmp_path / "a_s2i" / "summary.json").read_text())
+    assert summary["config"]["selection"]["train_threads"] == 1

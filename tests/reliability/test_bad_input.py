@@ -293,7 +293,8 @@ CASES = [
     *[Case(f"run-{o}-{v}", _h5, (*RUN, o, v), error=rf"\b{name}\b")
       for o, v, name in (("--k", "0", "k"), ("--delta-c", "nan", "delta_c"), ("--delta-c", "1.5", "delta_c"),
                          ("--epochs", "0", "epochs"), ("--num-positive", "0", "n_positive_per_demo"),
-                         ("--num-negative", "0", "n_negative_per_demo"), ("--image-size", "2", "image_size"))],
+                         ("--num-negative", "0", "n_negative_per_demo"), ("--image-size", "2", "image_size"),
+                         ("--train-threads", "0", "train_threads"))],
     # accepted, with a warning that says how to override
     Case("expert-set-is-mixed-set", _h5, ("run", "{in}", "--expert", "demo_0,demo_1,demo_2", "-o", "{out}", *FAST_RUN),
          warning="expert"),

@@ -51,6 +51,10 @@ def run(
         "there; until training ends its resumable state sits beside it (PATH model.pt -> model.training.pt)."
     ),
     seed: int = typer.Option(0, help="Seed of augmentation, initialisation and batch order."),
+    train_threads: Optional[int] = typer.Option(
+        None, "--train-threads", help="Torch threads while the segment model trains (default 2). Part of the model's "
+        "configuration: another count trains another model from the same seed. 1 is much faster when another job "
+        "holds one of two cores."),
     optimize: str = typer.Option("low", help="Segments to optimize: low (S2I), all, none."),
     delta_theta: float = c.DeltaThetaOpt,
     action_type: str = c.ActionTypeOpt,
@@ -83,7 +87,7 @@ def run(
         "backbone": backbone, "epochs": epochs, "image_size": image_size, "k": k, "delta_c": delta_c,
         "smoothness_weight": smoothness_weight, "n_positive_per_demo": num_positive, "n_negative_per_demo": num_negative,
         "pretrained_weights": None if pretrained_weights is None else str(pretrained_weights),
-        "image_keys": tuple(image_key) if image_key else None, "seed": seed,
+        "image_keys": tuple(image_key) if image_key else None, "seed": seed, "train_threads": train_threads,
     }
     selection = dataclasses.replace(SelectionConfig(), **{k_: v for k_, v in chosen.items() if v is not None})
     config = RunConfig(
