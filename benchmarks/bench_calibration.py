@@ -46,7 +46,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from s2i.bench import protocol
+from s2i.bench import cost, protocol
 from s2i.errors import ConfigError, S2IError
 from s2i.io import atomic_path
 from s2i.sim import load_ground_truth
@@ -201,7 +201,7 @@ def estimate(plans: list[TaskPlan], workers: int) -> dict[str, float]:
     for p in plans:
         steps = sum(p.per_level * EXPERT_LENGTH[p.task] * f for f in LENGTH_FACTOR.values())
         gen += steps / GEN_STEPS_PER_S
-        e = protocol.estimate_seconds(p.profile)  # one level's cells (methods = original only)
+        e = cost.estimate_seconds(p.profile)  # one level's cells (methods = original only)
         train += len(LEVELS) * e["train_core_s"]
         ev += len(LEVELS) * e["eval_core_s"]
     return {"generation_wall_s": gen / workers, "train_core_s": train, "eval_core_s": ev,

@@ -26,7 +26,7 @@ import time
 from datetime import date
 from pathlib import Path
 
-from s2i.bench import protocol, tables
+from s2i.bench import cost, protocol, tables
 
 
 def main() -> None:
@@ -49,7 +49,7 @@ def main() -> None:
         iterations=args.iterations, checkpoint_every=args.checkpoint_every, episodes=args.episodes, workers=args.workers,
     )
     out = args.out or Path("results") / f"bench_{prof.name}"
-    est = protocol.estimate_seconds(prof)
+    est = cost.estimate_seconds(prof)
     print(f"{prof.name}: {len(prof.cells())} cells, estimated {est['wall_s'] / 60:.0f} min for training + rollouts")
     t0 = time.perf_counter()
     records = protocol.run_profile(prof, out)

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from s2i.bench import protocol, tables
+from s2i.bench import cost, protocol, tables
 from s2i.bench.protocol import Cell, CellJob, DataSource, get_profile, run_profile
 from s2i.errors import ConfigError
 
@@ -21,8 +21,8 @@ def test_profiles_are_valid_and_the_full_one_is_the_papers() -> None:
     quick = protocol.PROFILES["quick"]
     assert set(quick.settings) == {"lift-10", "can-30"} and len(quick.seeds) >= 2
     assert {"original", "s2i"} <= set(quick.methods)
-    est = protocol.estimate_seconds(quick)
-    assert est["wall_s"] < 90 * 60 < protocol.estimate_seconds(full)["wall_s"]
+    est = cost.estimate_seconds(quick)
+    assert est["wall_s"] < 90 * 60 < cost.estimate_seconds(full)["wall_s"]
 
 
 def test_profile_validation() -> None:

@@ -7,6 +7,7 @@ Modules: :mod:`~s2i.bench.methods` (Original, S2I and its ablations, L2D (oracle
 :mod:`~s2i.bench.policies` (BC-RNN), :mod:`~s2i.bench.diffusion` (Diffusion Policy),
 :mod:`~s2i.bench.absolute` (absolute-action data and controller),
 :mod:`~s2i.bench.rollout` (fixed start states, success),
-:mod:`~s2i.bench.protocol` (profiles, cells, resuming), :mod:`~s2i.bench.tables` (CSV, JSON,
+:mod:`~s2i.bench.protocol` (profiles, cells, resuming), :mod:`~s2i.bench.cost` (what a profile costs),
+:mod:`~s2i.bench.tables` (CSV, JSON,
 Markdown, plot). Heavy dependencies (torch, robomimic, diffusers, robosuite) are imported only where used.
 """

@@ -50,7 +50,7 @@ def run(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars in data preparation."),
 ) -> None:
     """Run (or resume) a profile: prepare data, train and evaluate every cell, write the tables."""
-    from s2i.bench import protocol, tables
+    from s2i.bench import cost, protocol, tables
 
     prof = protocol.get_profile(
         profile,
@@ -67,7 +67,7 @@ def run(
         operators=operators,
     )
     sources = dict(protocol.parse_source(s) for s in dataset or [])
-    est = protocol.estimate_seconds(prof)
+    est = cost.estimate_seconds(prof)
     typer.echo(
         f"profile {prof.name}: {len(prof.settings)} settings x {len(prof.methods)} methods x {len(prof.seeds)} seeds = "
         f"{len(prof.cells())} cells; {prof.iterations} iterations of batch {prof.batch_size} (lr {prof.learning_rate:g}), "
@@ -89,7 +89,7 @@ def table(
     last_n: Optional[int] = typer.Option(None, "--last-n", help="Checkpoints in the last-N figure (default: the run's)."),
 ) -> None:
     """Rebuild CSV / JSON / Markdown / plot from the finished cells (also of an interrupted run)."""
-    from s2i.bench import protocol, tables
+    from s2i.bench import cost, protocol, tables
 
     prof_path = results / "profile.json"
     n = last_n
@@ -150,13 +150,13 @@ def list_methods() -> None:
 @app.command()
 def profiles() -> None:
     """List the profiles with what they run and their estimated cost."""
-    from s2i.bench import protocol
+    from s2i.bench import cost, protocol
 
     t = Table(title="profiles (estimates: training + rollouts, core-hours at 2-core-CPU speeds)")
     for c in ("name", "policy", "cells", "iterations", "episodes", "core-h", "what"):
         t.add_column(c)
     for p in protocol.PROFILES.values():
-        e = protocol.estimate_seconds(p)
+        e = cost.estimate_seconds(p)
         t.add_row(p.name, protocol.POLICIES[p.policy], str(len(p.cells())), str(p.iterations), str(p.episodes), f"{e['core_s'] / 3600:.1f}", p.description)
     out_console.print(t)
 
