@@ -33,7 +33,8 @@ docs/results.md "Decisive comparison", sixth stage):
   from the next kept waypoint then moves on at that pace, while a step near its target still
   stops on it; a clean segment flagged by mistake gets at most its demo's median pace, not the
   full-scale steps of ``"target"`` (issue 11: ``"speed"`` keeps a pause's steps at their
-  recorded size, so the pause stays in the training data).
+  recorded size, so the pause stays in the training data). Measured a tie with ``"speed"`` on
+  the selector's labels and between ``"speed"`` and ``"target"`` on true ones (eleventh stage).
 * ``"target"``: the paper's rule above; a discarded step's action points at the next kept
   step's commanded target, at full scale when that target is farther than one step. Better
   when the labels are right (the same benchmark with the simulator's true labels).
