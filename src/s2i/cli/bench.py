@@ -89,7 +89,7 @@ def table(
     last_n: Optional[int] = typer.Option(None, "--last-n", help="Checkpoints in the last-N figure (default: the run's)."),
 ) -> None:
     """Rebuild CSV / JSON / Markdown / plot from the finished cells (also of an interrupted run)."""
-    from s2i.bench import cost, protocol, tables
+    from s2i.bench import protocol, tables
 
     prof_path = results / "profile.json"
     n = last_n

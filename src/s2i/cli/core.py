@@ -17,7 +17,7 @@ from s2i.cli.common import handle_errors
 from s2i.commands import inspect_dataset, optimize_dataset, segment_dataset
 from s2i.episode import KeyMap
 from s2i.errors import ConfigError
-from s2i.optimization import OptimizationConfig
+from s2i.optimization import RELABEL_MODES, OptimizationConfig
 from s2i.segmentation import SegmentationConfig
 
 out_console = Console()
@@ -46,10 +46,14 @@ WorkersOpt = typer.Option(
 )
 
 
+#: The CLI's relabel modes: "resequence" changes what is trained on, not the written actions.
+CLI_RELABEL_MODES = tuple(m for m in RELABEL_MODES if m != "resequence")
+
+
 def _relabel_mode(mode: str) -> str:
-    """The CLI's relabel modes: "resequence" changes what is trained on, not the written actions."""
-    if mode not in ("target", "speed", "pace", "none"):
-        raise ConfigError(f"--relabel-mode must be target, speed, pace or none, got {mode!r}; to train on tau' alone, "
+    if mode not in CLI_RELABEL_MODES:
+        names = f"{', '.join(CLI_RELABEL_MODES[:-1])} or {CLI_RELABEL_MODES[-1]}"
+        raise ConfigError(f"--relabel-mode must be {names}, got {mode!r}; to train on tau' alone, "
                           "keep the steps whose s2i_kept is true (what the benchmark method s2i_reseq does)")
     return mode
 
