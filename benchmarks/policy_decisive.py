@@ -9,7 +9,9 @@ checkpoint with a 95 % bootstrap CI over seeds x start states, and each method's
 Original paired on the seeds both finished, are the library's (``s2i.bench.stats.decisive_summary``,
 the figures of ``s2i bench table``). The file says which cells of the grid (the issue's six
 methods x 3 seeds x 2 settings) are still missing; other methods with finished cells (ablations,
-SAL, DemInf) are reported too::
+SAL, DemInf) are reported too. The state-based Diffusion Policy cells of issue 11 item 4
+(``benchmarks/results/decisive_dp``: the quick-dp profile at 12k iterations, 50 start states,
+Lift-10) go under ``"diffusion"``, summarized the same way::
 
     python benchmarks/policy_decisive.py            # writes benchmarks/results/policy_decisive.json
 """
@@ -23,6 +25,7 @@ from pathlib import Path
 
 RESULTS = Path(__file__).resolve().parent / "results"
 BUDGET = {"lift-10": 16_000, "can-30": 48_000}
+DP_BUDGET = {"lift-10": 12_000}
 GRID_METHODS = ("original", "s2i", "l2d_oracle", "awe", "demo_discard", "seg_discard")
 GRID_SEEDS = (1, 42, 233)
 
@@ -31,14 +34,20 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cells", type=Path, nargs="+", default=[RESULTS / "decisive", RESULTS / "decisive_can"],
                     help="benchmark output folders to read (a missing one holds no cells)")
+    ap.add_argument("--dp-cells", type=Path, default=RESULTS / "decisive_dp",
+                    help="the Diffusion Policy cells' folder (item 4; a missing one holds no cells)")
     ap.add_argument("--out", type=Path, default=RESULTS / "policy_decisive.json")
     args = ap.parse_args()
     from s2i.bench.protocol import cell_records
     from s2i.bench.stats import decisive_summary
     from s2i.io import atomic_path
 
-    records = [r for folder in args.cells for r in cell_records(folder)
-               if r["setting"] in BUDGET and max(c["iteration"] for c in r["checkpoints"]) == BUDGET[r["setting"]]]
+    def at_budget(folders: list[Path], budget: dict[str, int]) -> list[dict]:
+        return [r for folder in folders for r in cell_records(folder)
+                if r["setting"] in budget and max(c["iteration"] for c in r["checkpoints"]) == budget[r["setting"]]]
+
+    records = at_budget(args.cells, BUDGET)
+    dp_records = at_budget([args.dp_cells], DP_BUDGET)
     done = {(r["setting"], r["method"], int(r["seed"])) for r in records}
     missing = [f"{s}/{m}/seed_{k}" for s in BUDGET for m in GRID_METHODS for k in GRID_SEEDS if (s, m, k) not in done]
     summary = decisive_summary(records)
@@ -56,15 +65,20 @@ def main() -> None:
         "date": str(date.today()),
         "command": "python benchmarks/policy_decisive.py",
     }
+    if dp_records:
+        result["diffusion"] = {**decisive_summary(dp_records), "budget_iterations": DP_BUDGET,
+                               "policy": "diffusion (state-based, absolute actions; the quick-dp U-Net)"}
     with atomic_path(args.out) as tmp:
         tmp.write_text(json.dumps(result, indent=1))
-    for setting, entry in sorted(summary["settings"].items()):
+    rows = [("bc_rnn", s, e) for s, e in sorted(summary["settings"].items())]
+    rows += [("dp", s, e) for s, e in sorted(result.get("diffusion", {}).get("settings", {}).items())]
+    for policy, setting, entry in rows:
         for method, row in entry.items():
             if method in ("gains", "gain"):
                 continue
             gain = entry.get("gains", {}).get(method)
             g = f"  gain {100 * gain['mean']:+.1f}% [{100 * gain['ci95'][0]:+.1f}, {100 * gain['ci95'][1]:+.1f}]" if gain else ""
-            print(f"{setting:8s} {method:14s} {row['mean']:.3f} [{row['ci95'][0]:.3f}, {row['ci95'][1]:.3f}] "
+            print(f"{policy:6s} {setting:8s} {method:14s} {row['mean']:.3f} [{row['ci95'][0]:.3f}, {row['ci95'][1]:.3f}] "
                   f"n={row['n_seeds']}x{row['episodes']}{g}")
     print(f"{len(missing)} grid cells missing; wrote {args.out}")
 
