@@ -27,15 +27,10 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from selection_errors import auc  # noqa: E402
 from suite_selection import _load, _metrics  # noqa: E402
 
 KS = (1, 3, 5, 8)
-
-
-def auc(clean: np.ndarray, low: np.ndarray) -> float:
-    """P(a clean value > a low value), ties counted half."""
-    a, b = np.asarray(clean, float)[:, None], np.asarray(low, float)[None, :]
-    return float((a > b).mean() + 0.5 * (a == b).mean())
 
 
 def typicality(x: np.ndarray, demo: np.ndarray, k: int) -> np.ndarray:
@@ -62,22 +57,22 @@ def main() -> None:
 
     expert_segs, queries, info = _load(args.data.stem, args.data, args.experts)
     true, demo = info["true"].astype(bool), info["demo"]
-    segs = [s for d in expert_segs[: args.experts] for s in d]
+    segs = [s for d in expert_segs for s in d]
     runs = []
     for seed in args.seeds:
         sel = SegmentSelector(SelectionConfig(seed=seed, train_threads=args.threads)).fit(segs)
         scores, z = sel.score_and_embed(queries)
         pixels = sel.render(queries)[0].reshape(len(queries), -1).astype(np.float64) / 255.0
         pred = scores < sel.config.delta_c
-        run = {"seed": seed, "f1": _metrics(pred, true)["f1"], "auc_vote": auc(scores[~true], scores[true]), "typicality": {}}
+        run = {"seed": seed, "f1": _metrics(pred, true)["f1"], "auc_vote": auc(scores, true), "typicality": {}}
+        vote_rank = rank01(scores)
         print(f"{args.data.name} seed {seed}: vote F1 {run['f1']:.3f}, AUC {run['auc_vote']:.3f}")
         for space, x in (("z", z), ("pixels", pixels)):
             for k in KS:
                 t = typicality(x, demo, k)
-                both = 0.5 * rank01(scores) + 0.5 * rank01(t)
-                row = {"auc": auc(t[~true], t[true]), "auc_with_vote": auc(both[~true], both[true])}
+                r = rank01(t)
+                row = {"auc": auc(t, true), "auc_with_vote": auc(0.5 * vote_rank + 0.5 * r, true)}
                 if k == 3:
-                    r = rank01(t)
                     row["rank_by_outcome"] = {
                         name: {"n": int(m.sum()), "mean_rank": float(r[m].mean()) if m.any() else None}
                         for name, m in (("clean_kept", ~true & ~pred), ("clean_flagged", ~true & pred),
