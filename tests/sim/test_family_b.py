@@ -160,7 +160,7 @@ def test_default_generation_unchanged(tmp_path: Path) -> None:
             ga, gb = (json.loads(x["data"].attrs["s2i_generator"]) for x in (a, b))
             assert ga.pop("ground_truth") == "ref.gt.hdf5" and gb.pop("ground_truth") == name.replace(".hdf5", ".gt.hdf5")
             assert ga == gb and ga.get("family") is None
-    r = runner.invoke(app, ["sim", "generate", "--family", "c", "--task", "lift", "-n", "1", "-o", str(tmp_path / "c.hdf5")])
-    assert r.exit_code == 2 and "--family must be a or b" in r.output
+    r = runner.invoke(app, ["sim", "generate", "--family", "d", "--task", "lift", "-n", "1", "-o", str(tmp_path / "d.hdf5")])
+    assert r.exit_code == 2 and "--family must be a, b or c" in r.output
     r = runner.invoke(app, ["sim", "generate", "--family", "b", "--subset", "lift-10", "-o", str(tmp_path / "c.hdf5")])
     assert r.exit_code == 2 and "no --subset" in r.output

@@ -51,21 +51,25 @@ def generate(
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     family: str = typer.Option(
         "a", "--family",
-        help="Perturbation family: a (default, the --operators model) or b (s2i.sim.family_b: a separately written "
-        "family used only to test selection; needs --task, --num-demos defaults to 30 = 10 per level, no --subset, "
-        "no --images, --operators does not apply).",
+        help="Perturbation family: a (default, the --operators model), b (s2i.sim.family_b) or c (s2i.sim.family_c): "
+        "b and c are separately written families used only to test selection; they need --task, --num-demos "
+        "defaults to 30 = 10 per level, no --subset, no --images, --operators does not apply.",
     ),
 ) -> None:
     """Generate an MH-like dataset: 6 operators (2 per level) perturbing a scripted expert, successes only."""
-    if family not in ("a", "b"):
-        raise ConfigError(f"--family must be a or b, got {family!r}")
-    if family == "b":
+    if family not in ("a", "b", "c"):
+        raise ConfigError(f"--family must be a, b or c, got {family!r}")
+    if family in ("b", "c"):
         if subset is not None or images or expert_source is not None:
-            raise ConfigError("--family b has no --subset, --images or --expert-source (its experts have the best "
-                              "operators' habits); give --task and --num-demos")
-        from s2i.sim.family_b import generate_family_b
+            who = "the best operators' habits" if family == "b" else "a skilled operator's habits, no mistakes"
+            raise ConfigError(f"--family {family} has no --subset, --images or --expert-source (its experts have "
+                              f"{who}); give --task and --num-demos")
+        if family == "b":
+            from s2i.sim.family_b import generate_family_b as generate_family
+        else:
+            from s2i.sim.family_c import generate_family_c as generate_family
 
-        summary = generate_family_b(
+        summary = generate_family(
             task, num_demos, seed, out, expert_demos=expert_demos, expert_out=expert_out, workers=workers,
             max_attempts=max_attempts, overwrite=overwrite, progress=not quiet,
         )

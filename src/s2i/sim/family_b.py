@@ -30,21 +30,14 @@ Output: the same files as ``s2i sim generate`` (:mod:`s2i.sim.hdf5`): ``OUT.hdf5
 
 from __future__ import annotations
 
-import contextlib
-import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-import s2i
-from s2i.errors import ConfigError
-from s2i.io import atomic_path, check_output_path
 from s2i.sim import env as E
-from s2i.sim.experts import make_expert
-from s2i.sim.hdf5 import LOW_FRACTION, MHWriter, ground_truth_path
-from s2i.sim.pool import job_pool
-from s2i.sim.rollout import HOLD_STEPS, EpisodeRecord
+from s2i.sim.families import Family, FamilyJob, FamilyRun, FamilyRunner, generate_family, record_family_demo
+from s2i.sim.rollout import EpisodeRecord
 
 FAMILY = "b"
 LEVELS_B = ("better", "okay", "worse")
@@ -284,112 +277,36 @@ class OperatorModelB:
         return np.clip(out, -1.0, 1.0), h, kind, acted
 
 
+# --- runner and generation: the plumbing shared with family C (s2i.sim.families) ----------------
+
+FAMILY_SPEC_B = Family(FAMILY, 0xB, LEVELS_B, KINDS_B, OperatorModelB, make_operators_b, expert_operator,
+                       ROLE_MIXED_B, ROLE_EXPERT_B, EXPERT_LEVEL)
+
+#: One episode plus the habit-only actions and where a mistake acted.
+RunB = FamilyRun
+JobB = FamilyJob
+
+
 def family_b_seed(task: str, seed: int, demo_id: int, attempt: int, role: int) -> np.random.SeedSequence:
     """Seed of one try of one family-B demo (0xB keeps it apart from the default family's streams)."""
-    return np.random.SeedSequence([E.TASK_CODES[task], int(seed), 0xB, int(role), int(demo_id), int(attempt)])
+    return FAMILY_SPEC_B.seed(task, seed, demo_id, attempt, role)
 
 
-@dataclass
-class RunB:
-    """One episode plus what the tests check: the habit-only actions and where a mistake acted."""
-
-    record: EpisodeRecord
-    expert_actions: np.ndarray  # (T, 7) the scripted expert's commands
-    habit_actions: np.ndarray  # (T, 7)
-    acted: np.ndarray  # (T,) bool
-    mistakes: list[Mistake]
-
-
-class RunnerB:
+class RunnerB(FamilyRunner):
     """Owns one environment and expert of a task (one per worker process)."""
 
     def __init__(self, task: str) -> None:
-        self.task = E.task_spec(task).key
-        self.env = E.make_env(self.task)
-        self.expert = make_expert(self.task, self.env)
-
-    def run(self, seed: np.random.SeedSequence, op: OperatorB, hold_steps: int = HOLD_STEPS) -> RunB:
-        env, expert = self.env, self.expert
-        start_seed, op_seed = seed.spawn(2)
-        max_steps = E.task_spec(self.task).max_steps
-        obs = E.reset_seeded(env, start_seed)
-        expert.reset()
-        model_file = env.sim.model.get_xml()
-        model = OperatorModelB(op, np.random.default_rng(op_seed), tuple(expert.phases), max_steps)
-        cur = E.observation_arrays(obs)
-        obs_l: dict[str, list] = {k: [] for k in cur}
-        next_l: dict[str, list] = {k: [] for k in cur}
-        states, actions, raw, habits, rewards, kinds, phases, acted = [], [], [], [], [], [], [], []
-        success, hold = False, 0
-        for _ in range(max_steps):
-            states.append(env.sim.get_state().flatten())
-            cmd = expert.act()
-            a, h, kind, act = model.command(cmd.action, expert.phase_name, E.eef_pos(env), cmd.target,
-                                            E.gripper_opening(env))
-            obs, reward, _, _ = env.step(a)
-            nxt = E.observation_arrays(obs)
-            for k in cur:
-                obs_l[k].append(cur[k])
-                next_l[k].append(nxt[k])
-            cur = nxt
-            actions.append(a)
-            raw.append(cmd.action)
-            habits.append(h)
-            rewards.append(float(reward))
-            kinds.append(kind)
-            phases.append(cmd.phase)
-            acted.append(act)
-            success = E.task_success(env)
-            hold = hold + 1 if (success and expert.in_final_phase) else 0
-            if hold >= hold_steps:
-                break
-        kinds_a = np.asarray(kinds, dtype=np.int8)
-        rewards_a = np.asarray(rewards, dtype=np.float64)
-        dones = (rewards_a > 0).astype(np.int64)
-        dones[-1] = 1
-        rec = EpisodeRecord(
-            states=np.asarray(states), actions=np.asarray(actions, dtype=np.float64), rewards=rewards_a, dones=dones,
-            obs={k: np.stack(v) for k, v in obs_l.items()}, next_obs={k: np.stack(v) for k, v in next_l.items()},
-            model_file=model_file, flags=kinds_a > 0, kinds=kinds_a, phase=np.asarray(phases, dtype=np.int8),
-            success=bool(success and hold >= hold_steps), regressions=expert.regressions,
-        )
-        return RunB(rec, np.asarray(raw), np.asarray(habits), np.asarray(acted, dtype=bool), model.mistakes)
+        super().__init__(FAMILY_SPEC_B, task)
 
 
-# --- generation -----------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class JobB:
-    task: str
-    seed: int
-    demo_id: int
-    role: int
-    op: OperatorB
-    max_attempts: int
-
-
-_RUNNERS: dict[str, RunnerB] = {}
-
-
-def record_demo_b(job: JobB) -> tuple[JobB, EpisodeRecord, int]:
+def record_demo_b(job: FamilyJob) -> tuple[FamilyJob, EpisodeRecord, int]:
     """Tries of ``job`` until one succeeds (successes only, as MH kept): (job, record, tries)."""
-    from s2i.sim.generate import GenerationError
-
-    if job.task not in _RUNNERS:
-        _RUNNERS[job.task] = RunnerB(job.task)
-    runner = _RUNNERS[job.task]
-    for attempt in range(job.max_attempts):
-        res = runner.run(family_b_seed(job.task, job.seed, job.demo_id, attempt, job.role), job.op)
-        if res.record.success:
-            return job, res.record, attempt + 1
-    raise GenerationError(f"{job.task} family-b demo_{job.demo_id} ({job.op.name}) failed {job.max_attempts} tries "
-                          "in a row; raise --max-attempts or report the seed and ID")
+    return record_family_demo(job)
 
 
 def level_of(demo_id: int) -> tuple[str, int]:
     """Level and operator index (within the level) of demo ``demo_id``: levels cycle, operators alternate."""
-    return LEVELS_B[(demo_id - 1) % 3], ((demo_id - 1) // 3) % 2
+    return FAMILY_SPEC_B.level_of(demo_id)
 
 
 def generate_family_b(task: str | None, num_demos: int | None = None, seed: int = 0, out: Path | str = "sim_b.hdf5", *,
@@ -399,79 +316,6 @@ def generate_family_b(task: str | None, num_demos: int | None = None, seed: int 
 
     Returns a :class:`s2i.sim.generate.GenerationSummary` (the CLI prints it like family A's).
     """
-    from s2i.progress import ticker
-    from s2i.sim.generate import GenerationSummary, LevelStats, env_args, expert_output_path
-
-    if task is None:
-        raise ConfigError("--family b needs --task (lift, can, square); it has no --subset")
-    task = E.task_spec(task).key
-    num_demos = 30 if num_demos is None else num_demos
-    if num_demos < 1:
-        raise ConfigError(f"--num-demos must be a positive integer, got {num_demos}")
-    if workers < 1 or max_attempts < 1 or expert_demos < 0:
-        raise ConfigError("--workers and --max-attempts must be >= 1 and --expert-demos >= 0")
-    out = check_output_path(Path(out), overwrite=overwrite)
-    check_output_path(ground_truth_path(out), overwrite=overwrite)
-    exp_path = None
-    if expert_demos:
-        exp_path = check_output_path(Path(expert_out) if expert_out else expert_output_path(out), overwrite=overwrite)
-        if exp_path == out:
-            raise ConfigError("--expert-out must differ from the dataset path")
-        check_output_path(ground_truth_path(exp_path), overwrite=overwrite)
-    ops = make_operators_b(task, seed)
-    jobs = []
-    for i in range(1, num_demos + 1):
-        level, k = level_of(i)
-        jobs.append((0, JobB(task, int(seed), i, ROLE_MIXED_B, ops[2 * LEVELS_B.index(level) + k], max_attempts)))
-    jobs += [(1, JobB(task, int(seed), i, ROLE_EXPERT_B, expert_operator(), max_attempts))
-             for i in range(1, expert_demos + 1)]
-    from s2i.sim.experts import EXPERTS
-
-    common = {"task": task, "seed": int(seed), "family": FAMILY, "kinds": list(KINDS_B), "levels": list(LEVELS_B),
-              "hold_steps": HOLD_STEPS, "low_fraction": LOW_FRACTION, "s2i_version": s2i.__version__,
-              "phases": list(EXPERTS[task].phases)}
-    paths = [out] + ([exp_path] if exp_path else [])
-    gt_attrs = [{**common, "operators": [asdict(o) for o in ops]}, {**common, "operators": [asdict(expert_operator())]}]
-    gen = {"task": task, "seed": int(seed), "family": FAMILY, "images": False, "hold_steps": HOLD_STEPS,
-           "s2i_version": s2i.__version__}
-    gen_attrs = [{**gen, "num_demos": num_demos, "role": "mixed"}, {**gen, "num_demos": expert_demos, "role": "expert"}]
-    stats: list[dict[str, LevelStats]] = [{}, {}]
-    names: list[list[str]] = [[], []]
-    steps = 0
-    t0 = time.perf_counter()
-    eargs = env_args(task, False)
-    # in job order: the same file every run
-    with job_pool(record_demo_b, workers, len(jobs), ordered=True) as run, contextlib.ExitStack() as stack:
-        writers = []
-        for p, ga in zip(paths, gt_attrs):
-            tmp, gt_tmp = stack.enter_context(atomic_path(p)), stack.enter_context(atomic_path(ground_truth_path(p)))
-            writers.append(MHWriter(tmp, gt_tmp, eargs, ga))
-        try:
-            with ticker(len(jobs), f"{task} family-b demos", progress, remaining=True) as advance:
-                for (k, _), (job, rec, tries) in zip(jobs, run([j for _, j in jobs])):
-                    name = f"demo_{job.demo_id}"
-                    writers[k].add(name, rec, job.op.level, {
-                        "operator_id": job.op.operator_id, "operator_name": job.op.name, "demo_id": job.demo_id,
-                        "attempts": tries, "regressions": rec.regressions, "family": FAMILY})
-                    s = stats[k].setdefault(job.op.level, LevelStats())
-                    s.demos += 1
-                    s.discarded += tries - 1
-                    s.steps += rec.length
-                    s.flagged += int(rec.flags.sum())
-                    names[k].append(name)
-                    steps += rec.length
-                    advance()
-            for k, w in enumerate(writers):
-                w.close({**gen_attrs[k], "ground_truth": ground_truth_path(paths[k]).name}, masks=k == 0)
-        except BaseException:
-            for w in writers:
-                w.abort()
-            raise
-    levels = {lv: stats[0][lv] for lv in LEVELS_B if lv in stats[0]}
-    summary = GenerationSummary(task, int(seed), out, ground_truth_path(out), names[0], levels,
-                                time.perf_counter() - t0, steps, operator_model="family-b")
-    if exp_path is not None:
-        summary.levels[EXPERT_LEVEL] = stats[1][EXPERT_LEVEL]
-        summary.expert_path, summary.expert_ground_truth = exp_path, ground_truth_path(exp_path)
-        summary.expert_names = names[1]
-    return summary
+    return generate_family(FAMILY_SPEC_B, task, num_demos, seed, out, expert_demos=expert_demos,
+                           expert_out=expert_out, workers=workers, max_attempts=max_attempts, overwrite=overwrite,
+                           progress=progress)
