@@ -5,8 +5,10 @@ its vote as they are and moves each vote score by the segment's roughness agains
 of its gripper phase. So its effect on a fitted suite can be measured without refitting: this
 reads a ``bench_selection.py`` suite JSON (its per-fit ``scores``, in the suite's segment order)
 and the dataset it ran on, computes the roughness ratios with the library's own code, and prints
-per weight and fit the low-quality F1 (low below delta_c = 0.5) and the AUC (a truly clean
-segment scoring above a truly low one)::
+per weight and fit the low-quality F1 (low below delta_c = 0.5), the AUC (a truly clean
+segment scoring above a truly low one), the F1 when "low" means at least 5 steps or 20 % of the
+segment perturbed, and how many segments without a single perturbed step are flagged and score
+below 0.1 (issue 12's last goal)::
 
     python benchmarks/selection_smoothness.py benchmarks/results/bench_selection_screen/liftA_default.json \
         lift/A lift_a.hdf5 --weights 0 0.5 1 2 --out smooth_liftA.json
@@ -37,12 +39,21 @@ def main() -> None:
     args = ap.parse_args()
     from s2i.selection.smoothness import RoughnessReference, adjust_scores
 
-    fits = [f for f in json.loads(args.suite.read_text())["rows"]
-            if f["data"] == args.label and f["experts"] == args.experts]
+    suite = json.loads(args.suite.read_text())
+    if suite.get("config", {}).get("smoothness_weight", 0.0) != 0.0:
+        # The stored scores would already be moved: moving them again measures nothing real.
+        raise SystemExit(f"error: {args.suite} was run with the roughness check on; rerun it with "
+                         "bench_selection.py ... --set smoothness_weight=0")
+    fits = [f for f in suite["rows"] if f["data"] == args.label and f["experts"] == args.experts]
     if not fits:
         raise SystemExit(f"error: no fit of {args.label} with {args.experts} experts in {args.suite}")
     expert_segs, queries, info = _load(args.label, args.data, args.experts)
     low = info["true"].astype(bool)
+    # The other readings of "low quality": at least 5 steps or 20 % of the segment perturbed (the
+    # held-out set's wording, read as "or"), and segments with no perturbed step at all.
+    flagged, length = info["flagged"], info["length"]
+    low_or = flagged >= np.minimum(5, 0.2 * length)
+    spotless = flagged == 0
     if any(len(f["scores"]) != len(low) for f in fits):
         raise SystemExit(f"error: the suite's fits do not have {len(low)} segments, as {args.data} has")
     ref = RoughnessReference.fit([s for segs in expert_segs for s in segs])
@@ -56,12 +67,17 @@ def main() -> None:
             s = adjust_scores(np.asarray(f["scores"]), ratio, w)
             m = _metrics(s < 0.5, low)
             per.append({"seed": f["seed"], "f1": m["f1"], "precision": m["precision"], "recall": m["recall"],
-                        "auc": auc(s, low)})
+                        "auc": auc(s, low), "f1_or": _metrics(s < 0.5, low_or)["f1"],
+                        "spotless_flagged": int((spotless & (s < 0.5)).sum()),
+                        "spotless_below_0.1": int((spotless & (s < 0.1)).sum())})
         rows.append({"weight": w, "fits": per})
         f1 = [p["f1"] for p in per]
         print(f"  weight {w:g}: F1 {' '.join(f'{x:.3f}' for x in f1)} (mean {np.mean(f1):.3f}); "
               f"AUC {' '.join(format(p['auc'], '.3f') for p in per)}; "
-              f"P {np.mean([p['precision'] for p in per]):.2f} R {np.mean([p['recall'] for p in per]):.2f}")
+              f"P {np.mean([p['precision'] for p in per]):.2f} R {np.mean([p['recall'] for p in per]):.2f}; "
+              f"F1 (>= 5 steps or 20 %) {np.mean([p['f1_or'] for p in per]):.3f}; of {int(spotless.sum())} segments "
+              f"without a perturbed step, flagged {' '.join(str(p['spotless_flagged']) for p in per)}, "
+              f"below 0.1 {' '.join(str(p['spotless_below_0.1']) for p in per)}")
     if args.out:
         args.out.write_text(json.dumps({"suite": str(args.suite), "label": args.label, "data": str(args.data),
                                         "reference": ref.to_dict(), "rows": rows}, indent=1))

@@ -101,7 +101,7 @@ def test_adjust_scores_by_hand() -> None:
 
 def test_selector_scores_are_the_vote_moved_by_the_roughness_ratio(tmp_path) -> None:
     experts = expert_segments()
-    plain = SegmentSelector(tiny_config()).fit(experts)
+    plain = SegmentSelector(tiny_config(smoothness_weight=0.0)).fit(experts)
     checked = SegmentSelector(tiny_config(smoothness_weight=1.0)).fit(experts)
     # The check does not touch training: same model and labeled set.
     np.testing.assert_array_equal(checked.labeled_embeddings_, plain.labeled_embeddings_)
@@ -124,7 +124,7 @@ def test_selector_scores_are_the_vote_moved_by_the_roughness_ratio(tmp_path) -> 
 def test_a_model_file_without_the_reference_still_loads(tmp_path) -> None:
     import torch
 
-    sel = SegmentSelector(tiny_config()).fit(expert_segments())
+    sel = SegmentSelector(tiny_config(smoothness_weight=0.0)).fit(expert_segments())
     path = sel.save(tmp_path / "m.pt")
     state = torch.load(path, weights_only=True)
     del state["roughness"]

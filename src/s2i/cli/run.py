@@ -41,8 +41,9 @@ def run(
     k: Optional[int] = typer.Option(None, "--k", help="Neighbours in the distance-weighted vote (paper: 64)."),
     delta_c: Optional[float] = typer.Option(None, help="Vote threshold for high quality (paper: 0.5)."),
     smoothness_weight: Optional[float] = typer.Option(
-        None, help="Weight of the roughness check beside the vote (ours, not in the paper; 0 = the vote alone): "
-        "a segment smoother than the experts' of its gripper phase scores higher, a rougher one lower."),
+        None, help="Weight of the roughness check beside the vote (ours, not in the paper; default 1, 0 = the "
+        "paper's vote alone): a segment smoother than the experts' of its gripper phase scores higher, a rougher "
+        "one lower."),
     num_positive: Optional[int] = typer.Option(None, help="Positive augmentations per expert demo (paper: 500)."),
     num_negative: Optional[int] = typer.Option(None, help="Negative augmentations per expert demo (paper: 500)."),
     pretrained_weights: Optional[Path] = typer.Option(None, help="Local torchvision state dict for ResNet backbones."),

@@ -178,7 +178,8 @@ class SelectionConfig:
         smoothness_weight: lambda of the roughness check beside the vote (``smoothness.py``;
             ours, not in the paper): each score becomes clip(s - lambda (r / r*_phase - 1), 0, 1),
             r the segment path's roughness and r*_phase the roughest expert segment of its
-            gripper phase. 0 = the paper's vote alone.
+            gripper phase. 0 = the paper's vote alone. Default 1: chosen on family A and
+            confirmed on families B, v1 and C (docs/results.md, "A roughness check beside the vote").
         seed: seeds augmentation, initialisation and batch order.
         train_threads: torch threads while the encoder trains (the caller's count is restored
             after). Fixed, not the machine's core count: CPU kernels split the batch sums of the
@@ -228,7 +229,7 @@ class SelectionConfig:
     max_compose: int = 3
     noise_scale: float = 1.0
     mismatch_fraction: float = 0.25
-    smoothness_weight: float = 0.0
+    smoothness_weight: float = 1.0
     seed: int = 0
     train_threads: int = 2
 

@@ -281,7 +281,8 @@ class SegmentSelector:
             ) from None
         if not isinstance(state, dict) or state.get("format") != MODEL_FORMAT:
             raise ConfigError(f"{path} is not an s2i selection model (expected format {MODEL_FORMAT!r})")
-        stored = SelectionConfig.from_dict(state["config"])
+        # Files written before the roughness check have neither the reference nor the option: the vote alone.
+        stored = SelectionConfig.from_dict({"smoothness_weight": 0.0, **state["config"]})
         if config is not None and config != stored:
             raise ConfigError(f"selection model {path} was trained with another configuration: "
                               f"{'; '.join(config.differences(stored))}")
@@ -295,6 +296,5 @@ class SegmentSelector:
         sel.labeled_embeddings_ = state["labeled_embeddings"].numpy().astype(np.float32)
         sel.labeled_kinds_ = np.array(state["labeled_kinds"])
         sel.train_losses_ = list(state["train_losses"])
-        # Files written before the roughness check have neither the reference nor the option (so weight 0).
         sel.roughness_ = RoughnessReference.from_dict(state["roughness"]) if "roughness" in state else None
         return sel
