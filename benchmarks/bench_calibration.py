@@ -29,6 +29,9 @@ Usage::
     python benchmarks/bench_calibration.py                 # the full run (prints its cost first)
     python benchmarks/bench_calibration.py --quick --out /tmp/cal --results /tmp/cal.json   # smoke
     python benchmarks/bench_calibration.py --tasks lift --per-level 10 --iterations 8000 --checkpoint-every 2000
+    python benchmarks/bench_calibration.py --tasks can --seeds 1 --levels better,worse   # a part of the grid first
+
+A run of some tasks keeps the other tasks' entries of ``--results``.
 """
 
 from __future__ import annotations
@@ -268,6 +271,15 @@ def summarize(plan: TaskPlan, out: Path, seed: int = 0) -> dict:
     return res
 
 
+def merge_results(old: dict, new: dict) -> dict:
+    """``new`` with the tasks of ``old`` that it lacks, each keeping the meta of the run that made it."""
+    out = dict(new)
+    for task, row in old.items():
+        if task != "meta" and task not in new:
+            out[task] = {**row, "meta": row.get("meta", old.get("meta"))}
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tasks", default="lift,can")
@@ -277,6 +289,8 @@ def main() -> None:
     ap.add_argument("--checkpoint-every", type=int, default=None, help="default: lift 2000, can 4000")
     ap.add_argument("--episodes", type=int, default=None, help="start states per seed and checkpoint (default 50)")
     ap.add_argument("--seeds", default=None, help="comma-separated (default 1,42,233)")
+    ap.add_argument("--levels", default=",".join(LEVELS),
+                    help="comma-separated levels whose cells run now (default all; e.g. better,worse first)")
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--data-seed", type=int, default=0)
@@ -289,6 +303,9 @@ def main() -> None:
         args.episodes = 2 if args.quick else 50
     args.seeds = [int(s) for s in args.seeds.split(",")] if args.seeds else ([1] if args.quick else list(SEEDS))
     tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
+    levels = [lv.strip() for lv in args.levels.split(",") if lv.strip()]
+    if not levels or any(lv not in LEVELS for lv in levels):
+        raise ConfigError(f"--levels takes some of {', '.join(LEVELS)}, got {args.levels!r}")
     for t in tasks:
         if t not in SETTING:
             raise ConfigError(f"unknown task {t!r} in --tasks; choose from {', '.join(SETTING)}")
@@ -297,7 +314,7 @@ def main() -> None:
         n, it, every = (QUICK if args.quick else FULL)[t]
         plans.append(make_plan(t, args.per_level or n, args.iterations or it, args.checkpoint_every or every, args))
     est = estimate(plans, args.workers)
-    n_cells = len(plans) * len(LEVELS) * len(args.seeds)
+    n_cells = len(plans) * len(levels) * len(args.seeds)
     print(f"calibration: {n_cells} cells ({', '.join(f'{p.task}: {p.per_level}/level, {p.profile.iterations} it' for p in plans)}; "
           f"seeds {args.seeds}; {args.episodes} start states), estimated {est['wall_s'] / 3600:.1f} h ({est['wall_s'] / 60:.0f} min) on {args.workers} "
           f"worker(s) (generation {est['generation_wall_s'] / 60:.0f} min, training {est['train_core_s'] / 3600:.1f} "
@@ -313,7 +330,7 @@ def main() -> None:
         (args.out / p.task).mkdir(exist_ok=True)
         protocol.check_profile_file(args.out / p.task, p.profile)
         for s in p.profile.seeds:
-            for lv in LEVELS:
+            for lv in levels:
                 path = p.cell_path(args.out, lv, s)
                 if protocol.load_cell(path, p.profile.fingerprint()) is not None:
                     continue
@@ -332,10 +349,15 @@ def main() -> None:
         summary[p.task]["config"] = {"per_level": p.per_level, "iterations": p.profile.iterations,
                                      "checkpoint_every": p.profile.checkpoint_every, "horizon": protocol.SETTINGS[SETTING[p.task]].horizon,
                                      "batch_size": p.profile.batch_size, "learning_rate": p.profile.learning_rate}
-    summary["meta"] = {"date": date.today().isoformat(), "machine": platform.platform(), "cpus": multiprocessing.cpu_count(),
-                       "workers": args.workers, "seeds": args.seeds, "quick": args.quick, "out": str(args.out),
-                       "operators": "v2", "wall_s_this_invocation": round(time.perf_counter() - t0, 1),
-                       "estimated_wall_s": round(est["wall_s"])}
+    meta = {"date": date.today().isoformat(), "machine": platform.platform(), "cpus": multiprocessing.cpu_count(),
+            "workers": args.workers, "seeds": args.seeds, "levels": levels, "quick": args.quick, "out": str(args.out),
+            "operators": "v2", "wall_s_this_invocation": round(time.perf_counter() - t0, 1),
+            "estimated_wall_s": round(est["wall_s"])}
+    for p in plans:
+        summary[p.task]["meta"] = meta
+    summary["meta"] = meta
+    if args.results.exists():
+        summary = merge_results(json.loads(args.results.read_text()), summary)
     args.results.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(args.results) as tmp:
         tmp.write_text(json.dumps(summary, indent=1))

@@ -86,3 +86,12 @@ def test_balanced_ids_give_equal_levels() -> None:
     ids = cal.balanced_ids("can", 25)
     levels, _ = pool_assignment("can", np.array(ids))
     assert len(ids) == 75 and np.bincount(levels).tolist() == [25, 25, 25]
+
+
+def test_a_run_of_one_task_keeps_the_other_tasks_results() -> None:
+    old = {"lift": {"better_only": {"mean": 0.74}}, "can": {"better_only": {"mean": 0.1}}, "meta": {"date": "lift's run"}}
+    new = {"can": {"better_only": {"mean": 0.3}, "meta": {"date": "can's run"}}, "meta": {"date": "can's run"}}
+    merged = cal.merge_results(old, new)
+    assert merged["can"] == new["can"]  # the task run now replaces its old entry
+    assert merged["lift"] == {"better_only": {"mean": 0.74}, "meta": {"date": "lift's run"}}
+    assert merged["meta"] == {"date": "can's run"}
