@@ -198,15 +198,16 @@ def make_plan(task: str, per_level: int, iterations: int, every: int, args: argp
     return TaskPlan(task, per_level, prof)
 
 
-def estimate(plans: list[TaskPlan], workers: int) -> dict[str, float]:
-    """Seconds of generation, training and rollouts (the benchmark's own per-step speeds)."""
+def estimate(plans: list[TaskPlan], workers: int, n_levels: int = len(LEVELS)) -> dict[str, float]:
+    """Seconds of generation, training and rollouts of ``n_levels`` levels' cells per task (the
+    benchmark's own per-step speeds)."""
     gen = train = ev = 0.0
     for p in plans:
         steps = sum(p.per_level * EXPERT_LENGTH[p.task] * f for f in LENGTH_FACTOR.values())
         gen += steps / GEN_STEPS_PER_S
         e = cost.estimate_seconds(p.profile)  # one level's cells (methods = original only)
-        train += len(LEVELS) * e["train_core_s"]
-        ev += len(LEVELS) * e["eval_core_s"]
+        train += n_levels * e["train_core_s"]
+        ev += n_levels * e["eval_core_s"]
     return {"generation_wall_s": gen / workers, "train_core_s": train, "eval_core_s": ev,
             "wall_s": gen / workers + (train + ev) / workers}
 
@@ -313,7 +314,7 @@ def main() -> None:
     for t in tasks:
         n, it, every = (QUICK if args.quick else FULL)[t]
         plans.append(make_plan(t, args.per_level or n, args.iterations or it, args.checkpoint_every or every, args))
-    est = estimate(plans, args.workers)
+    est = estimate(plans, args.workers, len(levels))
     n_cells = len(plans) * len(levels) * len(args.seeds)
     print(f"calibration: {n_cells} cells ({', '.join(f'{p.task}: {p.per_level}/level, {p.profile.iterations} it' for p in plans)}; "
           f"seeds {args.seeds}; {args.episodes} start states), estimated {est['wall_s'] / 3600:.1f} h ({est['wall_s'] / 60:.0f} min) on {args.workers} "
