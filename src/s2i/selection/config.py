@@ -178,8 +178,9 @@ class SelectionConfig:
         smoothness_weight: lambda of the roughness check beside the vote (``smoothness.py``;
             ours, not in the paper): each score becomes clip(s - lambda (r / r*_phase - 1), 0, 1),
             r the segment path's roughness and r*_phase the roughest expert segment of its
-            gripper phase. 0 = the paper's vote alone. Default 1: chosen on family A and
-            confirmed on families B, v1 and C (docs/results.md, "A roughness check beside the vote").
+            gripper phase. 0 = the paper's vote alone. Default 1: chosen on family A; on the
+            8 sets of families B, v1 and C it raised the low F1 on 6, mean +0.024, and lowered it
+            on Can v1 and Square C (docs/results.md, "A roughness check beside the vote").
         seed: seeds augmentation, initialisation and batch order.
         train_threads: torch threads while the encoder trains (the caller's count is restored
             after). Fixed, not the machine's core count: CPU kernels split the batch sums of the
