@@ -58,11 +58,12 @@ def _copy_cut(src: h5py.Group, dst: h5py.Group, length: int) -> None:
 
 def truncate(data: Path, out: Path) -> dict[str, int]:
     """Write ``out`` (+ ``.gt``, ``_expert``, ``_expert.gt``) cut at success; returns steps kept per role."""
+    roles = {role: Path(str(_stem(data)) + role + ".hdf5") for role in ("", "_expert")}
+    cuts = {role: success_lengths(src) for role, src in roles.items()}  # every check before any write
     kept = {}
-    for role in ("", "_expert"):
-        src = Path(str(_stem(data)) + role + ".hdf5")
+    for role, src in roles.items():
         dst = Path(str(_stem(out)) + role + ".hdf5")
-        lengths = success_lengths(src)
+        lengths = cuts[role]
         with h5py.File(src, "r") as f, atomic_path(dst) as tmp, h5py.File(tmp, "w") as g:
             for k, v in f.attrs.items():
                 g.attrs[k] = v

@@ -78,9 +78,10 @@ def test_each_demo_ends_on_its_first_successful_step_and_the_inputs_stay(tmp_pat
     assert len(load_ground_truth(tmp_path / "y_expert.gt.hdf5")["demo_1"].flags) == 5
 
 
-def test_a_demo_that_never_succeeds_is_an_error_and_writes_nothing(tmp_path: Path) -> None:
-    _write_set(tmp_path / "x", {"demo_1": 7, "demo_2": None})
-    _write_set(tmp_path / "x_expert", {"demo_1": 4})
+@pytest.mark.parametrize("failing", ["x", "x_expert"])
+def test_a_demo_that_never_succeeds_is_an_error_and_writes_nothing(tmp_path: Path, failing: str) -> None:
+    for stem in ("x", "x_expert"):
+        _write_set(tmp_path / stem, {"demo_1": 7, "demo_2": None if stem == failing else 3})
     with pytest.raises(DataError, match="demo_2 never succeeds"):
         cut.truncate(tmp_path / "x.hdf5", tmp_path / "y.hdf5")
     assert not list(tmp_path.glob("y*"))
