@@ -19,8 +19,8 @@ Output folder (``--out``, default ``results/calibration``)::
 
 A rerun skips finished cells (and existing data), so an interrupted run continues; a rerun with
 another configuration into the same folder is refused. The summary goes to
-``benchmarks/results/operator_calibration.json`` (``--results``): per task and level the success
-rate at the final checkpoint (``mean``), a 95% bootstrap interval over seeds x start states
+``benchmarks/results/operator_calibration.json`` (``--results``): per task and level, over every
+finished cell in OUT (those of earlier runs' seeds too), the success rate at the final checkpoint (``mean``), a 95% bootstrap interval over seeds x start states
 (``ci95``), ``n_seeds``, ``episodes`` (start states per seed), the per-checkpoint ``curve``, and
 the demo statistics (lengths, path ratios, flagged share, try success).
 
@@ -243,12 +243,21 @@ def bootstrap_ci(success: np.ndarray, rng: np.random.Generator, n: int = 2000) -
     return [float(lo), float(hi)]
 
 
+def cell_seeds(plan: TaskPlan, out: Path, level: str) -> list[int]:
+    """The plan's seeds and those of every finished cell of ``level`` already in ``out``, sorted."""
+    folder = plan.cell_path(out, level, 0).parent
+    done = {int(p.stem.removeprefix("seed_")) for p in folder.glob("seed_*.json")} if folder.is_dir() else set()
+    return sorted(set(plan.profile.seeds) | done)
+
+
 def summarize(plan: TaskPlan, out: Path, seed: int = 0) -> dict:
+    """Each level's success over every finished cell in ``out`` (a run of one seed still reports
+    all seeds run so far); cells of another configuration raise ConfigError."""
     res: dict = {}
     rng = np.random.default_rng(seed)
     fp = plan.profile.fingerprint()
     for lv in LEVELS:
-        recs = [r for s in plan.profile.seeds if (r := protocol.load_cell(plan.cell_path(out, lv, s), fp)) is not None]
+        recs = [r for s in cell_seeds(plan, out, lv) if (r := protocol.load_cell(plan.cell_path(out, lv, s), fp)) is not None]
         if not recs:
             continue
         final = np.array([r["checkpoints"][-1]["success"] for r in recs], dtype=float)

@@ -70,6 +70,17 @@ def test_summary_reads_finished_cells_and_checks_the_target(tmp_path: Path) -> N
     assert not cal.summarize(plan, tmp_path)["target"]["met"]
 
 
+def test_a_run_of_one_seed_summarizes_every_seed_already_finished(tmp_path: Path) -> None:
+    earlier = cal.make_plan("lift", 2, 400, 200, _args(seeds=[1, 42]))
+    _write_cells(earlier, tmp_path, {"better": [[True] * 4, [True, True, False, False]], "worse": [[False] * 4] * 2})
+    now = cal.make_plan("lift", 2, 400, 200, _args(seeds=[233]))
+    _write_cells(now, tmp_path, {"better": [[False] * 4]})  # worse seed 233 not finished
+    s = cal.summarize(now, tmp_path)
+    assert s["better_only"]["n_seeds"] == 3 and s["better_only"]["mean"] == pytest.approx(6 / 12)
+    assert s["better_only"]["per_seed"] == {"1": 1.0, "42": 0.5, "233": 0.0}
+    assert s["worse_only"]["n_seeds"] == 2
+
+
 def test_cells_of_another_configuration_are_refused(tmp_path: Path) -> None:
     from s2i.errors import ConfigError
 
