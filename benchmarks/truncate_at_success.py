@@ -59,6 +59,10 @@ def _copy_cut(src: h5py.Group, dst: h5py.Group, length: int) -> None:
 def truncate(data: Path, out: Path) -> dict[str, int]:
     """Write ``out`` (+ ``.gt``, ``_expert``, ``_expert.gt``) cut at success; returns steps kept per role."""
     roles = {role: Path(str(_stem(data)) + role + ".hdf5") for role in ("", "_expert")}
+    missing = [str(p) for src in roles.values() for p in (src, src.with_suffix(".gt.hdf5")) if not p.is_file()]
+    if missing:
+        raise DataError(f"missing input(s) {missing}: `s2i sim generate` writes X.hdf5, X.gt.hdf5, "
+                        "X_expert.hdf5 and X_expert.gt.hdf5 together")
     cuts = {role: success_lengths(src) for role, src in roles.items()}  # every check before any write
     kept = {}
     for role, src in roles.items():

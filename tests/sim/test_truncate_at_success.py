@@ -87,6 +87,15 @@ def test_a_demo_that_never_succeeds_is_an_error_and_writes_nothing(tmp_path: Pat
     assert not list(tmp_path.glob("y*"))
 
 
+def test_a_missing_companion_file_is_an_error_and_writes_nothing(tmp_path: Path) -> None:
+    _write_set(tmp_path / "x", {"demo_1": 7})
+    _write_set(tmp_path / "x_expert", {"demo_1": 4})
+    (tmp_path / "x_expert.gt.hdf5").unlink()
+    with pytest.raises(DataError, match="x_expert.gt.hdf5"):
+        cut.truncate(tmp_path / "x.hdf5", tmp_path / "y.hdf5")
+    assert not list(tmp_path.glob("y*"))
+
+
 def test_the_script_refuses_to_write_over_its_input(tmp_path: Path) -> None:
     with pytest.raises(SystemExit, match="never overwrites"):
         cut.main([str(tmp_path / "x.hdf5"), str(tmp_path / "x.hdf5")])
