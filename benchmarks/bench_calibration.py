@@ -246,7 +246,7 @@ def bootstrap_ci(success: np.ndarray, rng: np.random.Generator, n: int = 2000) -
 def cell_seeds(plan: TaskPlan, out: Path, level: str) -> list[int]:
     """The plan's seeds and those of every finished cell of ``level`` already in ``out``, sorted."""
     folder = plan.cell_path(out, level, 0).parent
-    done = {int(p.stem.removeprefix("seed_")) for p in folder.glob("seed_*.json")} if folder.is_dir() else set()
+    done = {int(p.stem.removeprefix("seed_")) for p in folder.glob("seed_*.json")}
     return sorted(set(plan.profile.seeds) | done)
 
 
