@@ -9,9 +9,9 @@ checkpoint with a 95 % bootstrap CI over seeds x start states, and each method's
 Original paired on the seeds both finished, are the library's (``s2i.bench.stats.decisive_summary``,
 the figures of ``s2i bench table``). The file says which cells of the grid (the issue's six
 methods x 3 seeds x 2 settings) are still missing; other methods with finished cells (ablations,
-SAL, DemInf) are reported too. ``s2i_against`` gives, per setting, S2I's gain over each of the
-other grid methods with that method as the reference, paired on the seeds both finished (the
-goal's "above every baseline"). The state-based Diffusion Policy cells of issue 11 item 4
+SAL, DemInf) are reported too. ``s2i_against`` gives, per setting, S2I's gain over each baseline
+of the grid with that baseline as the reference, paired on the seeds both finished (the goal's
+"above every baseline"). The state-based Diffusion Policy cells of issue 11 item 4
 (``benchmarks/results/decisive_dp``: the quick-dp profile at 12k iterations, 50 start states,
 Lift-10) go under ``"diffusion"``, summarized the same way::
 
@@ -58,17 +58,15 @@ def main() -> None:
             if method not in ("gains", "gain"):
                 row["utilization"] = next(r["utilization"] for r in records
                                           if (r["setting"], r["method"]) == (setting, method))
-    for setting, entry in summary["settings"].items():  # the goal's "above every baseline", paired
-        versus = {}
-        for baseline in GRID_METHODS[2:]:
-            pair = [r for r in records if r["setting"] == setting and r["method"] in ("s2i", baseline)]
-            gain = decisive_summary(pair, reference=baseline)["settings"].get(setting, {}).get("gains", {}).get("s2i")
-            if gain:
-                versus[baseline] = gain
-        if versus:
-            entry["s2i_against"] = versus
+    against: dict[str, dict] = {}  # the goal's "above every baseline", paired
+    for baseline in (m for m in GRID_METHODS if m not in ("original", "s2i")):
+        pair = [r for r in records if r["method"] in ("s2i", baseline)]
+        for setting, entry in decisive_summary(pair, reference=baseline)["settings"].items():
+            if "s2i" in entry.get("gains", {}):
+                against.setdefault(setting, {})[baseline] = entry["gains"]["s2i"]
     result = {
         **summary,
+        "s2i_against": against,
         "complete": not missing,
         "missing": missing,
         "budget_iterations": BUDGET,
@@ -85,14 +83,15 @@ def main() -> None:
     rows += [("dp", s, e) for s, e in sorted(result.get("diffusion", {}).get("settings", {}).items())]
     for policy, setting, entry in rows:
         for method, row in entry.items():
-            if method in ("gains", "gain", "s2i_against"):
+            if method in ("gains", "gain"):
                 continue
             gain = entry.get("gains", {}).get(method)
             g = f"  gain {100 * gain['mean']:+.1f}% [{100 * gain['ci95'][0]:+.1f}, {100 * gain['ci95'][1]:+.1f}]" if gain else ""
             print(f"{policy:6s} {setting:8s} {method:14s} {row['mean']:.3f} [{row['ci95'][0]:.3f}, {row['ci95'][1]:.3f}] "
                   f"n={row['n_seeds']}x{row['episodes']}{g}")
-        for baseline, g in entry.get("s2i_against", {}).items():
-            print(f"{policy:6s} {setting:8s} s2i against {baseline}: {100 * g['mean']:+.1f}% "
+    for setting, versus in sorted(against.items()):
+        for baseline, g in versus.items():
+            print(f"bc_rnn {setting:8s} s2i against {baseline}: {100 * g['mean']:+.1f}% "
                   f"[{100 * g['ci95'][0]:+.1f}, {100 * g['ci95'][1]:+.1f}] on seeds {g['seeds']}")
     print(f"{len(missing)} grid cells missing; wrote {args.out}")
 
