@@ -59,9 +59,13 @@ def refit(first, expert_segs: list, references: list, reference_demo: list[int],
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(config.seed)
         sel.model_ = SegmentEncoder(config, renderer.start_channels, renderer.end_channels)
+    threads = torch.get_num_threads()
     torch.set_num_threads(config.train_threads)
-    sel.train_losses_ = train_encoder(sel.model_, start, end, torch.tensor([s.positive for s in samples]), config,
-                                      fingerprint=_fingerprint(segs))
+    try:
+        sel.train_losses_ = train_encoder(sel.model_, start, end, torch.tensor([s.positive for s in samples]), config,
+                                          fingerprint=_fingerprint(segs))
+    finally:
+        torch.set_num_threads(threads)
     sel.labeled_embeddings_ = sel._embed_tensors(start, end)
     sel.labeled_kinds_ = np.array([s.kind for s in samples])
     return sel
