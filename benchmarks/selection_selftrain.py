@@ -27,7 +27,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from suite_selection import _load, _metrics  # noqa: E402
@@ -41,10 +40,8 @@ def refit(first, expert_segs: list, references: list, reference_demo: list[int],
     """
     from s2i.selection import SegmentSelector
     from s2i.selection.augment import augment
-    from s2i.selection.model import SegmentEncoder
     from s2i.selection.render import SegmentRenderer
-    from s2i.selection.selector import _fingerprint, context_window, segment_path
-    from s2i.selection.train import train_encoder
+    from s2i.selection.selector import context_window, segment_path
 
     segs = [context_window(s, config.context_length) for s in expert_segs + references]
     ids: dict[int, int] = {}
@@ -52,22 +49,9 @@ def refit(first, expert_segs: list, references: list, reference_demo: list[int],
     demo_of += [len(ids) + int(d) for d in reference_demo]
     sel = SegmentSelector(config)
     sel.frame_, sel.roughness_ = first.frame_, first.roughness_
-    renderer = SegmentRenderer(config, sel.frame_)
     samples = augment([segment_path(s) for s in segs], np.array(demo_of), config, sel.frame_,
                       np.random.default_rng(config.seed))
-    start, end = sel._render_samples(samples, segs, renderer)
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(config.seed)
-        sel.model_ = SegmentEncoder(config, renderer.start_channels, renderer.end_channels)
-    threads = torch.get_num_threads()
-    torch.set_num_threads(config.train_threads)
-    try:
-        sel.train_losses_ = train_encoder(sel.model_, start, end, torch.tensor([s.positive for s in samples]), config,
-                                          fingerprint=_fingerprint(segs))
-    finally:
-        torch.set_num_threads(threads)
-    sel.labeled_embeddings_ = sel._embed_tensors(start, end)
-    sel.labeled_kinds_ = np.array([s.kind for s in samples])
+    sel._learn(samples, segs, SegmentRenderer(config, sel.frame_))
     return sel
 
 

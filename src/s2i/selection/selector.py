@@ -140,8 +140,22 @@ class SegmentSelector:
         demo_of = np.array([demo_ids.setdefault(id(s.episode), len(demo_ids)) for s in segs])
         samples = augment(paths, demo_of, cfg, self.frame_, np.random.default_rng(cfg.seed))
         t1 = time.perf_counter()
+        stages = self._learn(samples, segs, renderer, checkpoint=checkpoint, progress=progress)
+        self.roughness_ = RoughnessReference.fit(segs)
+        self.timings_ = {"augment_s": t1 - t0, **stages}
+        return self
+
+    def _learn(self, samples: list[Sample], segs: list[Segment], renderer: SegmentRenderer,
+               checkpoint: str | Path | None = None, progress: bool = False) -> dict[str, float]:
+        """Render the labeled samples, train a fresh encoder on them and embed them.
+
+        Sets ``model_``, ``train_losses_``, ``labeled_embeddings_`` and ``labeled_kinds_``;
+        returns the seconds of each stage (render, train, embed_labeled).
+        """
+        cfg = self.config
+        t0 = time.perf_counter()
         start, end = self._render_samples(samples, segs, renderer)
-        t2 = time.perf_counter()
+        t1 = time.perf_counter()
         positive = torch.tensor([s.positive for s in samples])
         with torch.random.fork_rng(devices=[]):
             # Initialisation from the config's seed without touching the caller's global RNG.
@@ -154,13 +168,10 @@ class SegmentSelector:
                                                fingerprint=_fingerprint(segs), progress=progress)
         finally:
             torch.set_num_threads(threads)
-        t3 = time.perf_counter()
+        t2 = time.perf_counter()
         self.labeled_embeddings_ = self._embed_tensors(start, end)
         self.labeled_kinds_ = np.array([s.kind for s in samples])
-        self.roughness_ = RoughnessReference.fit(segs)
-        t4 = time.perf_counter()
-        self.timings_ = {"augment_s": t1 - t0, "render_s": t2 - t1, "train_s": t3 - t2, "embed_labeled_s": t4 - t3}
-        return self
+        return {"render_s": t1 - t0, "train_s": t2 - t1, "embed_labeled_s": time.perf_counter() - t2}
 
     def _render_samples(self, samples: list[Sample], segs: list[Segment],
                         renderer: SegmentRenderer) -> tuple[torch.Tensor, torch.Tensor | None]:
