@@ -9,7 +9,9 @@ seed) on experts + references. The references are grouped round-robin by their d
 pseudo demos as there are expert demos, so that their augmentation budget (500 + 500 per demo,
 section III-C) equals the experts'. Round 2 keeps round 1's render frame and roughness reference,
 which stay the experts'. It prints low-quality F1 / precision / recall of both rounds and how many
-references were truly low (the pseudo labels' errors).
+references were truly low (the pseudo labels' errors). Round 2 is the estimator's own
+self-training (``SelectionConfig.self_training``, which refits round 1 inside), fed the mixed demos
+in the dataset's order, as ``s2i run --self-training`` does.
 
     python benchmarks/selection_selftrain.py lift_a.hdf5 --taus 0.7 0.8 0.9 --seeds 0 1 2 \
       --out benchmarks/results/bench_selection_selftrain/lift_a.json
@@ -24,35 +26,13 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from suite_selection import _load, _metrics  # noqa: E402
-
-
-def refit(first, expert_segs: list, references: list, reference_demo: list[int], config):
-    """Round 2: a fresh ``SegmentSelector`` trained on ``expert_segs`` + ``references``.
-
-    ``reference_demo[i]`` is the pseudo demo (0 .. n_expert_demos - 1) of ``references[i]``;
-    ``first`` is the round-1 selector whose frame and roughness reference are kept.
-    """
-    from s2i.selection import SegmentSelector
-    from s2i.selection.augment import augment
-    from s2i.selection.render import SegmentRenderer
-    from s2i.selection.selector import context_window, segment_path
-
-    segs = [context_window(s, config.context_length) for s in expert_segs + references]
-    ids: dict[int, int] = {}
-    demo_of = [ids.setdefault(id(s.episode), len(ids)) for s in expert_segs]
-    demo_of += [len(ids) + int(d) for d in reference_demo]
-    sel = SegmentSelector(config)
-    sel.frame_, sel.roughness_ = first.frame_, first.roughness_
-    samples = augment([segment_path(s) for s in segs], np.array(demo_of), config, sel.frame_,
-                      np.random.default_rng(config.seed))
-    sel._learn(samples, segs, SegmentRenderer(config, sel.frame_))
-    return sel
 
 
 def main() -> None:
@@ -71,6 +51,10 @@ def main() -> None:
     expert_segs = [s for d in expert_demos[: args.experts] for s in d]
     true = info["true"].astype(bool)
     spotless = info["flagged"] == 0
+    by_demo: dict[str, list] = {}
+    for q, d in zip(queries, info["demo"]):
+        by_demo.setdefault(str(d), []).append(q)
+    unlabeled = list(by_demo.values())
     rows = json.loads(args.out.read_text())["rows"] if args.resume and args.out.is_file() else []
     done = {(r["seed"], r["tau"]) for r in rows}
     for seed in args.seeds:
@@ -85,10 +69,10 @@ def main() -> None:
             if (seed, tau) in done:
                 continue
             chosen = np.flatnonzero(s1 >= tau)
-            demos = sorted(set(info["demo"][chosen]))
             t0 = time.perf_counter()
-            second = refit(first, expert_segs, [queries[i] for i in chosen],
-                           [demos.index(info["demo"][i]) % args.experts for i in chosen], cfg)
+            second = SegmentSelector(replace(cfg, self_training=tau)).fit(expert_segs, unlabeled=unlabeled)
+            if second.references_ != chosen.size:
+                raise SystemExit(f"error: self-training took {second.references_} references, round 1 here {chosen.size}")
             s2 = second.score(queries)
             t2 = time.perf_counter() - t0
             m1, m2 = _metrics(s1 < cfg.delta_c, true), _metrics(s2 < cfg.delta_c, true)

@@ -16,7 +16,7 @@ import warnings
 from contextlib import ExitStack
 from dataclasses import asdict, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Iterator, Sequence
+from typing import TYPE_CHECKING, Iterable, Iterator, Sequence
 
 from s2i.annotate import (  # noqa: F401  (RunConfig, annotate_episode, ...: the pipeline's public names)
     EpisodeWork, RunConfig, Tally, action_type_of, annotate_episode, expert_segments, optimized_segments,
@@ -31,6 +31,7 @@ from s2i.optimization import OptimizationConfig
 from s2i.outputs import (  # noqa: F401  (re-exported: the run folder's helpers)
     RUN_MARKER, RunRecords, claim_dataset_output, is_run_dir, run_dir_for, training_state_path, write_json,
 )
+from s2i.segmentation import SegmentationConfig, segment_episode, segments_of
 
 if TYPE_CHECKING:  # torch is an optional dependency, imported only when selection runs
     from s2i.selection import SegmentSelector, SelectionConfig
@@ -64,24 +65,43 @@ def check_inputs(
 
 def fit_selector(
     segments: Sequence[Segment], config: "SelectionConfig", checkpoint: Path | None = None, progress: bool = False,
+    unlabeled: Iterable[Sequence[Segment]] | None = None,
 ) -> "SegmentSelector":
     """The segment model fitted on the expert segments D*_s (section III-C).
 
     With ``checkpoint``: loaded from it if it exists (its configuration must equal ``config``),
     else trained with resumable state beside it (:func:`training_state_path`) and saved there.
+    ``unlabeled``: the judged demos' segments, one demo at a time, for ``config.self_training``.
     """
     from s2i.selection import SegmentSelector
+    from s2i.selection.selector import round_two_checkpoint
 
     if checkpoint is not None and checkpoint.exists():
         return SegmentSelector.load(checkpoint, config=config)
     # Resumable training only where the user asked for it (--checkpoint): its state sits beside
     # that path; otherwise nothing of training outlives the run.
     state = None if checkpoint is None else training_state_path(checkpoint)
-    selector = SegmentSelector(config).fit(segments, checkpoint=state, progress=progress)
+    selector = SegmentSelector(config).fit(segments, checkpoint=state, progress=progress, unlabeled=unlabeled)
     if checkpoint is not None:
         selector.save(checkpoint)
         state.unlink(missing_ok=True)
+        round_two_checkpoint(state).unlink(missing_ok=True)
     return selector
+
+
+class DemoSegments:
+    """The segments (III-B) of each demo in ``names``, one demo at a time, read when iterated:
+    self-training's unlabeled set, streamed. Sized, so that its pass shows a progress bar."""
+
+    def __init__(self, reader: DatasetReader, names: Sequence[str], config: SegmentationConfig) -> None:
+        self.reader, self.names, self.config = reader, list(names), config
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def __iter__(self) -> Iterator[list[Segment]]:
+        for ep in self.reader.episodes(self.names):
+            yield segments_of(ep, segment_episode(ep, self.config))
 
 
 def annotate(
@@ -174,7 +194,11 @@ def run(
         config = replace(config, selection=SelectionConfig())
     fmt = get_format(format, mixed)
     ckpt = Path(checkpoint).expanduser().resolve() if checkpoint is not None else None
-    inputs: tuple[Path, ...] = (mixed, expert_path) + (() if ckpt is None else (ckpt, training_state_path(ckpt)))
+    inputs: tuple[Path, ...] = (mixed, expert_path)
+    if ckpt is not None:
+        from s2i.selection.selector import round_two_checkpoint
+
+        inputs += (ckpt, training_state_path(ckpt), round_two_checkpoint(training_state_path(ckpt)))
     if ckpt is not None and not ckpt.exists() and not ckpt.parent.is_dir():
         raise OutputError(f"checkpoint folder {ckpt.parent} does not exist; create it first")
     timings: dict[str, float] = {}
@@ -204,8 +228,13 @@ def run(
         timings["segmentation_expert"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
-        selector = fit_selector(ex_segments, config.selection, ckpt, progress)
-        del ex_segments
+        unlabeled = None
+        if config.selection.self_training is not None:
+            # The expert demos are references already; only the rest are candidates.
+            own = set(ex_names) if expert_path == mixed else set()
+            unlabeled = DemoSegments(reader, [n for n in names if n not in own], config.segmentation)
+        selector = fit_selector(ex_segments, config.selection, ckpt, progress, unlabeled)
+        del ex_segments, unlabeled
         timings["selection_fit"] = time.perf_counter() - t0
 
         staged_run.mkdir()
@@ -223,6 +252,7 @@ def run(
         timings["write"] = time.perf_counter() - t0 - timings["segment_select_optimize"]
 
         summary = _summary(mixed, out, fmt.name, expert_path, ex_names, config, records.tally, timings, action_type)
+        summary["self_training_references"] = selector.references_
         tail = {"keys": asdict(keys)}
         write_json(staged_run / RUN_MARKER, {"s2i_version": _version(), "output": str(out)})
         records.finish(summary, tail)

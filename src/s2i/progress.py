@@ -35,8 +35,9 @@ def progress_bar(
 
 
 @contextmanager
-def ticker(total: int, description: str, show: bool, remaining: bool = False) -> Iterator[Callable[[int], None]]:
-    """``with ticker(n, ...) as advance: ... advance(k)``: a bar advanced by hand.
+def ticker(total: int | None, description: str, show: bool, remaining: bool = False) -> Iterator[Callable[[int], None]]:
+    """``with ticker(n, ...) as advance: ... advance(k)``: a bar advanced by hand (``n`` None: of
+    unknown length).
 
     A context manager, so the bar (and its refresh thread) stops when the block exits, also on
     an error; a generator abandoned by an exception would keep drawing until it is collected.

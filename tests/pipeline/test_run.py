@@ -112,3 +112,28 @@ def test_train_threads_is_recorded_and_one_thread_runs(tmp_path, data):
     assert run(mixed, "--expert", expert, "-o", tmp_path / "a.hdf5", "--train-threads", "1", *FAST).exit_code == 0
     summary = json.loads((tmp_path / "a_s2i" / "summary.json").read_text())
     assert summary["config"]["selection"]["train_threads"] == 1
+
+
+def test_self_training_scores_the_mixed_demos_but_not_the_experts(tmp_path, data, monkeypatch):
+    from s2i.selection import SegmentSelector
+
+    mixed, _ = data
+    seen: list[str] = []
+    original = SegmentSelector._self_train
+
+    def spy(self, segs, demo_of, unlabeled, checkpoint, progress):
+        demos = list(unlabeled)
+        seen.extend(d[0].episode.name for d in demos)
+        return original(self, segs, demo_of, demos, checkpoint, progress)
+
+    monkeypatch.setattr(SegmentSelector, "_self_train", spy)
+    ckpt = tmp_path / "model.pt"
+    r = run(mixed, "--expert", "demo_0,demo_2", "-o", tmp_path / "o.hdf5", "--self-training", "0.5",
+            "--checkpoint", ckpt, *FAST)
+    assert r.exit_code == 0, r.output
+    assert seen == ["demo_1", "demo_3", "demo_4", "demo_5"]
+    summary = json.loads((tmp_path / "o_s2i" / "summary.json").read_text())
+    assert summary["config"]["selection"]["self_training"] == 0.5
+    assert summary["self_training_references"] == SegmentSelector.load(ckpt).references_
+    # Only the finished model stays beside --checkpoint, no training state of either fit.
+    assert sorted(p.name for p in tmp_path.glob("model*")) == ["model.pt"]

@@ -44,6 +44,11 @@ def run(
         None, help="Weight of the roughness check beside the vote (ours, not in the paper; default 1, 0 = the "
         "paper's vote alone): a segment smoother than the experts' of its gripper phase scores higher, a rougher "
         "one lower."),
+    self_training: Optional[float] = typer.Option(
+        None, "--self-training", metavar="TAU", help="Self-training (ours, not in the paper; off by default): the "
+        "mixed segments that the model fitted on the experts scores >= TAU join the experts as references, and the "
+        "model is fitted again (about three times the fit time). Measured with one expert demo: 0.9 raised the "
+        "low-quality F1 on most unseen sets; with three it did not help."),
     num_positive: Optional[int] = typer.Option(None, help="Positive augmentations per expert demo (paper: 500)."),
     num_negative: Optional[int] = typer.Option(None, help="Negative augmentations per expert demo (paper: 500)."),
     pretrained_weights: Optional[Path] = typer.Option(None, help="Local torchvision state dict for ResNet backbones."),
@@ -86,7 +91,7 @@ def run(
 
     chosen = {
         "backbone": backbone, "epochs": epochs, "image_size": image_size, "k": k, "delta_c": delta_c,
-        "smoothness_weight": smoothness_weight, "n_positive_per_demo": num_positive, "n_negative_per_demo": num_negative,
+        "smoothness_weight": smoothness_weight, "self_training": self_training, "n_positive_per_demo": num_positive, "n_negative_per_demo": num_negative,
         "pretrained_weights": None if pretrained_weights is None else str(pretrained_weights),
         "image_keys": tuple(image_key) if image_key else None, "seed": seed, "train_threads": train_threads,
     }

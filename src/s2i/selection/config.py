@@ -181,6 +181,12 @@ class SelectionConfig:
             gripper phase. 0 = the paper's vote alone. Default 1: chosen on family A; on the
             8 sets of families B, v1 and C it raised the low F1 on 6, mean +0.024, and lowered it
             on Can v1 and Square C (docs/results.md, "A roughness check beside the vote").
+        self_training: tau of self-training (ours, not in the paper; ``SegmentSelector.fit``'s
+            ``unlabeled``): None = off (default). When set, the model fitted on the experts scores
+            the unlabeled (mixed) segments, those scored >= tau join D*_s as extra references, and
+            a second model is fitted on both. Measured with one expert demo it raised the low F1
+            on 5 of 6 test sets (Lift B/C to 0.896/0.851); with three it did not help
+            (docs/results.md, "self-training").
         seed: seeds augmentation, initialisation and batch order.
         train_threads: torch threads while the encoder trains (the caller's count is restored
             after). Fixed, not the machine's core count: CPU kernels split the batch sums of the
@@ -231,6 +237,7 @@ class SelectionConfig:
     noise_scale: float = 1.0
     mismatch_fraction: float = 0.25
     smoothness_weight: float = 1.0
+    self_training: float | None = None
     seed: int = 0
     train_threads: int = 2
 
@@ -271,6 +278,10 @@ class SelectionConfig:
                      "view_shift", "time_scale", "view_scale", "pace_warp", "style_bow", "start_shift", "smoothness_weight"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.self_training is not None and not (
+                isinstance(self.self_training, (int, float, np.floating)) and not isinstance(self.self_training, bool)
+                and 0.0 < self.self_training <= 1.0):
+            raise ConfigError(f"self_training must be None (off) or a score threshold in (0, 1], got {self.self_training!r}")
         if not 0.0 <= self.style_profile <= 1.0:
             raise ConfigError(f"style_profile must lie in [0, 1], got {self.style_profile}")
         if not 0.0 < self.positive_crop <= 1.0:

@@ -15,7 +15,7 @@ import dataclasses
 import hashlib
 import time
 from pathlib import Path
-from typing import Sequence
+from typing import Iterable, Sequence, Sized
 
 import numpy as np
 import torch
@@ -23,6 +23,7 @@ import torch
 from s2i.episode import HIGH, LOW, Segment
 from s2i.errors import ConfigError, DataError
 from s2i.io.atomic import atomic_path
+from s2i.progress import ticker
 from s2i.selection.augment import Sample, augment
 from s2i.selection.config import SelectionConfig
 from s2i.selection.model import SegmentEncoder
@@ -82,6 +83,12 @@ def context_window(segment: Segment, length: int) -> Segment:
     return Segment(segment.episode, start, min(total, start + length), segment.index)
 
 
+def round_two_checkpoint(checkpoint: str | Path) -> Path:
+    """Training checkpoint of self-training's second fit, beside the first's (a.pt -> a.round2.pt)."""
+    checkpoint = Path(checkpoint)
+    return checkpoint.with_name(f"{checkpoint.stem}.round2{checkpoint.suffix}")
+
+
 def _fingerprint(segments: Sequence[Segment]) -> str:
     """Hash of the expert paths (and their episodes' names): identifies a training set."""
     h = hashlib.sha256()
@@ -103,7 +110,9 @@ class SegmentSelector:
         labeled_kinds_: (M,) str, ``"expert"`` | ``"positive"`` | ``"negative"``.
         roughness_: ``RoughnessReference`` of the expert segments (used when
             ``config.smoothness_weight`` > 0).
-        train_losses_: mean loss per epoch.
+        references_: number of unlabeled segments that joined D*_s by self-training (0 when
+            ``config.self_training`` is None).
+        train_losses_: mean loss per epoch (of the second fit, with self-training).
         timings_: seconds per stage (render, augment, train, embed_labeled; embed, vote after
             the latest ``score``).
     """
@@ -115,13 +124,17 @@ class SegmentSelector:
     # -- fitting -----------------------------------------------------------------------------
 
     def fit(self, expert_segments: Sequence[Segment], checkpoint: str | Path | None = None,
-            progress: bool = False) -> "SegmentSelector":
+            progress: bool = False, unlabeled: Iterable[Sequence[Segment]] | None = None) -> "SegmentSelector":
         """Train on the expert segments D*_s (section III-C).
 
         Args:
             expert_segments: segments of the expert demos (grouped into demos by episode).
-            checkpoint: training checkpoint file, written every epoch and resumed from if present.
+            checkpoint: training checkpoint file, written every epoch and resumed from if present
+                (self-training's second fit uses :func:`round_two_checkpoint` of it).
             progress: show a progress bar while training.
+            unlabeled: with ``config.self_training``: the segments of the data to be judged, one
+                demo's segments at a time (streamed; only the chosen ones are kept), see
+                :meth:`_self_train`. Needed then, ignored otherwise.
 
         Returns:
             self.
@@ -143,7 +156,53 @@ class SegmentSelector:
         stages = self._learn(samples, segs, renderer, checkpoint=checkpoint, progress=progress)
         self.roughness_ = RoughnessReference.fit(segs)
         self.timings_ = {"augment_s": t1 - t0, **stages}
+        self.references_ = 0
+        if cfg.self_training is not None:
+            if unlabeled is None:
+                raise ConfigError("self_training is set, so fit needs the segments to be judged: "
+                                  "fit(expert_segments, unlabeled=<one list of segments per demo>)")
+            self._self_train(segs, demo_of, unlabeled, None if checkpoint is None else round_two_checkpoint(checkpoint),
+                             progress)
         return self
+
+    def _self_train(self, segs: list[Segment], demo_of: np.ndarray, unlabeled: Iterable[Sequence[Segment]],
+                    checkpoint: Path | None, progress: bool) -> None:
+        """Self-training (ours, not in the paper): refit with the confident unlabeled segments as references.
+
+        The model just fitted on the experts scores every unlabeled segment; those scored >=
+        ``config.self_training`` join D*_s, and a fresh model (same seed) is fitted on both. The
+        chosen segments' demos are dealt round-robin, in the order they come, into as many
+        pseudo demos as there are expert demos, so that their augmentation budget (500 + 500 per
+        demo) equals the experts'. The render frame and the roughness reference stay the
+        experts'. Without any chosen segment the first model stays. Sets ``references_``.
+        """
+        cfg = self.config
+        t0 = time.perf_counter()
+        n_demos = int(demo_of.max()) + 1
+        refs: list[Segment] = []
+        ref_demo: list[int] = []
+        donors = 0  # unlabeled demos that gave at least one reference
+        total = len(unlabeled) if isinstance(unlabeled, Sized) else None
+        with ticker(total, "self-training: score the unlabeled demos", progress) as advance:
+            for demo in unlabeled:
+                demo = _check_segments(demo, cfg, "unlabeled segments")
+                chosen = np.flatnonzero(self.score(demo) >= cfg.self_training) if demo else []
+                if len(chosen):
+                    ref_demo += [n_demos + donors % n_demos] * len(chosen)
+                    refs += [context_window(demo[i], cfg.context_length) for i in chosen]
+                    donors += 1
+                advance()
+        self.references_ = len(refs)
+        self.timings_["self_training_score_s"] = time.perf_counter() - t0
+        if not refs:
+            return
+        t0 = time.perf_counter()
+        both = segs + refs
+        samples = augment([segment_path(s) for s in both], np.concatenate([demo_of, ref_demo]), cfg, self.frame_,
+                          np.random.default_rng(cfg.seed))
+        self.timings_["round2_augment_s"] = time.perf_counter() - t0
+        stages = self._learn(samples, both, SegmentRenderer(cfg, self.frame_), checkpoint=checkpoint, progress=progress)
+        self.timings_.update({f"round2_{k}": v for k, v in stages.items()})
 
     def _learn(self, samples: list[Sample], segs: list[Segment], renderer: SegmentRenderer,
                checkpoint: str | Path | None = None, progress: bool = False) -> dict[str, float]:
@@ -267,6 +326,7 @@ class SegmentSelector:
             "labeled_kinds": [str(k) for k in self.labeled_kinds_],
             "train_losses": [float(x) for x in self.train_losses_],
             "roughness": self.roughness_.to_dict(),
+            "references": int(getattr(self, "references_", 0)),
         }
         with atomic_path(path) as tmp:
             torch.save(state, tmp)
@@ -308,4 +368,5 @@ class SegmentSelector:
         sel.labeled_kinds_ = np.array(state["labeled_kinds"])
         sel.train_losses_ = list(state["train_losses"])
         sel.roughness_ = RoughnessReference.from_dict(state["roughness"]) if "roughness" in state else None
+        sel.references_ = int(state.get("references", 0))
         return sel
