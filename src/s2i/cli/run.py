@@ -47,8 +47,8 @@ def run(
     self_training: Optional[float] = typer.Option(
         None, "--self-training", metavar="TAU", help="Self-training (ours, not in the paper; off by default): the "
         "mixed segments that the model fitted on the experts scores >= TAU join the experts as references, and the "
-        "model is fitted again (about three times the fit time). Measured with one expert demo: 0.9 raised the "
-        "low-quality F1 on most unseen sets; with three it did not help."),
+        "model is fitted again (about three times the fit time). For one expert demo: 0.9 raised the low-quality F1 "
+        "on most unseen simulated sets, and 0.8 was best on the tuning set; with three it did not help."),
     num_positive: Optional[int] = typer.Option(None, help="Positive augmentations per expert demo (paper: 500)."),
     num_negative: Optional[int] = typer.Option(None, help="Negative augmentations per expert demo (paper: 500)."),
     pretrained_weights: Optional[Path] = typer.Option(None, help="Local torchvision state dict for ResNet backbones."),

@@ -184,9 +184,9 @@ class SelectionConfig:
         self_training: tau of self-training (ours, not in the paper; ``SegmentSelector.fit``'s
             ``unlabeled``): None = off (default). When set, the model fitted on the experts scores
             the unlabeled (mixed) segments, those scored >= tau join D*_s as extra references, and
-            a second model is fitted on both. Measured with one expert demo it raised the low F1
-            on 5 of 6 test sets (Lift B/C to 0.896/0.851); with three it did not help
-            (docs/results.md, "self-training").
+            a second model is fitted on both. With one expert demo, tau 0.9 raised the low F1
+            on 5 of 6 test sets (Lift B/C to 0.896/0.851) and the tuning family chose 0.8; with
+            three expert demos it did not help (docs/results.md, "self-training").
         seed: seeds augmentation, initialisation and batch order.
         train_threads: torch threads while the encoder trains (the caller's count is restored
             after). Fixed, not the machine's core count: CPU kernels split the batch sums of the
