@@ -107,3 +107,19 @@ def test_second_fit_resumes_from_its_own_checkpoint(tmp_path) -> None:
     # A rerun finds both fits finished and gives the same model.
     b = SegmentSelector(cfg).fit(experts, checkpoint=state, unlabeled=unlabeled)
     np.testing.assert_array_equal(a.labeled_embeddings_, b.labeled_embeddings_)
+
+
+def test_a_kept_reference_holds_only_its_own_steps() -> None:
+    from s2i.episode import Segment
+    from s2i.selection.selector import _window_copy, segment_path
+
+    from selection_data import image_episode
+
+    ep = image_episode(t=30)
+    seg = Segment(ep, 7, 19, index=2)
+    copy = _window_copy(seg)
+    assert copy.episode.length == 12 and copy.index == 2 and copy.episode.name == ep.name
+    np.testing.assert_array_equal(segment_path(copy), segment_path(seg))
+    for t in (0, -1):
+        np.testing.assert_array_equal(copy.image("agentview_image", t), seg.image("agentview_image", t))
+    assert not np.shares_memory(copy.episode.eef_pos, ep.eef_pos)

@@ -20,7 +20,7 @@ from typing import Iterable, Sequence, Sized
 import numpy as np
 import torch
 
-from s2i.episode import HIGH, LOW, Segment
+from s2i.episode import HIGH, LOW, Episode, Segment
 from s2i.errors import ConfigError, DataError
 from s2i.io.atomic import atomic_path
 from s2i.progress import ticker
@@ -87,6 +87,19 @@ def round_two_checkpoint(checkpoint: str | Path) -> Path:
     """Training checkpoint of self-training's second fit, beside the first's (a.pt -> a.round2.pt)."""
     checkpoint = Path(checkpoint)
     return checkpoint.with_name(f"{checkpoint.stem}.round2{checkpoint.suffix}")
+
+
+def _window_copy(segment: Segment) -> Segment:
+    """``segment`` on a copy of just its steps, so that a kept segment does not hold its whole
+    demo (and the demo's camera frames) in memory."""
+    ep, w = segment.episode, slice(segment.start, segment.stop)
+    part = Episode(
+        name=ep.name, actions=ep.actions[w].copy(), eef_pos=ep.eef_pos[w].copy(),
+        eef_quat=None if ep.eef_quat is None else ep.eef_quat[w].copy(),
+        gripper=None if ep.gripper is None else ep.gripper[w].copy(),
+        images={k: v[w].copy() for k, v in ep.images.items()},
+    )
+    return Segment(part, 0, segment.length, segment.index)
 
 
 def _fingerprint(segments: Sequence[Segment]) -> str:
@@ -189,7 +202,7 @@ class SegmentSelector:
                 chosen = np.flatnonzero(self.score(demo) >= cfg.self_training) if demo else []
                 if len(chosen):
                     ref_demo += [n_demos + donors % n_demos] * len(chosen)
-                    refs += [context_window(demo[i], cfg.context_length) for i in chosen]
+                    refs += [_window_copy(context_window(demo[i], cfg.context_length)) for i in chosen]
                     donors += 1
                 advance()
         self.references_ = len(refs)
