@@ -9,6 +9,8 @@ A false alarm that a method leaves nearly unchanged costs that method little.
 
     python benchmarks/relabel_change.py benchmarks/results/decisive/data/lift-10 \
         benchmarks/results/decisive/selection_lift-10.json --methods s2i_target s2i s2i_gt_target
+
+The Can-30 grid keeps its mixed data apart from its training sets: pass it with ``--mixed``.
 """
 
 from __future__ import annotations
@@ -34,10 +36,11 @@ def main() -> int:
     ap.add_argument("data", type=Path, help="the grid's data/<setting> folder")
     ap.add_argument("selection", type=Path, help="selection_of_run.py's JSON for that setting")
     ap.add_argument("--methods", nargs="+", default=["s2i_target", "s2i", "s2i_gt_target"])
+    ap.add_argument("--mixed", type=Path, default=None, help="the mixed data (default: DATA/mixed.hdf5)")
     args = ap.parse_args()
     demos = json.loads(args.selection.read_text())["demos"]
     change: dict[tuple[str, str], list[float]] = {}
-    with h5py.File(args.data / "mixed.hdf5", "r") as mixed:
+    with h5py.File(args.mixed or args.data / "mixed.hdf5", "r") as mixed:
         for method in args.methods:
             with h5py.File(args.data / f"{method}.hdf5", "r") as f:
                 # these variants keep every recorded state and renumber the demos: match on the states
