@@ -13,7 +13,9 @@ SAL, DemInf) are reported too. ``s2i_against`` gives, per setting, S2I's gain ov
 of the grid with that baseline as the reference, paired on the seeds both finished (the goal's
 "above every baseline"). The state-based Diffusion Policy cells of issue 11 item 4
 (``benchmarks/results/decisive_dp``: the quick-dp profile at 12k iterations, 50 start states,
-Lift-10) go under ``"diffusion"``, summarized the same way::
+Lift-10) go under ``"diffusion"``, summarized the same way. Each method's row lists the digest of
+the training set each seed used (``data_digests``); a method whose seeds trained on different
+bytes (its data derived again on another machine) is flagged in the printout::
 
     python benchmarks/policy_decisive.py            # writes benchmarks/results/policy_decisive.json
 """
@@ -56,8 +58,11 @@ def main() -> None:
     for setting, entry in summary["settings"].items():
         for method, row in entry.items():
             if method not in ("gains", "gain"):
-                row["utilization"] = next(r["utilization"] for r in records
-                                          if (r["setting"], r["method"]) == (setting, method))
+                mine = [r for r in records if (r["setting"], r["method"]) == (setting, method)]
+                row["utilization"] = mine[0]["utilization"]
+                # Training sets derived on different machines can differ (a refitted segment model
+                # labels differently): say which seeds trained on which bytes.
+                row["data_digests"] = {str(r["seed"]): r.get("data_digest") for r in sorted(mine, key=lambda r: int(r["seed"]))}
     against: dict[str, dict] = {}  # the goal's "above every baseline", paired
     for baseline in (m for m in GRID_METHODS if m not in ("original", "s2i")):
         pair = [r for r in records if r["method"] in ("s2i", baseline)]
@@ -87,8 +92,10 @@ def main() -> None:
                 continue
             gain = entry.get("gains", {}).get(method)
             g = f"  gain {100 * gain['mean']:+.1f}% [{100 * gain['ci95'][0]:+.1f}, {100 * gain['ci95'][1]:+.1f}]" if gain else ""
+            digests = set(row.get("data_digests", {}).values())
+            mixed = f"  ({len(digests)} training sets: {row['data_digests']})" if len(digests) > 1 else ""
             print(f"{policy:6s} {setting:8s} {method:14s} {row['mean']:.3f} [{row['ci95'][0]:.3f}, {row['ci95'][1]:.3f}] "
-                  f"n={row['n_seeds']}x{row['episodes']}{g}")
+                  f"n={row['n_seeds']}x{row['episodes']}{g}{mixed}")
     for setting, versus in sorted(against.items()):
         for baseline, g in versus.items():
             print(f"bc_rnn {setting:8s} s2i against {baseline}: {100 * g['mean']:+.1f}% "
