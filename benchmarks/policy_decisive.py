@@ -15,7 +15,13 @@ of the grid with that baseline as the reference, paired on the seeds both finish
 (``benchmarks/results/decisive_dp``: the quick-dp profile at 12k iterations, 50 start states,
 Lift-10) go under ``"diffusion"``, summarized the same way. Each method's row lists the digest of
 the training set each seed used (``data_digests``); a method whose seeds trained on different
-bytes (its data derived again on another machine) is flagged in the printout::
+bytes (its data derived again on another machine) is flagged in the printout. The Can-30 cells of
+``s2i`` trained on two label sets (the annotation was refitted on another machine before it was
+committed); ``benchmarks/results/decisive_can_fixed`` holds ``s2i`` on the committed annotation,
+the labels of ``s2i_target`` and ``s2i_gt``'s siblings, and is reported as ``s2i_fixed_labels``
+(its Original cells are copies of ``decisive_can``'s and are not counted twice).
+``variants_against`` gives each S2I-family variant's paired gain over each baseline, as
+``s2i_against`` does for ``s2i``::
 
     python benchmarks/policy_decisive.py            # writes benchmarks/results/policy_decisive.json
 """
@@ -32,6 +38,8 @@ BUDGET = {"lift-10": 16_000, "can-30": 48_000}
 DP_BUDGET = {"lift-10": 12_000}
 GRID_METHODS = ("original", "s2i", "l2d_oracle", "awe", "demo_discard", "seg_discard")
 GRID_SEEDS = (1, 42, 233)
+#: Folder of S2I as shipped on the committed Can-30 annotation, and the name its ``s2i`` cells get.
+SAME_LABELS = (RESULTS / "decisive_can_fixed", "s2i_fixed_labels")
 
 
 def main() -> None:
@@ -51,6 +59,8 @@ def main() -> None:
                 if r["setting"] in budget and max(c["iteration"] for c in r["checkpoints"]) == budget[r["setting"]]]
 
     records = at_budget(args.cells, BUDGET)
+    folder, name = SAME_LABELS
+    records += [{**r, "method": name} for r in at_budget([folder], BUDGET) if r["method"] == "s2i"]
     dp_records = at_budget([args.dp_cells], DP_BUDGET)
     done = {(r["setting"], r["method"], int(r["seed"])) for r in records}
     missing = [f"{s}/{m}/seed_{k}" for s in BUDGET for m in GRID_METHODS for k in GRID_SEEDS if (s, m, k) not in done]
@@ -63,15 +73,23 @@ def main() -> None:
                 # Training sets derived on different machines can differ (a refitted segment model
                 # labels differently): say which seeds trained on which bytes.
                 row["data_digests"] = {str(r["seed"]): r.get("data_digest") for r in sorted(mine, key=lambda r: int(r["seed"]))}
-    against: dict[str, dict] = {}  # the goal's "above every baseline", paired
-    for baseline in (m for m in GRID_METHODS if m not in ("original", "s2i")):
-        pair = [r for r in records if r["method"] in ("s2i", baseline)]
-        for setting, entry in decisive_summary(pair, reference=baseline)["settings"].items():
-            if "s2i" in entry.get("gains", {}):
-                against.setdefault(setting, {})[baseline] = entry["gains"]["s2i"]
+    def versus(method: str) -> dict[str, dict]:
+        """{setting: {baseline: paired gain of ``method`` over it}}: the goal's "above every baseline"."""
+        out: dict[str, dict] = {}
+        for baseline in (m for m in GRID_METHODS if m not in ("original", "s2i")):
+            pair = [r for r in records if r["method"] in (method, baseline)]
+            for setting, entry in decisive_summary(pair, reference=baseline)["settings"].items():
+                if method in entry.get("gains", {}):
+                    out.setdefault(setting, {})[baseline] = entry["gains"][method]
+        return out
+
+    against = versus("s2i")
+    variants = sorted({r["method"] for r in records if r["method"].startswith("s2i_")})
+    variants_against = {m: v for m in variants if (v := versus(m))}
     result = {
         **summary,
         "s2i_against": against,
+        "variants_against": variants_against,
         "complete": not missing,
         "missing": missing,
         "budget_iterations": BUDGET,
@@ -96,10 +114,11 @@ def main() -> None:
             mixed = f"  ({len(digests)} training sets: {row['data_digests']})" if len(digests) > 1 else ""
             print(f"{policy:6s} {setting:8s} {method:14s} {row['mean']:.3f} [{row['ci95'][0]:.3f}, {row['ci95'][1]:.3f}] "
                   f"n={row['n_seeds']}x{row['episodes']}{g}{mixed}")
-    for setting, versus in sorted(against.items()):
-        for baseline, g in versus.items():
-            print(f"bc_rnn {setting:8s} s2i against {baseline}: {100 * g['mean']:+.1f}% "
-                  f"[{100 * g['ci95'][0]:+.1f}, {100 * g['ci95'][1]:+.1f}] on seeds {g['seeds']}")
+    for method, table in [("s2i", against), *variants_against.items()]:
+        for setting, gains in sorted(table.items()):
+            for baseline, g in gains.items():
+                print(f"bc_rnn {setting:8s} {method} against {baseline}: {100 * g['mean']:+.1f}% "
+                      f"[{100 * g['ci95'][0]:+.1f}, {100 * g['ci95'][1]:+.1f}] on seeds {g['seeds']}")
     print(f"{len(missing)} grid cells missing; wrote {args.out}")
 
 
