@@ -251,3 +251,33 @@ def test_gt_labels_swap_only_the_selection(mixed_h5: Path, annotated_h5: Path, t
 def test_gt_labels_need_the_truth_file(mixed_h5: Path, annotated_h5: Path, tmp_path: Path) -> None:
     with pytest.raises(DataError, match="ground-truth"):
         apply_method("s2i_gt", mixed_h5, tmp_path / "gt.hdf5", annotated_h5)
+
+
+def test_opt_all_target_is_s2i_target_with_every_segment_low(mixed_h5: Path, annotated_h5: Path, tmp_path: Path) -> None:
+    """Optimization alone (no selection): the paper's rule on every segment, the selector's labels ignored."""
+    from s2i.episode import LOW
+    from s2i.formats import get_format, open_dataset
+    from s2i.pipeline import RunConfig, annotate_episode
+
+    with h5py.File(annotated_h5, "r") as f:
+        bounds = {n: np.r_[np.flatnonzero(np.diff(g["s2i_segment_index"][()])) + 1] for n, g in f["data"].items()}
+        some_high = any((g["s2i_quality"][()] != LOW).any() for g in f["data"].values())
+    assert some_high  # else the fixture could not tell "every segment" from "the flagged ones"
+    cfg, all_low = RunConfig(optimize="low"), tmp_path / "all_low_annotated.hdf5"
+    with open_dataset(mixed_h5) as reader:
+        anns = {}
+        for n in reader.names:
+            ep = reader.load(n)
+            b = np.r_[0, bounds[n], ep.length]
+            anns[n] = annotate_episode(ep, cfg, "relative", boundaries=b, quality=np.full(len(b) - 1, LOW, np.int8))[0]
+        get_format("robomimic").write(reader, all_low, anns, {"config": cfg.to_dict(), "action_type": "relative"})
+    res = apply_method("opt_all_target", mixed_h5, tmp_path / "opt_all_target.hdf5", annotated_h5)
+    apply_method("s2i_target", mixed_h5, tmp_path / "ref.hdf5", all_low)
+    apply_method("s2i_target", mixed_h5, tmp_path / "s2i_target.hdf5", annotated_h5)
+    got, want = _read(tmp_path / "opt_all_target.hdf5"), _read(tmp_path / "ref.hdf5")
+    assert res.utilization == 1.0 and len(got) == len(want)
+    for g, w in zip(got, want):
+        assert g["source"] == w["source"]
+        np.testing.assert_array_equal(g["actions"], w["actions"])
+    selected = _read(tmp_path / "s2i_target.hdf5")
+    assert any(not np.array_equal(g["actions"], s["actions"]) for g, s in zip(got, selected))

@@ -17,6 +17,7 @@ name                selection  optimization  relabeling  what is trained on
 ==================  =========  ============  ==========  ===============================
 original            -          -             -           the mixed dataset
 opt_all             -          yes           yes         every segment optimized + relabeled
+opt_all_target      -          yes           target      opt_all with the paper's target relabeling
 opt_all_norelabel   -          yes           no          every segment's waypoints only
 demo_discard        demo       -             -           the high-quality demos
 demo_opt            demo       yes           yes         low demos optimized + relabeled
@@ -349,6 +350,8 @@ METHODS: dict[str, MethodSpec] = {
         MethodSpec("sal", "SAL smoothness filter", False, _demo_filter("sal"), "baseline", keep_fraction=SAL_KEEP),
         MethodSpec("deminf", "DemInf", False, _demo_filter("deminf"), "baseline", keep_fraction=DEMINF_KEEP),
         MethodSpec("opt_all", "Optimization w/o selection", True, _s2i_family("none", True, True), "ablation"),
+        MethodSpec("opt_all_target", "Optimization w/o selection, the paper's target relabeling", True,
+                   _s2i_family("none", True, True, "target"), "ablation"),
         MethodSpec("opt_all_norelabel", "Optimization w/o selection, w/o relabeling", True, _s2i_family("none", True, False), "ablation"),
         MethodSpec("demo_discard", "Demo-level selection", True, _s2i_family("demo", False, False), "ablation"),
         MethodSpec("demo_opt", "Demo-level selection + optimization", True, _s2i_family("demo", True, True), "ablation"),
