@@ -58,7 +58,8 @@ utilization is the kept share, as for ``s2i_norelabel``); ``s2i_weighted`` write
 with each step's ``s2i_weight`` (the segment's vote score) and flags the file so the trainers
 draw each training window with probability proportional to its first step's weight
 (:func:`s2i.bench.policies.sampling_weights`). ``s2i``, ``s2i_gt`` and the other variants
-without a mode of their own use the pipeline's mode (the default, ``"speed"``, the measured winner).
+without a mode of their own use the pipeline's mode (the default, ``"speed"``: the measured winner
+on Lift-10, while ``"target"`` won on Can-30).
 The names ``s2i_speed`` and ``s2i_gt_speed`` of results before 2026-12-17 are today's ``s2i`` and
 ``s2i_gt``; the ``s2i`` and ``s2i_gt`` of those results are today's ``s2i_target`` and ``s2i_gt_target``.
 """

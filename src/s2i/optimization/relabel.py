@@ -37,7 +37,9 @@ docs/results.md "Decisive comparison", sixth stage):
   the selector's labels and between ``"speed"`` and ``"target"`` on true ones (eleventh stage).
 * ``"target"``: the paper's rule above; a discarded step's action points at the next kept
   step's commanded target, at full scale when that target is farther than one step. Better
-  when the labels are right (the same benchmark with the simulator's true labels).
+  when the labels are right (the same benchmark with the simulator's true labels), and on
+  Can-30 with the selector's labels too (+41 % over ``"speed"`` on the same labels, nineteenth
+  stage), where the false alarms are segments it barely changes: the winner depends on the task.
 * ``"resequence"``: the actions are those of ``"target"``; what changes is what is trained on:
   tau' alone, the kept steps in order (:func:`resequenced`), so each kept state's action leads
   to the next kept state and no training window walks through the discarded detour (the official
