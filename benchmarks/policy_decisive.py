@@ -17,8 +17,8 @@ Lift-10) go under ``"diffusion"``, summarized the same way. Each method's row li
 the training set each seed used (``data_digests``); a method whose seeds trained on different
 bytes (its data derived again on another machine) is flagged in the printout. The Can-30 cells of
 ``s2i`` trained on two label sets (the annotation was refitted on another machine before it was
-committed); ``benchmarks/results/decisive_can_fixed`` holds ``s2i`` on the committed annotation,
-the labels of ``s2i_target`` and ``s2i_gt``'s siblings, and is reported as ``s2i_fixed_labels``
+committed); ``benchmarks/results/decisive_can_fixed`` holds ``s2i`` on the committed annotation
+(the labels of the ``s2i_target`` cells), reported as ``s2i_fixed_labels``
 (its Original cells are copies of ``decisive_can``'s and are not counted twice).
 ``variants_against`` gives each S2I-family variant's paired gain over each baseline, as
 ``s2i_against`` does for ``s2i``::

@@ -30,6 +30,24 @@ def _annotated(path: Path) -> dict[str, dict[str, np.ndarray]]:
                 for n, g in f["data"].items()}
 
 
+def _write_annotation(mixed_h5: Path, annotated_h5: Path, out: Path, quality) -> Path:
+    """``annotated_h5``'s segments with the labels ``quality(name) -> (S,) int8``, written to ``out``."""
+    from s2i.formats import get_format, open_dataset
+    from s2i.pipeline import RunConfig, annotate_episode
+
+    with h5py.File(annotated_h5, "r") as f:
+        inner = {n: np.flatnonzero(np.diff(g["s2i_segment_index"][()])) + 1 for n, g in f["data"].items()}
+    cfg = RunConfig(optimize="low")
+    with open_dataset(mixed_h5) as reader:
+        anns = {}
+        for n in reader.names:
+            ep = reader.load(n)
+            b = np.r_[0, inner[n], ep.length]
+            anns[n] = annotate_episode(ep, cfg, "relative", boundaries=b, quality=quality(n))[0]
+        get_format("robomimic").write(reader, out, anns, {"config": cfg.to_dict(), "action_type": "relative"})
+    return out
+
+
 def test_reseq_trains_on_tau_prime_with_the_target_actions(mixed_h5: Path, annotated_h5: Path, tmp_path: Path) -> None:
     res = apply_method("s2i_reseq", mixed_h5, tmp_path / "reseq.hdf5", annotated_h5)
     apply_method("s2i_target", mixed_h5, tmp_path / "target.hdf5", annotated_h5)
@@ -202,8 +220,7 @@ def test_diffusion_windows_line_up_with_the_weights(mixed_h5: Path, annotated_h5
 def test_gt_labels_swap_only_the_selection(mixed_h5: Path, annotated_h5: Path, tmp_path: Path) -> None:
     """s2i_gt = s2i run on an annotation whose labels are the ground truth (same segments, same optimizer)."""
     from s2i.episode import HIGH, LOW
-    from s2i.formats import get_format, open_dataset
-    from s2i.pipeline import RunConfig, annotate_episode
+    from s2i.formats import open_dataset
     from s2i.sim import ground_truth_path
 
     with h5py.File(annotated_h5, "r") as f:
@@ -225,11 +242,7 @@ def test_gt_labels_swap_only_the_selection(mixed_h5: Path, annotated_h5: Path, t
             flags[name], truth_q[name] = fl, (b, q)
     write_truth(ground_truth_path(mixed_h5), flags)
 
-    cfg = RunConfig(optimize="low")
-    reference = tmp_path / "reference_annotated.hdf5"
-    with open_dataset(mixed_h5) as reader:
-        anns = {n: annotate_episode(reader.load(n), cfg, "relative", boundaries=b, quality=q)[0] for n, (b, q) in truth_q.items()}
-        get_format("robomimic").write(reader, reference, anns, {"config": cfg.to_dict(), "action_type": "relative"})
+    reference = _write_annotation(mixed_h5, annotated_h5, tmp_path / "reference_annotated.hdf5", lambda n: truth_q[n][1])
 
     for gt_method, method in (("s2i_gt", "s2i"), ("s2i_gt_target", "s2i_target"), ("s2i_gt_pace", "s2i_pace")):
         res = apply_method(gt_method, mixed_h5, tmp_path / f"{gt_method}.hdf5", annotated_h5)
@@ -256,21 +269,13 @@ def test_gt_labels_need_the_truth_file(mixed_h5: Path, annotated_h5: Path, tmp_p
 def test_opt_all_target_is_s2i_target_with_every_segment_low(mixed_h5: Path, annotated_h5: Path, tmp_path: Path) -> None:
     """Optimization alone (no selection): the paper's rule on every segment, the selector's labels ignored."""
     from s2i.episode import LOW
-    from s2i.formats import get_format, open_dataset
-    from s2i.pipeline import RunConfig, annotate_episode
 
     with h5py.File(annotated_h5, "r") as f:
-        bounds = {n: np.r_[np.flatnonzero(np.diff(g["s2i_segment_index"][()])) + 1] for n, g in f["data"].items()}
+        segments = {n: int(g["s2i_segment_index"][()].max()) + 1 for n, g in f["data"].items()}
         some_high = any((g["s2i_quality"][()] != LOW).any() for g in f["data"].values())
     assert some_high  # else the fixture could not tell "every segment" from "the flagged ones"
-    cfg, all_low = RunConfig(optimize="low"), tmp_path / "all_low_annotated.hdf5"
-    with open_dataset(mixed_h5) as reader:
-        anns = {}
-        for n in reader.names:
-            ep = reader.load(n)
-            b = np.r_[0, bounds[n], ep.length]
-            anns[n] = annotate_episode(ep, cfg, "relative", boundaries=b, quality=np.full(len(b) - 1, LOW, np.int8))[0]
-        get_format("robomimic").write(reader, all_low, anns, {"config": cfg.to_dict(), "action_type": "relative"})
+    all_low = _write_annotation(mixed_h5, annotated_h5, tmp_path / "all_low_annotated.hdf5",
+                                lambda n: np.full(segments[n], LOW, np.int8))
     res = apply_method("opt_all_target", mixed_h5, tmp_path / "opt_all_target.hdf5", annotated_h5)
     apply_method("s2i_target", mixed_h5, tmp_path / "ref.hdf5", all_low)
     apply_method("s2i_target", mixed_h5, tmp_path / "s2i_target.hdf5", annotated_h5)
