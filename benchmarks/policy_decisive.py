@@ -21,7 +21,10 @@ committed); ``benchmarks/results/decisive_can_fixed`` holds ``s2i`` on the commi
 (the labels of the ``s2i_target`` cells), reported as ``s2i_fixed_labels``
 (its Original cells are copies of ``decisive_can``'s and are not counted twice).
 ``variants_against`` gives each S2I-family variant's paired gain over each baseline, as
-``s2i_against`` does for ``s2i``::
+``s2i_against`` does for ``s2i``. ``components`` is issue 11's account by component: S2I with one
+component swapped at a time (relabeling rule, true labels for the selector's, no selection),
+paired with the same pipeline before the swap; on Can-30 the selector's-label reference of
+``speed`` is ``s2i_fixed_labels``, on the labels the other variants were trained on::
 
     python benchmarks/policy_decisive.py            # writes benchmarks/results/policy_decisive.json
 """
@@ -38,6 +41,17 @@ BUDGET = {"lift-10": 16_000, "can-30": 48_000}
 DP_BUDGET = {"lift-10": 12_000}
 GRID_METHODS = ("original", "s2i", "l2d_oracle", "awe", "demo_discard", "seg_discard")
 GRID_SEEDS = (1, 42, 233)
+#: Issue 11's swaps, one component at a time: (what is swapped, method, the method it is paired with).
+#: ``s2i`` stands for S2I as shipped on the labels the variants share (see ``SAME_LABELS``).
+COMPONENTS = (
+    ("relabeling: pace for speed", "s2i_pace", "s2i"),
+    ("relabeling: target for speed", "s2i_target", "s2i"),
+    ("relabeling: resequence for speed", "s2i_reseq", "s2i"),
+    ("labels: true for the selector's (speed)", "s2i_gt", "s2i"),
+    ("labels: true for the selector's (pace)", "s2i_gt_pace", "s2i_pace"),
+    ("labels: true for the selector's (target)", "s2i_gt_target", "s2i_target"),
+    ("selection: every segment for the flagged ones (target)", "opt_all_target", "s2i_target"),
+)
 #: Folder of S2I as shipped on the committed Can-30 annotation, and the name its ``s2i`` cells get.
 SAME_LABELS = (RESULTS / "decisive_can_fixed", "s2i_fixed_labels")
 
@@ -73,15 +87,29 @@ def main() -> None:
                 # Training sets derived on different machines can differ (a refitted segment model
                 # labels differently): say which seeds trained on which bytes.
                 row["data_digests"] = {str(r["seed"]): r.get("data_digest") for r in sorted(mine, key=lambda r: int(r["seed"]))}
+    def paired(method: str, reference: str, rows: list[dict]) -> dict[str, dict]:
+        """{setting: paired gain of ``method`` over ``reference``} on the seeds both finished."""
+        pair = [r for r in rows if r["method"] in (method, reference)]
+        return {setting: entry["gains"][method] for setting, entry in decisive_summary(pair, reference=reference)["settings"].items()
+                if method in entry.get("gains", {})}
+
     def versus(method: str) -> dict[str, dict]:
         """{setting: {baseline: paired gain of ``method`` over it}}: the goal's "above every baseline"."""
         out: dict[str, dict] = {}
         for baseline in (m for m in GRID_METHODS if m not in ("original", "s2i")):
-            pair = [r for r in records if r["method"] in (method, baseline)]
-            for setting, entry in decisive_summary(pair, reference=baseline)["settings"].items():
-                if method in entry.get("gains", {}):
-                    out.setdefault(setting, {})[baseline] = entry["gains"][method]
+            for setting, gain in paired(method, baseline, records).items():
+                out.setdefault(setting, {})[baseline] = gain
         return out
+
+    components: dict[str, dict] = {}
+    for setting in summary["settings"]:
+        here = [r for r in records if r["setting"] == setting]
+        if any(r["method"] == name for r in here):
+            # S2I as shipped on the labels the variants were trained on.
+            here = [{**r, "method": "s2i"} if r["method"] == name else r for r in here if r["method"] != "s2i"]
+        for swap, method, reference in COMPONENTS:
+            for s, gain in paired(method, reference, here).items():
+                components.setdefault(s, {})[swap] = {"method": method, "reference": reference, **gain}
 
     against = versus("s2i")
     variants = sorted({r["method"] for r in records if r["method"].startswith("s2i_")})
@@ -90,6 +118,7 @@ def main() -> None:
         **summary,
         "s2i_against": against,
         "variants_against": variants_against,
+        "components": components,
         "complete": not missing,
         "missing": missing,
         "budget_iterations": BUDGET,
@@ -119,6 +148,10 @@ def main() -> None:
             for baseline, g in gains.items():
                 print(f"bc_rnn {setting:8s} {method} against {baseline}: {100 * g['mean']:+.1f}% "
                       f"[{100 * g['ci95'][0]:+.1f}, {100 * g['ci95'][1]:+.1f}] on seeds {g['seeds']}")
+    for setting, swaps in sorted(components.items()):
+        for swap, g in swaps.items():
+            print(f"bc_rnn {setting:8s} {swap}: {100 * g['mean']:+.1f}% [{100 * g['ci95'][0]:+.1f}, {100 * g['ci95'][1]:+.1f}] "
+                  f"on seeds {g['seeds']}")
     print(f"{len(missing)} grid cells missing; wrote {args.out}")
 
 
