@@ -56,6 +56,11 @@ COMPONENTS = (
 SAME_LABELS = (RESULTS / "decisive_can_fixed", "s2i_fixed_labels")
 
 
+def pct(gain: dict) -> str:
+    """A gain and its interval in percent, as the printout gives them."""
+    return f"{100 * gain['mean']:+.1f}% [{100 * gain['ci95'][0]:+.1f}, {100 * gain['ci95'][1]:+.1f}]"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cells", type=Path, nargs="+", default=[RESULTS / "decisive", RESULTS / "decisive_can"],
@@ -108,8 +113,8 @@ def main() -> None:
             # S2I as shipped on the labels the variants were trained on.
             here = [{**r, "method": "s2i"} if r["method"] == name else r for r in here if r["method"] != "s2i"]
         for swap, method, reference in COMPONENTS:
-            for s, gain in paired(method, reference, here).items():
-                components.setdefault(s, {})[swap] = {"method": method, "reference": reference, **gain}
+            if gain := paired(method, reference, here).get(setting):
+                components.setdefault(setting, {})[swap] = {"method": method, "reference": reference, **gain}
 
     against = versus("s2i")
     variants = sorted({r["method"] for r in records if r["method"].startswith("s2i_")})
@@ -138,7 +143,7 @@ def main() -> None:
             if method in ("gains", "gain"):
                 continue
             gain = entry.get("gains", {}).get(method)
-            g = f"  gain {100 * gain['mean']:+.1f}% [{100 * gain['ci95'][0]:+.1f}, {100 * gain['ci95'][1]:+.1f}]" if gain else ""
+            g = f"  gain {pct(gain)}" if gain else ""
             digests = set(row.get("data_digests", {}).values())
             mixed = f"  ({len(digests)} training sets: {row['data_digests']})" if len(digests) > 1 else ""
             print(f"{policy:6s} {setting:8s} {method:14s} {row['mean']:.3f} [{row['ci95'][0]:.3f}, {row['ci95'][1]:.3f}] "
@@ -146,12 +151,10 @@ def main() -> None:
     for method, table in [("s2i", against), *variants_against.items()]:
         for setting, gains in sorted(table.items()):
             for baseline, g in gains.items():
-                print(f"bc_rnn {setting:8s} {method} against {baseline}: {100 * g['mean']:+.1f}% "
-                      f"[{100 * g['ci95'][0]:+.1f}, {100 * g['ci95'][1]:+.1f}] on seeds {g['seeds']}")
+                print(f"bc_rnn {setting:8s} {method} against {baseline}: {pct(g)} on seeds {g['seeds']}")
     for setting, swaps in sorted(components.items()):
         for swap, g in swaps.items():
-            print(f"bc_rnn {setting:8s} {swap}: {100 * g['mean']:+.1f}% [{100 * g['ci95'][0]:+.1f}, {100 * g['ci95'][1]:+.1f}] "
-                  f"on seeds {g['seeds']}")
+            print(f"bc_rnn {setting:8s} {swap}: {pct(g)} on seeds {g['seeds']}")
     print(f"{len(missing)} grid cells missing; wrote {args.out}")
 
 
