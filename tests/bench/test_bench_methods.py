@@ -91,6 +91,21 @@ def test_s2i_reproduces_the_pipeline_output(mixed_h5: Path, annotated_h5: Path, 
             np.testing.assert_allclose(g["actions"][()], a["data"][g.attrs["source_demo"]]["actions"][()])
 
 
+def test_an_annotation_recorded_before_the_relabel_modes_reads_as_the_target_rule(annotated_h5: Path) -> None:
+    """``relabel_mode`` came after the first annotations, whose relabeling was the paper's
+    ``target``; today's default is ``speed``, so a record without the key must not read as it."""
+    import json
+
+    from s2i.bench.methods import annotations_of
+
+    assert annotations_of(annotated_h5)[1].relabel_mode == "speed"
+    with h5py.File(annotated_h5, "a") as f:
+        meta = json.loads(f["data"].attrs["s2i"])
+        del meta["config"]["optimization"]["relabel_mode"]
+        f["data"].attrs["s2i"] = json.dumps(meta)
+    assert annotations_of(annotated_h5)[1].relabel_mode == "target"
+
+
 def test_original_and_l2d_copy_actions_and_l2d_keeps_better_okay(mixed_h5: Path, tmp_path: Path) -> None:
     res = apply_method("l2d_oracle", mixed_h5, tmp_path / "l2d.hdf5")
     with h5py.File(mixed_h5, "r") as f:

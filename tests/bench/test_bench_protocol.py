@@ -223,21 +223,25 @@ def test_a_reused_s2i_annotation_made_with_other_settings_is_refused(
         f.unlink()
     with pytest.raises(DataError, match=f"selection.seed {prof.data_seed + 1} -> {prof.data_seed}"):
         run_profile(prof, out, src, progress=False, runner=_fake_runner([]))
+    # made before the roughness check existed, i.e. with lambda 0, while today's default is 1
+    annotate_with(prof.data_seed, lacking="smoothness_weight")
+    with pytest.raises(DataError, match=r"selection.smoothness_weight 0.0 \(not recorded\) -> 1.0"):
+        run_profile(prof, out, src, progress=False, runner=_fake_runner([]))
 
 
-def test_an_option_added_after_the_annotation_counts_as_unchanged_only_at_its_default() -> None:
-    """A record made before an option existed lacks its key: the old behaviour is the option's
-    default, so only a non-default value of it, or any differing recorded value, is a change."""
+def test_an_option_added_after_the_annotation_counts_as_its_value_before_it_existed() -> None:
+    """A record made before an option existed lacks its key; it was made with the value that
+    reproduces s2i before the option (``before``), which need not be today's default."""
     from s2i.bench.methods import _changes
 
-    default = {"selection": {"seed": 0, "pace": "expert", "k": 64}, "top": 1}
+    before = {"selection": {"seed": 0, "pace": "expert", "smooth": 0.0, "k": 64}, "top": 1}
     old = {"selection": {"seed": 0, "k": 64}, "top": 1}
-    assert _changes(old, {"selection": {"seed": 0, "pace": "expert", "k": 64}, "top": 1}, default) == []
-    assert _changes(old, {"selection": {"seed": 0, "pace": "own", "k": 64}, "top": 1}, default) == [
-        "selection.pace None -> 'own'"]
-    assert _changes(old, {"selection": {"seed": 1, "pace": "expert", "k": 64}, "top": 2}, default) == [
+    assert _changes(old, {"selection": {"seed": 0, "pace": "expert", "smooth": 0.0, "k": 64}, "top": 1}, before) == []
+    assert _changes(old, {"selection": {"seed": 0, "pace": "own", "smooth": 1.0, "k": 64}, "top": 1}, before) == [
+        "selection.pace 'expert' (not recorded) -> 'own'", "selection.smooth 0.0 (not recorded) -> 1.0"]
+    assert _changes(old, {"selection": {"seed": 1, "pace": "expert", "smooth": 0.0, "k": 64}, "top": 2}, before) == [
         "selection.seed 0 -> 1", "top 1 -> 2"]
-    # a recorded key the new config lacks, and a key without a known default, are changes
+    # a recorded key the new config lacks, and a key without a known value before, are changes
     assert _changes({"a": 1, "b": 2}, {"a": 1}, {"a": 1}) == ["b 2 -> None"]
     assert _changes({"a": 1}, {"a": 1, "c": 3}, {"a": 1}) == ["c None -> 3"]
 

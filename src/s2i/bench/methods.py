@@ -446,7 +446,8 @@ def annotations_of(annotated: Path) -> tuple[dict[str, Annotation], Optimization
         with h5py.File(annotated, "r") as f:
             meta = json.loads(f["data"].attrs.get("s2i", "{}"))
     opt = meta.get("config", {}).get("optimization", {})
-    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in opt.items() if k in OptimizationConfig.__dataclass_fields__}
+    fields = {**OptimizationConfig.BEFORE_ADDED,
+              **{k: tuple(v) if isinstance(v, list) else v for k, v in opt.items() if k in OptimizationConfig.__dataclass_fields__}}
     if fields.get("relabel_mode") == "none":  # the family's *_norelabel methods are the no-relabel variants
         fields["relabel_mode"] = "target"
     return anns, OptimizationConfig(**{**fields, "relabel": True}), str(meta.get("action_type", "auto"))
@@ -455,18 +456,19 @@ def annotations_of(annotated: Path) -> tuple[dict[str, Annotation], Optimization
 _MISSING = object()
 
 
-def _changes(old: object, new: object, default: object = _MISSING, key: str = "") -> list[str]:
+def _changes(old: object, new: object, before: object = _MISSING, key: str = "") -> list[str]:
     """The settings that differ between a recorded config ``old`` and ``new``, as ``"key old -> new"``.
 
-    A key the record lacks is an option added to s2i after the record was made; it counts as
-    unchanged while ``new`` holds its ``default`` (new options keep the earlier behaviour by default).
+    A key the record lacks is an option added to s2i after the record was made; ``before`` holds
+    the value each option has that reproduces s2i before it existed, and the record counts as made
+    with that value.
     """
     if isinstance(old, dict) and isinstance(new, dict):
-        d = default if isinstance(default, dict) else {}
+        b = before if isinstance(before, dict) else {}
         return [c for k in sorted(set(old) | set(new), key=str)
-                for c in _changes(old.get(k, _MISSING), new.get(k), d.get(k, _MISSING), f"{key}.{k}" if key else str(k))]
-    if old is _MISSING and default is not _MISSING and new == default:
-        return []
+                for c in _changes(old.get(k, _MISSING), new.get(k), b.get(k, _MISSING), f"{key}.{k}" if key else str(k))]
+    if old is _MISSING and before is not _MISSING:
+        return [] if new == before else [f"{key} {before!r} (not recorded) -> {new!r}"]
     return [] if old == new else [f"{key} {None if old is _MISSING else old!r} -> {new!r}"]
 
 
@@ -489,7 +491,9 @@ def check_annotation(annotated: Path, config: Mapping[str, object]) -> None:
     def as_recorded(c: object) -> object:  # through JSON, as the record was: tuples become lists
         return json.loads(json.dumps(c))
 
-    changes = _changes(made, as_recorded(config), as_recorded(RunConfig(selection=SelectionConfig()).to_dict()))
+    before = RunConfig(selection=SelectionConfig(**SelectionConfig.BEFORE_ADDED),
+                       optimization=OptimizationConfig(**OptimizationConfig.BEFORE_ADDED)).to_dict()
+    changes = _changes(made, as_recorded(config), as_recorded(before))
     if changes:
         shown = "; ".join(changes[:4]) + ("; ..." if len(changes) > 4 else "")
         raise DataError(f"{annotated} was made with other S2I settings than this version's ({shown}); remove it and "

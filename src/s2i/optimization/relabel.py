@@ -51,6 +51,7 @@ docs/results.md "Decisive comparison", sixth stage):
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, ClassVar, Mapping
 
 import numpy as np
 
@@ -102,6 +103,10 @@ class OptimizationConfig:
     relabel_mode: str = "speed"
     speed_window: int = 5
     gripper_hold: float = 0.0
+
+    # As ``SelectionConfig.BEFORE_ADDED``: relabeling was the paper's ``target`` rule before the
+    # modes existed.
+    BEFORE_ADDED: ClassVar[Mapping[str, Any]] = {"relabel_mode": "target"}
 
     def __post_init__(self) -> None:
         if self.relabel_mode not in RELABEL_MODES:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any, ClassVar, Mapping
 
 import numpy as np
 
@@ -240,6 +240,11 @@ class SelectionConfig:
     self_training: float | None = None
     seed: int = 0
     train_threads: int = 2
+
+    # Options whose default is not what s2i did before the option existed, with the value that
+    # did: a record written before then (a model file, an annotated dataset) lacks the key and
+    # was made with this value, not with today's default.
+    BEFORE_ADDED: ClassVar[Mapping[str, Any]] = {"smoothness_weight": 0.0}
 
     def __post_init__(self) -> None:
         # Normalise containers first (a dict calibration, lists from a saved file) so that equal

@@ -366,7 +366,7 @@ class SegmentSelector:
         if not isinstance(state, dict) or state.get("format") != MODEL_FORMAT:
             raise ConfigError(f"{path} is not an s2i selection model (expected format {MODEL_FORMAT!r})")
         # Files written before the roughness check have neither the reference nor the option: the vote alone.
-        stored = SelectionConfig.from_dict({"smoothness_weight": 0.0, **state["config"]})
+        stored = SelectionConfig.from_dict({**SelectionConfig.BEFORE_ADDED, **state["config"]})
         if config is not None and config != stored:
             raise ConfigError(f"selection model {path} was trained with another configuration: "
                               f"{'; '.join(config.differences(stored))}")

@@ -20,7 +20,7 @@ becomes
     s' = clip(s - lambda (r / r*_phase - 1), 0, 1),
 
 raised for a segment smoother than every expert segment of its phase and lowered for a rougher
-one (``SelectionConfig.smoothness_weight``; 0, the default, leaves the paper's vote alone).
+one (``SelectionConfig.smoothness_weight``, 1 by default; 0 leaves the paper's vote alone).
 """
 
 from __future__ import annotations
