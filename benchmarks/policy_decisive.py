@@ -20,6 +20,10 @@ bytes (its data derived again on another machine) is flagged in the printout. Th
 committed); ``benchmarks/results/decisive_can_fixed`` holds ``s2i`` on the committed annotation
 (the labels of the ``s2i_target`` cells), reported as ``s2i_fixed_labels``
 (its Original cells are copies of ``decisive_can``'s and are not counted twice).
+The grid's annotations were made before the roughness check beside the vote became s2i's default
+(``SelectionConfig.smoothness_weight`` 1); ``benchmarks/results/decisive_rough`` (Lift-10) and
+``decisive_can_rough`` (Can-30) hold ``s2i`` on annotations made with today's selector, reported as
+``s2i_rough`` (Original cells copied likewise).
 ``variants_against`` gives each S2I-family variant's paired gain over each baseline, as
 ``s2i_against`` does for ``s2i``. ``components`` is issue 11's account by component: S2I with one
 component swapped at a time (relabeling rule, true labels for the selector's, no selection),
@@ -51,9 +55,12 @@ COMPONENTS = (
     ("labels: true for the selector's (pace)", "s2i_gt_pace", "s2i_pace"),
     ("labels: true for the selector's (target)", "s2i_gt_target", "s2i_target"),
     ("selection: every segment for the flagged ones (target)", "opt_all_target", "s2i_target"),
+    ("selection: the roughness check beside the vote (speed)", "s2i_rough", "s2i"),
 )
 #: Folder of S2I as shipped on the committed Can-30 annotation, and the name its ``s2i`` cells get.
 SAME_LABELS = (RESULTS / "decisive_can_fixed", "s2i_fixed_labels")
+#: Folders of ``s2i`` on annotations made with today's selector (the roughness check on), and their name.
+ROUGH = ((RESULTS / "decisive_rough", RESULTS / "decisive_can_rough"), "s2i_rough")
 
 
 def pct(gain: dict) -> str:
@@ -78,8 +85,9 @@ def main() -> None:
                 if r["setting"] in budget and max(c["iteration"] for c in r["checkpoints"]) == budget[r["setting"]]]
 
     records = at_budget(args.cells, BUDGET)
-    folder, name = SAME_LABELS
-    records += [{**r, "method": name} for r in at_budget([folder], BUDGET) if r["method"] == "s2i"]
+    for folders, renamed in (((SAME_LABELS[0],), SAME_LABELS[1]), ROUGH):
+        records += [{**r, "method": renamed} for r in at_budget(list(folders), BUDGET) if r["method"] == "s2i"]
+    name = SAME_LABELS[1]
     dp_records = at_budget([args.dp_cells], DP_BUDGET)
     done = {(r["setting"], r["method"], int(r["seed"])) for r in records}
     missing = [f"{s}/{m}/seed_{k}" for s in BUDGET for m in GRID_METHODS for k in GRID_SEEDS if (s, m, k) not in done]
