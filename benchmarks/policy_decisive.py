@@ -58,7 +58,7 @@ COMPONENTS = (
     ("selection: the roughness check beside the vote (speed)", "s2i_rough", "s2i"),
 )
 #: Folder of S2I as shipped on the committed Can-30 annotation, and the name its ``s2i`` cells get.
-SAME_LABELS = (RESULTS / "decisive_can_fixed", "s2i_fixed_labels")
+SAME_LABELS = ((RESULTS / "decisive_can_fixed",), "s2i_fixed_labels")
 #: Folders of ``s2i`` on annotations made with today's selector (the roughness check on), and their name.
 ROUGH = ((RESULTS / "decisive_rough", RESULTS / "decisive_can_rough"), "s2i_rough")
 
@@ -85,7 +85,7 @@ def main() -> None:
                 if r["setting"] in budget and max(c["iteration"] for c in r["checkpoints"]) == budget[r["setting"]]]
 
     records = at_budget(args.cells, BUDGET)
-    for folders, renamed in (((SAME_LABELS[0],), SAME_LABELS[1]), ROUGH):
+    for folders, renamed in (SAME_LABELS, ROUGH):
         records += [{**r, "method": renamed} for r in at_budget(list(folders), BUDGET) if r["method"] == "s2i"]
     name = SAME_LABELS[1]
     dp_records = at_budget([args.dp_cells], DP_BUDGET)
