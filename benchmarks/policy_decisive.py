@@ -23,7 +23,7 @@ committed); ``benchmarks/results/decisive_can_fixed`` holds ``s2i`` on the commi
 The grid's annotations were made before the roughness check beside the vote became s2i's default
 (``SelectionConfig.smoothness_weight`` 1); ``benchmarks/results/decisive_rough`` (Lift-10) and
 ``decisive_can_rough`` (Can-30) hold ``s2i`` on annotations made with today's selector, reported as
-``s2i_rough`` (Original cells copied likewise).
+``s2i_rough`` (and ``s2i_target`` there as ``s2i_rough_target``; Original cells copied likewise).
 ``variants_against`` gives each S2I-family variant's paired gain over each baseline, as
 ``s2i_against`` does for ``s2i``. ``components`` is issue 11's account by component: S2I with one
 component swapped at a time (relabeling rule, true labels for the selector's, no selection),
@@ -56,6 +56,7 @@ COMPONENTS = (
     ("labels: true for the selector's (target)", "s2i_gt_target", "s2i_target"),
     ("selection: every segment for the flagged ones (target)", "opt_all_target", "s2i_target"),
     ("selection: the roughness check beside the vote (speed)", "s2i_rough", "s2i"),
+    ("selection: the roughness check beside the vote (target)", "s2i_rough_target", "s2i_target"),
 )
 #: Folder of S2I as shipped on the committed Can-30 annotation, and the name its ``s2i`` cells get.
 SAME_LABELS = ((RESULTS / "decisive_can_fixed",), "s2i_fixed_labels")
@@ -86,7 +87,9 @@ def main() -> None:
 
     records = at_budget(args.cells, BUDGET)
     for folders, renamed in (SAME_LABELS, ROUGH):
-        records += [{**r, "method": renamed} for r in at_budget(list(folders), BUDGET) if r["method"] == "s2i"]
+        # s2i -> s2i_rough, s2i_target -> s2i_rough_target; their Original cells are copies.
+        records += [{**r, "method": renamed + r["method"][len("s2i"):]} for r in at_budget(list(folders), BUDGET)
+                    if r["method"].startswith("s2i")]
     name = SAME_LABELS[1]
     dp_records = at_budget([args.dp_cells], DP_BUDGET)
     done = {(r["setting"], r["method"], int(r["seed"])) for r in records}
