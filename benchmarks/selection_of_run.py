@@ -5,8 +5,10 @@
 `data/<setting>/s2i_annotated.hdf5`) and compares them with `s2i.sim.segment_ground_truth` of the
 mixed dataset it was made from (`MIXED.gt.hdf5` beside it). It prints one line per demo (level,
 predicted and true label strings, the vote scores, each segment's pace: the median step of the
-end effector in mm) and the low-quality F1, per level too, and the mean pace of the clean segments
-it kept and of those it flagged, and writes them as JSON::
+end effector in mm) and the low-quality F1, per level too, the mean pace of the clean segments
+it kept and of those it flagged, and what the labels hand to the repair step by step (the share of
+the perturbed steps inside flagged segments, and of the clean steps, which Algorithm 1 rewrites
+too; for the predicted labels and for the true ones on the same segments), and writes them as JSON::
 
     python benchmarks/selection_of_run.py benchmarks/results/decisive/data/lift-10/s2i_annotated.hdf5 \
         benchmarks/results/decisive/data/lift-10/mixed.hdf5 --out benchmarks/results/decisive/selection_lift-10.json
@@ -44,6 +46,7 @@ def run_labels(annotated: Path, mixed: Path) -> list[dict]:
                 "true_low": segment_ground_truth(gt, name, ann.boundaries).tolist(),
                 "score": [round(float(s), 3) for s in ann.score],
                 "pace_mm": _pace_mm(source.load(name).eef_pos, ann.boundaries),
+                "perturbed_steps": np.add.reduceat(gt[name].flags.astype(np.int64), ann.boundaries[:-1]).tolist(),
             })
     return rows
 
@@ -68,6 +71,20 @@ def clean_pace(rows: list[dict]) -> dict:
             v = [r["pace_mm"][i] for r in rows for i in range(len(r["pace_mm"]))
                  if place(i, len(r["pace_mm"])) == where and not r["true_low"][i] and r["pred_low"][i] == kept]
             out[f"{where} {key}"] = {"n": len(v), "mean_pace_mm": round(float(np.mean(v)), 2) if v else None}
+    return out
+
+
+def step_shares(rows: list[dict]) -> dict:
+    """Share of the perturbed steps inside flagged segments and of the clean steps there (which
+    the repair rewrites), for the predicted labels and for the true ones."""
+    out = {}
+    for key in ("pred_low", "true_low"):
+        low = np.concatenate([r[key] for r in rows]).astype(bool)
+        pert = np.concatenate([r["perturbed_steps"] for r in rows])
+        clean = np.concatenate([r["lengths"] for r in rows]) - pert
+        out[key.split("_")[0]] = {"perturbed_in_flagged": round(float(pert[low].sum() / max(pert.sum(), 1)), 4),
+                                  "clean_in_flagged": round(float(clean[low].sum() / max(clean.sum(), 1)), 4)}
+    out["perturbed_steps"], out["clean_steps"] = int(pert.sum()), int(clean.sum())
     return out
 
 
@@ -101,6 +118,11 @@ def main(argv: list[str] | None = None) -> int:
     pace = clean_pace(rows)
     print("clean segments: " + ", ".join(f"{k} {v['n']} (mean pace {v['mean_pace_mm']} mm/step)" for k, v in pace.items()))
     summary["clean_pace"] = pace
+    steps = step_shares(rows)
+    for key in ("pred", "true"):
+        print(f"{key} labels: {steps[key]['perturbed_in_flagged']:.3f} of the {steps['perturbed_steps']} perturbed steps "
+              f"and {steps[key]['clean_in_flagged']:.3f} of the {steps['clean_steps']} clean steps lie in flagged segments")
+    summary["steps"] = steps
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({"annotated": str(args.annotated), "mixed": str(args.mixed),
