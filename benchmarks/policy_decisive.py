@@ -23,7 +23,8 @@ committed); ``benchmarks/results/decisive_can_fixed`` holds ``s2i`` on the commi
 The grid's annotations were made before the roughness check beside the vote became s2i's default
 (``SelectionConfig.smoothness_weight`` 1); ``benchmarks/results/decisive_rough`` (Lift-10) and
 ``decisive_can_rough`` (Can-30) hold ``s2i`` on annotations made with today's selector, reported as
-``s2i_rough`` (and ``s2i_target`` there as ``s2i_rough_target``; Original cells copied likewise).
+``s2i_rough`` (and ``s2i_target`` there as ``s2i_rough_target``; Original cells copied likewise);
+the true labels' variants run there (``s2i_gt_any_target``) keep their names.
 ``variants_against`` gives each S2I-family variant's paired gain over each baseline, as
 ``s2i_against`` does for ``s2i``. ``components`` is issue 11's account by component: S2I with one
 component swapped at a time (relabeling rule, true labels for the selector's, no selection),
@@ -54,6 +55,8 @@ COMPONENTS = (
     ("labels: true for the selector's (speed)", "s2i_gt", "s2i"),
     ("labels: true for the selector's (pace)", "s2i_gt_pace", "s2i_pace"),
     ("labels: true for the selector's (target)", "s2i_gt_target", "s2i_target"),
+    ("labels: any perturbed step for the 20 % threshold (target)", "s2i_gt_any_target", "s2i_gt_target"),
+    ("labels: true, any perturbed step, for the selector's (target)", "s2i_gt_any_target", "s2i_target"),
     ("selection: every segment for the flagged ones (target)", "opt_all_target", "s2i_target"),
     ("selection: the roughness check beside the vote (speed)", "s2i_rough", "s2i"),
     ("selection: the roughness check beside the vote (target)", "s2i_rough_target", "s2i_target"),
@@ -87,9 +90,10 @@ def main() -> None:
 
     records = at_budget(args.cells, BUDGET)
     for folders, renamed in (SAME_LABELS, ROUGH):
-        # s2i -> s2i_rough, s2i_target -> s2i_rough_target; their Original cells are copies.
-        records += [{**r, "method": renamed + r["method"][len("s2i"):]} for r in at_budget(list(folders), BUDGET)
-                    if r["method"].startswith("s2i")]
+        # On the selector's labels s2i -> s2i_rough, s2i_target -> s2i_rough_target; the true labels'
+        # variants keep their names (the labels do not come from the annotation); Original cells are copies.
+        records += [{**r, "method": r["method"] if r["method"].startswith("s2i_gt") else renamed + r["method"][len("s2i"):]}
+                    for r in at_budget(list(folders), BUDGET) if r["method"].startswith("s2i")]
     name = SAME_LABELS[1]
     dp_records = at_budget([args.dp_cells], DP_BUDGET)
     done = {(r["setting"], r["method"], int(r["seed"])) for r in records}

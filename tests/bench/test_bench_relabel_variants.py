@@ -225,7 +225,7 @@ def test_gt_labels_swap_only_the_selection(mixed_h5: Path, annotated_h5: Path, t
 
     with h5py.File(annotated_h5, "r") as f:
         bounds = {n: np.r_[np.flatnonzero(np.diff(g["s2i_segment_index"][()])) + 1] for n, g in f["data"].items()}
-    flags, truth_q = {}, {}
+    flags, truth_q, any_q = {}, {}, {}
     rng = np.random.default_rng(0)
     with open_dataset(mixed_h5) as reader:
         for i, name in enumerate(reader.names):
@@ -233,27 +233,33 @@ def test_gt_labels_swap_only_the_selection(mixed_h5: Path, annotated_h5: Path, t
             b = np.r_[0, bounds[name], T]
             fl = np.zeros(T, dtype=bool)
             q = np.full(len(b) - 1, HIGH, dtype=np.int8)
+            q_any = q.copy()
             for s in range(len(b) - 1):
                 # segment s is low in truth when > 20 % of its steps are flagged; 15 % is not enough
                 share = (0.5, 0.15, 0.0, 1.0)[(s + i) % 4]
                 n_flag = int(np.ceil(share * (b[s + 1] - b[s])))
                 fl[rng.permutation(np.arange(b[s], b[s + 1]))[:n_flag]] = True
                 q[s] = LOW if n_flag / (b[s + 1] - b[s]) > 0.2 else HIGH
-            flags[name], truth_q[name] = fl, (b, q)
+                q_any[s] = LOW if n_flag else HIGH  # s2i_gt_any_target: one perturbed step is enough
+            flags[name], truth_q[name], any_q[name] = fl, (b, q), q_any
     write_truth(ground_truth_path(mixed_h5), flags)
 
     reference = _write_annotation(mixed_h5, annotated_h5, tmp_path / "reference_annotated.hdf5", lambda n: truth_q[n][1])
+    reference_any = _write_annotation(mixed_h5, annotated_h5, tmp_path / "reference_any.hdf5", lambda n: any_q[n])
 
-    for gt_method, method in (("s2i_gt", "s2i"), ("s2i_gt_target", "s2i_target"), ("s2i_gt_pace", "s2i_pace")):
+    for gt_method, method, ref in (("s2i_gt", "s2i", reference), ("s2i_gt_target", "s2i_target", reference),
+                                   ("s2i_gt_pace", "s2i_pace", reference), ("s2i_gt_any_target", "s2i_target", reference_any)):
         res = apply_method(gt_method, mixed_h5, tmp_path / f"{gt_method}.hdf5", annotated_h5)
-        apply_method(method, mixed_h5, tmp_path / f"ref_{method}.hdf5", reference)
-        got, want = _read(tmp_path / f"{gt_method}.hdf5"), _read(tmp_path / f"ref_{method}.hdf5")
+        apply_method(method, mixed_h5, tmp_path / f"ref_{gt_method}.hdf5", ref)
+        got, want = _read(tmp_path / f"{gt_method}.hdf5"), _read(tmp_path / f"ref_{gt_method}.hdf5")
         assert res.utilization == 1.0 and len(got) == len(want)
         for g, w in zip(got, want):
             assert g["source"] == w["source"]
             np.testing.assert_array_equal(g["actions"], w["actions"])
     assert any(not np.array_equal(a["actions"], b["actions"])  # the two relabelings differ
                for a, b in zip(_read(tmp_path / "s2i_gt.hdf5"), _read(tmp_path / "s2i_gt_target.hdf5")))
+    assert any(not np.array_equal(a["actions"], b["actions"])  # and so do the two thresholds (the 15 % segments)
+               for a, b in zip(_read(tmp_path / "s2i_gt_target.hdf5"), _read(tmp_path / "s2i_gt_any_target.hdf5")))
     got = _read(tmp_path / "s2i_gt.hdf5")
     # and it is not the predicted labels' output (the fixture's labels differ from the truth)
     apply_method("s2i", mixed_h5, tmp_path / "pred.hdf5", annotated_h5)

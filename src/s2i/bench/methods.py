@@ -34,6 +34,8 @@ s2i_reseq           segment    yes           resequence  high segments + tau' of
 s2i_weighted        segment    yes           yes         s2i's data, windows drawn by weight
 s2i_gt              truth      yes           yes         S2I with the simulator's ground-truth labels
 s2i_gt_target       truth      yes           target      s2i_gt with the paper's target relabeling
+s2i_gt_any_target   truth any  yes           target      s2i_gt_target, a segment low when any of its
+                                                         steps is perturbed (not > 20 %)
 l2d_oracle          labels     -             -           ``mask/better`` and ``mask/okay`` demos
 pubc                demo (PU)  -             -           demos a PU classifier ensemble accepts
 awe                 -          AWE DP        yes         AWE waypoints, every step relabeled
@@ -81,7 +83,7 @@ from s2i.errors import ConfigError, DataError
 from s2i.formats.robomimic import RobomimicReader
 from s2i.io import atomic_path
 from s2i.optimization import OptimizationConfig, guess_action_type, optimize_episode
-from s2i.sim.hdf5 import ground_truth_path, load_ground_truth, segment_ground_truth
+from s2i.sim.hdf5 import LOW_FRACTION, ground_truth_path, load_ground_truth, segment_ground_truth
 
 
 @dataclass(frozen=True)
@@ -280,6 +282,10 @@ def _demo_filter(score: str) -> Callable[[TransformContext], list[Piece]]:
 #: Finger motion per step (summed joint change, robosuite's qpos in m) above which s2i_hold keeps a step.
 GRIPPER_HOLD = 1e-3
 
+#: Share of a segment's steps that must be perturbed for the truth to call it low, per truth level:
+#: the simulator's threshold, and any perturbed step (the small mistakes the threshold leaves).
+TRUTH_FRACTION = {"truth": LOW_FRACTION, "truth_any": 0.0}
+
 #: Shares of demos the curation peers keep (their papers' settings where known, see s2i.bench.curation).
 SAL_KEEP, DEMINF_KEEP = 1 / 6, 0.5
 
@@ -305,7 +311,7 @@ def _s2i_family(
 
     def _s2i_pieces(ctx: TransformContext) -> list[Piece]:
         kind = ctx.resolved_action_type()
-        truth = load_ground_truth(ground_truth_path(ctx.reader.path)) if level == "truth" else None
+        truth = load_ground_truth(ground_truth_path(ctx.reader.path)) if level in TRUTH_FRACTION else None
         opt = ctx.optimization if mode is None else replace(ctx.optimization, relabel_mode=mode)
         if gripper_hold is not None:
             opt = replace(opt, gripper_hold=gripper_hold)
@@ -315,8 +321,8 @@ def _s2i_family(
             ann = ctx.annotation(n)
             if level == "none":
                 low = np.ones(ann.num_segments, dtype=bool)
-            elif level == "truth":
-                low = segment_ground_truth(truth, n, ann.boundaries)
+            elif level in TRUTH_FRACTION:
+                low = segment_ground_truth(truth, n, ann.boundaries, TRUTH_FRACTION[level])
             elif level == "demo":
                 low = np.full(ann.num_segments, ann.demo_score() < 0.5)
             else:
@@ -368,6 +374,8 @@ METHODS: dict[str, MethodSpec] = {
         MethodSpec("s2i_gt", "S2I with ground-truth labels", True, _s2i_family("truth", True, True), "ablation"),
         MethodSpec("s2i_gt_target", "S2I with ground-truth labels, the paper's target relabeling", True,
                    _s2i_family("truth", True, True, "target"), "ablation"),
+        MethodSpec("s2i_gt_any_target", "S2I with every segment holding a perturbed step low, target relabeling", True,
+                   _s2i_family("truth_any", True, True, "target"), "ablation"),
         MethodSpec("s2i_gt_pace", "S2I with ground-truth labels, pace relabeling", True,
                    _s2i_family("truth", True, True, "pace"), "ablation"),
         MethodSpec("s2i_weighted", "S2I, windows drawn by s2i_weight", True,
