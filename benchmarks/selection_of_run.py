@@ -77,11 +77,11 @@ def clean_pace(rows: list[dict]) -> dict:
 def step_shares(rows: list[dict]) -> dict:
     """Share of the perturbed steps inside flagged segments and of the clean steps there (which
     the repair rewrites), for the predicted labels and for the true ones."""
+    pert = np.concatenate([r["perturbed_steps"] for r in rows])
+    clean = np.concatenate([r["lengths"] for r in rows]) - pert
     out = {}
     for key in ("pred_low", "true_low"):
         low = np.concatenate([r[key] for r in rows]).astype(bool)
-        pert = np.concatenate([r["perturbed_steps"] for r in rows])
-        clean = np.concatenate([r["lengths"] for r in rows]) - pert
         out[key.split("_")[0]] = {"perturbed_in_flagged": round(float(pert[low].sum() / max(pert.sum(), 1)), 4),
                                   "clean_in_flagged": round(float(clean[low].sum() / max(clean.sum(), 1)), 4)}
     out["perturbed_steps"], out["clean_steps"] = int(pert.sum()), int(clean.sum())
