@@ -1,0 +1,112 @@
+"""Where to cut the vote: delta_c = 0.5 against a threshold read off the pool's own scores.
+
+On every simulated family the selector's errors are mostly false alarms (precision below
+recall), while the score ranks clean above low far better than its F1 suggests (AUC 0.8-0.96):
+clean segments of a style the experts do not show score lower than the experts' own, but not as
+low as the mistakes. A fixed delta_c cannot follow that shift; a threshold chosen on the mixed
+pool's score distribution can. This reads ``bench_selection.py`` suites fitted with the vote
+alone (``smoothness_weight=0``), applies the roughness check with the library's code, and
+prints per fit the low-quality F1 with
+
+- ``fixed``: low below delta_c = 0.5 (the paper's rule, today's default);
+- ``otsu``: low below the cut that maximises the between-class variance of the pool's scores
+  (Otsu's rule, exact over the sorted scores; no labels used);
+- ``oracle``: the best cut for this fit's truth (a ceiling, not a rule);
+
+and how many false alarms (truly clean, low below 0.5) score below 0.1, out of reach of any cut::
+
+    python benchmarks/selection_threshold.py --weight 1 --out X.json \
+        benchmarks/results/bench_selection_screen/liftA_default.json lift/A /work/sel/lift_a.hdf5 ...
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from selection_errors import auc  # noqa: E402
+from suite_selection import _load, _metrics  # noqa: E402
+
+
+def otsu_cut(scores: np.ndarray) -> float:
+    """The cut t (low iff score < t) that maximises w0 w1 (mu0 - mu1)^2 over the splits of the
+    sorted scores between distinct values; the midpoint of the two values beside the best split.
+    0.5 when all scores are equal."""
+    s = np.sort(np.asarray(scores, dtype=np.float64))
+    n = len(s)
+    k = np.flatnonzero(np.diff(s) > 0) + 1  # split sizes: first k scores low
+    if len(k) == 0:
+        return 0.5
+    c = np.cumsum(s)
+    mu0, mu1 = c[k - 1] / k, (c[-1] - c[k - 1]) / (n - k)
+    between = (k / n) * (1 - k / n) * (mu0 - mu1) ** 2
+    b = int(k[np.argmax(between)])
+    return float((s[b - 1] + s[b]) / 2)
+
+
+def oracle_cut(scores: np.ndarray, low: np.ndarray) -> tuple[float, float]:
+    s = np.unique(scores)
+    cuts = np.concatenate([[s[0] - 1e-9], (s[:-1] + s[1:]) / 2, [s[-1] + 1e-9]])
+    f1 = [_metrics(scores < t, low)["f1"] for t in cuts]
+    i = int(np.argmax(f1))
+    return float(cuts[i]), float(f1[i])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("sets", nargs="+", help="triples SUITE LABEL DATA")
+    ap.add_argument("--experts", type=int, default=3)
+    ap.add_argument("--weight", type=float, default=1.0, help="roughness check weight lambda")
+    ap.add_argument("--out", type=Path)
+    args = ap.parse_args()
+    if len(args.sets) % 3:
+        raise SystemExit("error: give SUITE LABEL DATA triples")
+    from s2i.selection.smoothness import RoughnessReference, adjust_scores
+
+    out = []
+    for suite_path, label, data in zip(*[iter(args.sets)] * 3):
+        suite = json.loads(Path(suite_path).read_text())
+        if suite.get("config", {}).get("smoothness_weight", 0.0) not in (0, 0.0, None):
+            raise SystemExit(f"error: {suite_path} was fitted with the roughness check on")
+        fits = [f for f in suite["rows"] if f["data"] == label and f["experts"] == args.experts]
+        if not fits:
+            raise SystemExit(f"error: no fit of {label} with {args.experts} experts in {suite_path}")
+        expert_segs, queries, info = _load(label, Path(data), args.experts)
+        low = info["true"].astype(bool)
+        if any(len(f["scores"]) != len(low) for f in fits):
+            raise SystemExit(f"error: {suite_path} {label}: the fits do not have {len(low)} segments")
+        ratio = RoughnessReference.fit([s for segs in expert_segs for s in segs]).ratio(queries)
+        for f in fits:
+            s = adjust_scores(np.asarray(f["scores"]), ratio, args.weight)
+            t_otsu = otsu_cut(s)
+            t_or, f1_or = oracle_cut(s, low)
+            row = {"data": label, "seed": f["seed"], "segments": len(low), "low": int(low.sum()),
+                   "auc": auc(s, low), "fixed": _metrics(s < 0.5, low), "otsu_cut": t_otsu,
+                   "otsu": _metrics(s < t_otsu, low), "oracle_cut": t_or, "oracle_f1": f1_or,
+                   # How sure the false alarms are: a cut can only rescue those near it.
+                   "false_alarms": int((~low & (s < 0.5)).sum()), "false_alarms_below_0.1": int((~low & (s < 0.1)).sum())}
+            out.append(row)
+            print(f"{label:9s} seed {f['seed']}: AUC {row['auc']:.2f}  fixed F1 {row['fixed']['f1']:.3f} "
+                  f"(P {row['fixed']['precision']:.2f} R {row['fixed']['recall']:.2f})  otsu cut {t_otsu:.2f} "
+                  f"F1 {row['otsu']['f1']:.3f} (P {row['otsu']['precision']:.2f} R {row['otsu']['recall']:.2f})  "
+                  f"oracle cut {t_or:.2f} F1 {f1_or:.3f}  false alarms {row['false_alarms']} "
+                  f"({row['false_alarms_below_0.1']} below 0.1)")
+    print("data: mean over fits (min-max) of the low-quality F1 with each cut; mean AUC")
+    for label in dict.fromkeys(r["data"] for r in out):
+        rs = [r for r in out if r["data"] == label]
+        cells = {k: [r[k]["f1"] if isinstance(r[k], dict) else r[k] for r in rs]
+                 for k in ("fixed", "otsu", "oracle_f1")}
+        print(f"{label:9s} " + "  ".join(f"{k} {np.mean(v):.3f} ({min(v):.3f}-{max(v):.3f})" for k, v in cells.items())
+              + f"  AUC {np.mean([r['auc'] for r in rs]):.2f}  false alarms {sum(r['false_alarms'] for r in rs)}"
+              f" ({sum(r['false_alarms_below_0.1'] for r in rs)} below 0.1)")
+    if args.out:
+        args.out.write_text(json.dumps({"weight": args.weight, "experts": args.experts, "rows": out}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
