@@ -1,10 +1,10 @@
 """Where to cut the vote: delta_c = 0.5 against a threshold read off the pool's own scores.
 
 On every simulated family the selector's errors are mostly false alarms (precision below
-recall), while the score ranks clean above low far better than its F1 suggests (AUC 0.8-0.96):
-clean segments of a style the experts do not show score lower than the experts' own, but not as
-low as the mistakes. A fixed delta_c cannot follow that shift; a threshold chosen on the mixed
-pool's score distribution can. This reads ``bench_selection.py`` suites fitted with the vote
+recall), while the score often ranks clean above low well (AUC 0.8-0.96). If the clean segments
+of styles the experts do not show sat just below delta_c, a threshold chosen on the mixed pool's
+score distribution would rescue them; measured, it does not, and no cut does (docs/results.md,
+"Where the errors left are"): the false alarms score near 0. This reads ``bench_selection.py`` suites fitted with the vote
 alone (``smoothness_weight=0``), applies the roughness check with the library's code, and
 prints per fit the low-quality F1 with
 
@@ -50,6 +50,8 @@ def otsu_cut(scores: np.ndarray) -> float:
 
 
 def oracle_cut(scores: np.ndarray, low: np.ndarray) -> tuple[float, float]:
+    """(cut, F1) of the cut with the best low-quality F1 on the truth ``low``, over every cut below,
+    between and above the distinct (N,) scores (the first best on ties)."""
     s = np.unique(scores)
     cuts = np.concatenate([[s[0] - 1e-9], (s[:-1] + s[1:]) / 2, [s[-1] + 1e-9]])
     f1 = [_metrics(scores < t, low)["f1"] for t in cuts]
