@@ -28,7 +28,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from selection_errors import auc  # noqa: E402
-from suite_selection import _load, _metrics  # noqa: E402
+from suite_selection import _load, _metrics, vote_alone_suites  # noqa: E402
 
 
 def _longest_run(mask: np.ndarray) -> int:
@@ -76,8 +76,6 @@ def main() -> None:
     ap.add_argument("--model", choices=("lr", "gb"), default="lr")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args()
-    if len(args.sets) % 3:
-        raise SystemExit("error: give SUITE LABEL DATA triples")
     from sklearn.ensemble import HistGradientBoostingClassifier
     from sklearn.linear_model import LogisticRegression
     from sklearn.pipeline import make_pipeline
@@ -90,11 +88,8 @@ def main() -> None:
     from s2i.selection.smoothness import RoughnessReference, adjust_scores
 
     out = []
-    for suite_path, label, data in zip(*[iter(args.sets)] * 3):
-        suite = json.loads(Path(suite_path).read_text())
-        if suite.get("config", {}).get("smoothness_weight", 0.0) not in (0, 0.0, None):
-            raise SystemExit(f"error: {suite_path} was fitted with the roughness check on")
-        expert_segs, queries, info = _load(label, Path(data), 3)
+    for _, label, data, suite in vote_alone_suites(args.sets):
+        expert_segs, queries, info = _load(label, data, 3)
         low = info["true"].astype(bool)
         experts = [s for segs in expert_segs for s in segs]
         paths = [segment_path(s) for s in experts]

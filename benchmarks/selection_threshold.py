@@ -30,7 +30,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from selection_errors import auc  # noqa: E402
-from suite_selection import _load, _metrics  # noqa: E402
+from suite_selection import _load, _metrics, vote_alone_suites  # noqa: E402
 
 
 def otsu_cut(scores: np.ndarray) -> float:
@@ -66,19 +66,14 @@ def main() -> None:
     ap.add_argument("--weight", type=float, default=1.0, help="roughness check weight lambda")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args()
-    if len(args.sets) % 3:
-        raise SystemExit("error: give SUITE LABEL DATA triples")
     from s2i.selection.smoothness import RoughnessReference, adjust_scores
 
     out = []
-    for suite_path, label, data in zip(*[iter(args.sets)] * 3):
-        suite = json.loads(Path(suite_path).read_text())
-        if suite.get("config", {}).get("smoothness_weight", 0.0) not in (0, 0.0, None):
-            raise SystemExit(f"error: {suite_path} was fitted with the roughness check on")
+    for suite_path, label, data, suite in vote_alone_suites(args.sets):
         fits = [f for f in suite["rows"] if f["data"] == label and f["experts"] == args.experts]
         if not fits:
             raise SystemExit(f"error: no fit of {label} with {args.experts} experts in {suite_path}")
-        expert_segs, queries, info = _load(label, Path(data), args.experts)
+        expert_segs, queries, info = _load(label, data, args.experts)
         low = info["true"].astype(bool)
         if any(len(f["scores"]) != len(low) for f in fits):
             raise SystemExit(f"error: {suite_path} {label}: the fits do not have {len(low)} segments")

@@ -86,6 +86,24 @@ def _load(label: str, path: Path, max_experts: int, image_keys: Sequence[str] = 
     return expert_segs, queries, info
 
 
+def vote_alone_suites(sets: Sequence[str]) -> list[tuple[str, str, Path, dict]]:
+    """(suite path, data label, data path, suite JSON) per ``SUITE LABEL DATA`` triple of ``sets``,
+    for the scripts that move stored vote scores offline: a suite fitted with the roughness check
+    on is refused, since its scores were moved already."""
+    if len(sets) % 3:
+        raise SystemExit("error: give SUITE LABEL DATA triples")
+    out = []
+    for suite_path, label, data in zip(*[iter(sets)] * 3):
+        suite = json.loads(Path(suite_path).read_text())
+        if not isinstance(suite, dict) or not all("data" in r and "scores" in r for r in suite.get("rows", [None])):
+            raise SystemExit(f"error: {suite_path} is not a bench_selection.py suite (no rows with data and scores)")
+        if suite.get("config", {}).get("smoothness_weight", 0.0) not in (0, 0.0, None):
+            raise SystemExit(f"error: {suite_path} was fitted with the roughness check on; rerun it with "
+                             "bench_selection.py ... --set smoothness_weight=0")
+        out.append((suite_path, label, Path(data), suite))
+    return out
+
+
 def _cell(pred: np.ndarray, info: dict[str, np.ndarray]) -> dict:
     out = {**_metrics(pred, info["true"]), "f1_min5": _metrics(pred, info["true_min5"])["f1"], "levels": {}}
     for lv in LEVELS:
