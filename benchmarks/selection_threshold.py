@@ -1,6 +1,6 @@
 """Where to cut the vote: delta_c = 0.5 against a threshold read off the pool's own scores.
 
-On every simulated family the selector's errors are mostly false alarms (precision below
+On most simulated sets the selector's errors are mostly false alarms (precision below
 recall), while the score often ranks clean above low well (AUC 0.8-0.96). If the clean segments
 of styles the experts do not show sat just below delta_c, a threshold chosen on the mixed pool's
 score distribution would rescue them; measured, it does not, and no cut does (docs/results.md,
