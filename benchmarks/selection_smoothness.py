@@ -25,7 +25,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from selection_errors import auc  # noqa: E402
-from suite_selection import _load, _metrics  # noqa: E402
+from suite_selection import _load, _metrics, vote_alone_suites  # noqa: E402
 
 
 def main() -> None:
@@ -39,11 +39,7 @@ def main() -> None:
     args = ap.parse_args()
     from s2i.selection.smoothness import RoughnessReference, adjust_scores
 
-    suite = json.loads(args.suite.read_text())
-    if suite.get("config", {}).get("smoothness_weight", 0.0) != 0.0:
-        # The stored scores would already be moved: moving them again measures nothing real.
-        raise SystemExit(f"error: {args.suite} was run with the roughness check on; rerun it with "
-                         "bench_selection.py ... --set smoothness_weight=0")
+    ((_, _, _, suite),) = vote_alone_suites([str(args.suite), args.label, str(args.data)])
     fits = [f for f in suite["rows"] if f["data"] == args.label and f["experts"] == args.experts]
     if not fits:
         raise SystemExit(f"error: no fit of {args.label} with {args.experts} experts in {args.suite}")

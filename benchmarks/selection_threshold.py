@@ -4,9 +4,9 @@ On most simulated sets the selector's errors are mostly false alarms (precision 
 recall), while the score often ranks clean above low well (AUC 0.8-0.96). If the clean segments
 of styles the experts do not show sat just below delta_c, a threshold chosen on the mixed pool's
 score distribution would rescue them; measured, it does not, and no cut does (docs/results.md,
-"Where the errors left are"): the false alarms score near 0. This reads ``bench_selection.py`` suites fitted with the vote
-alone (``smoothness_weight=0``), applies the roughness check with the library's code, and
-prints per fit the low-quality F1 with
+"Where the errors left are"): the false alarms score near 0. This reads ``bench_selection.py``
+suites fitted with the vote alone (``smoothness_weight=0``), applies the roughness check with the
+library's code, and prints per fit the low-quality F1 with
 
 - ``fixed``: low below delta_c = 0.5 (the paper's rule, today's default);
 - ``otsu``: low below the cut that maximises the between-class variance of the pool's scores

@@ -97,7 +97,8 @@ def vote_alone_suites(sets: Sequence[str]) -> list[tuple[str, str, Path, dict]]:
         suite = json.loads(Path(suite_path).read_text())
         if not isinstance(suite, dict) or not all("data" in r and "scores" in r for r in suite.get("rows", [None])):
             raise SystemExit(f"error: {suite_path} is not a bench_selection.py suite (no rows with data and scores)")
-        if suite.get("config", {}).get("smoothness_weight", 0.0) not in (0, 0.0, None):
+        if suite.get("config", {}).get("smoothness_weight", 0.0) != 0.0:
+            # The stored scores would already be moved: moving them again measures nothing real.
             raise SystemExit(f"error: {suite_path} was fitted with the roughness check on; rerun it with "
                              "bench_selection.py ... --set smoothness_weight=0")
         out.append((suite_path, label, Path(data), suite))

@@ -40,8 +40,8 @@ def test_otsu_cut_matches_a_plain_loop_on_ties_and_unbalanced_classes() -> None:
 
 
 def test_otsu_cut_of_a_hand_made_case() -> None:
-    # Two low scores and four high: the split 2/4 has between-class variance (1/3)(2/3)(0.9)^2, the
-    # largest, so the cut is halfway between 0.05 and 0.9.
+    # Two low scores and four high: the split 2/4 has between-class variance
+    # (1/3)(2/3)(0.9375 - 0.05)^2, the largest, so the cut is halfway between 0.1 and 0.9.
     assert st.otsu_cut(np.array([0.0, 0.1, 0.9, 0.9, 0.95, 1.0])) == pytest.approx(0.5)
     assert st.otsu_cut(np.full(4, 0.3)) == 0.5
 
