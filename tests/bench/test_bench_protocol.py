@@ -431,3 +431,93 @@ def test_sigterm_stops_a_pool_run_without_waiting_for_its_cells(tmp_path: Path) 
         except ProcessLookupError:
             pass
     assert alive == []
+
+
+def test_decisive_schedule_evaluates_the_second_half_at_robomimics_horizon() -> None:
+    p = get_profile("decisive")
+    assert p.seeds == protocol.PAPER_SEEDS and p.last_n == 8
+    assert p.checkpoints == list(range(1000, 16_001, 1000))
+    assert p.evaluated == list(range(9000, 16_001, 1000))  # 8 evenly spaced over the second half
+    assert p.episodes_at(8000) == 0 and p.episodes_at(9000) == 50
+    assert all(protocol.SETTINGS[s].horizon == 400 for s in protocol.SETTINGS)
+    # which start states are rolled out where changes the records, so it changes the fingerprint
+    assert get_profile("decisive", early_episodes=10).fingerprint() != p.fingerprint()
+    assert get_profile("decisive", last_n=4).fingerprint() != p.fingerprint()
+    assert get_profile("decisive", early_episodes=10).episodes_at(8000) == 10
+    with pytest.raises(ConfigError, match="early_episodes"):
+        get_profile("decisive", early_episodes=51)
+    # the quick profile evaluates every checkpoint, as before
+    assert get_profile("quick").evaluated == get_profile("quick").checkpoints
+    # the cost of a cell counts the rolled-out checkpoints only
+    one = dict(settings=("lift-10",), methods=("original",), seeds=(1,), workers=1)
+    a, b = cost.estimate_seconds(get_profile("decisive", **one)), cost.estimate_seconds(get_profile("decisive", early_episodes=50, **one))
+    assert a["train_core_s"] == b["train_core_s"] and b["eval_core_s"] == pytest.approx(2 * a["eval_core_s"])
+
+
+def test_horizons_are_part_of_the_fingerprint(monkeypatch: pytest.MonkeyPatch) -> None:
+    from s2i.bench import rollout
+
+    p = get_profile("decisive")
+    before = p.fingerprint()
+    monkeypatch.setitem(rollout.HORIZONS, "Lift", 200)
+    assert protocol.SETTINGS["lift-10"].horizon == 200 and p.fingerprint() != before
+
+
+def test_a_cell_rolls_out_only_its_evaluated_checkpoints_and_records_steps_and_machine(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from s2i.bench import rollout
+
+    calls: list[tuple[int, int]] = []
+
+    class _Trainer:
+        resumable = False
+
+        def train(self, dataset: Path, seed: int):
+            for it in (1000, 2000, 3000, 4000):
+                yield it, it
+
+    def evaluate(env, policy, seed, episodes, horizon):
+        calls.append((policy, episodes, horizon))
+        return [type("R", (), {"success": e % 2 == 0, "steps": 17 + e if e % 2 == 0 else horizon})() for e in range(episodes)]
+
+    monkeypatch.setattr(protocol.Profile, "trainer", lambda self: _Trainer())
+    monkeypatch.setattr(rollout, "read_env_args", lambda path: {})
+    monkeypatch.setattr(rollout, "make_env", lambda args, space: type("E", (), {"close": lambda self: None})())
+    monkeypatch.setattr(rollout, "evaluate", evaluate)
+    prof = get_profile("quick", settings=("lift-10",), methods=("original",), seeds=(1,), workers=1,
+                       iterations=4000, last_n=2, episodes=3, early_episodes=0)
+    rec = protocol.run_cell(CellJob(Cell("lift-10", "original", 1), "x.hdf5", str(tmp_path / "seed_1.json"), prof, 1.0))
+    assert calls == [(3000, 3, 400), (4000, 3, 400)]
+    assert [c["iteration"] for c in rec["checkpoints"]] == [3000, 4000]
+    assert rec["checkpoints"][0]["steps"] == [17, 400, 19] and rec["checkpoints"][0]["success"] == [True, False, True]
+    assert rec["horizon"] == 400 and rec["fingerprint"] == prof.fingerprint()
+    assert rec["machine"]["torch"] and "cpu_family" in rec["machine"]
+    assert json.loads((tmp_path / "seed_1.json").read_text()) == rec
+
+
+def test_training_digest_is_taken_over_float32(tmp_path: Path) -> None:
+    """The policy trains on float32: float64 actions differing in their last bit (relabeling on
+    another CPU family) are the same training data; a change a float32 sees is not."""
+    import h5py
+
+    from s2i.bench.policies import training_digest
+
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (20, 7))
+
+    def write(path: Path, a: np.ndarray) -> Path:
+        with h5py.File(path, "w") as f:
+            g = f.create_group("data/demo_0")
+            g["actions"] = a
+            g["obs/robot0_eef_pos"] = np.arange(60, dtype=np.float64).reshape(20, 3)
+        return path
+
+    ref = training_digest(write(tmp_path / "a.hdf5", actions))
+    last_bit = np.nextafter(actions, 2.0)  # one ulp up: float32 rounds both to the same value
+    assert not np.array_equal(last_bit, actions)
+    assert np.array_equal(last_bit.astype(np.float32), actions.astype(np.float32))
+    assert training_digest(write(tmp_path / "b.hdf5", last_bit)) == ref
+    moved = actions.copy()
+    moved[3, 2] += 1e-4
+    assert training_digest(write(tmp_path / "c.hdf5", moved)) != ref

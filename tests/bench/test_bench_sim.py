@@ -64,7 +64,7 @@ def test_run_episode_resets_the_policy_and_stops_at_the_horizon(env) -> None:
 
 
 def test_horizons_and_env_args(tmp_path: Path) -> None:
-    assert rollout.horizon_for("Lift") == 200 and rollout.horizon_for("PickPlaceCan") == 400
+    assert rollout.horizon_for("Lift") == 400 and rollout.horizon_for("PickPlaceCan") == 400
     with pytest.raises(ConfigError):
         rollout.horizon_for("Door")
 

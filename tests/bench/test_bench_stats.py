@@ -106,3 +106,53 @@ def test_resamples_without_reference_successes_are_left_out():
     g = gain_ci(np.ones((1, 8), bool), ref)
     assert g["mean"] == pytest.approx(7.0)
     assert np.isfinite(g["ci95"]).all() and g["ci95"][1] <= 7.0
+
+
+def _cell(method, seed, checkpoints):
+    """A cell record from ``[(iteration, successes, steps), ...]``."""
+    return {"method": method, "setting": "lift-10", "seed": seed, "checkpoints": [
+        {"iteration": it, "episodes": len(s), "success": list(s), "steps": list(t)} for it, s, t in checkpoints]}
+
+
+def test_readings_of_a_cell_by_hand():
+    T, F = True, False
+    # An early checkpoint on 2 start states, then three on the full 4; steps of failures are the horizon, 400.
+    rec = _cell("s2i", 1, [(1000, [T, T], [10, 10]),
+                           (2000, [T, F, T, F], [50, 400, 300, 400]),
+                           (3000, [T, T, F, F], [250, 60, 400, 400]),
+                           (4000, [F, F, T, F], [400, 400, 120, 400])])
+    last_n, _ = success_matrix([rec], reading="last_n", last_n=3)
+    np.testing.assert_allclose(last_n, [[2 / 3, 1 / 3, 2 / 3, 0.0]])
+    # The best checkpoint among the full ones: 2000 and 3000 tie at 0.5, the earliest wins; the
+    # early one (1.0 on 2 start states) is not comparable and is not taken.
+    best, _ = success_matrix([rec], reading="best")
+    np.testing.assert_array_equal(best, [[1, 0, 1, 0]])
+    # Within 200 steps, from the same rollouts: 3000's success at step 250 does not count, and the
+    # best checkpoint becomes 2000 (one success in 200 steps) against 3000 (one) and 4000 (one): earliest.
+    np.testing.assert_array_equal(success_matrix([rec], within=200)[0], [[0, 0, 1, 0]])
+    np.testing.assert_allclose(success_matrix([rec], reading="last_n", last_n=3, within=200)[0],
+                               [[1 / 3, 1 / 3, 1 / 3, 0.0]])
+    with pytest.raises(DataError, match="fewer than last_n"):
+        success_matrix([rec], reading="last_n", last_n=4)
+    with pytest.raises(DataError, match="reading"):
+        success_matrix([rec], reading="mean")
+
+
+def test_within_needs_steps():
+    rec = _record("original", 1, [True, False])
+    with pytest.raises(DataError, match="steps"):
+        success_matrix([rec], within=200)
+
+
+def test_decisive_summary_last_n_gain_is_paired_by_start_state():
+    T, F = True, False
+    ref = [_cell("original", s, [(1, [T, F, F, F], [9] * 4), (2, [T, T, F, F], [9] * 4)]) for s in (1, 2)]
+    ours = [_cell("s2i", s, [(1, [T, T, F, F], [9] * 4), (2, [T, T, T, F], [9] * 4)]) for s in (1, 2)]
+    out = decisive_summary(ref + ours, reading="last_n", last_n=2)
+    lift = out["settings"]["lift-10"]
+    assert lift["original"]["mean"] == pytest.approx(0.375) and lift["s2i"]["mean"] == pytest.approx(0.625)
+    assert lift["gain"]["mean"] == pytest.approx(0.625 / 0.375 - 1)
+    assert out["checkpoint"] == "last_n" and out["last_n"] == 2
+    # Our successes contain the reference's on every start state at every checkpoint: every
+    # paired resample's gain is >= 0.
+    assert lift["gain"]["ci95"][0] >= 0

@@ -40,7 +40,7 @@ def estimate_seconds(profile: Profile, speeds: Mapping[str, float] = SPEEDS, mea
 
     Data preparation (simulation, the S2I pipeline) is not included: minutes per setting.
     """
-    n_ckpt = len(profile.checkpoints)
+    rolled_out = sum(profile.episodes_at(it) for it in profile.checkpoints)  # episodes per cell
     if profile.policy == "diffusion":
         per_it, per_step = _diffusion_costs(profile, speeds)
     else:
@@ -48,8 +48,8 @@ def estimate_seconds(profile: Profile, speeds: Mapping[str, float] = SPEEDS, mea
     train = eval_ = 0.0
     n = len(profile.methods) * len(profile.seeds)
     for s in profile.settings:
-        steps = n_ckpt * profile.episodes * SETTINGS[s].horizon * mean_episode_share
+        steps = rolled_out * SETTINGS[s].horizon * mean_episode_share
         train += n * profile.iterations * per_it
-        eval_ += n * (steps * (1 / speeds["env_steps_per_s"] + per_step) + n_ckpt * profile.episodes * speeds["reset_s"])
+        eval_ += n * (steps * (1 / speeds["env_steps_per_s"] + per_step) + rolled_out * speeds["reset_s"])
     total = train + eval_
     return {"train_core_s": train, "eval_core_s": eval_, "core_s": total, "wall_s": total / profile.workers}

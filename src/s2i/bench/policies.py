@@ -106,8 +106,10 @@ def random_batches(dataset, batch_size: int, iterations: int, seed: int, weights
 
 def training_digest(path: Path) -> str:
     """12 hex digits of SHA-256 over what a policy trains on in a method's file: per demo (in
-    order) its actions, low-dim observations and ``s2i_weight``. A finished benchmark cell keeps
-    it, so a cell trained on other data (e.g. before a default of s2i changed) is not mixed with new ones."""
+    order) its actions, low-dim observations and ``s2i_weight``, floats as float32 (the trainers'
+    tensors; float64 arrays that differ in their last bits, as relabeled actions do across CPU
+    families, train the same policy). A finished benchmark cell keeps it, so a cell trained on
+    other data (e.g. before a default of s2i changed) is not mixed with new ones."""
     import hashlib
 
     h = hashlib.sha256()
@@ -117,7 +119,8 @@ def training_digest(path: Path) -> str:
             g = data[name]
             keys = ["actions", *(f"obs/{k}" for k in sorted(g["obs"])), *(["s2i_weight"] if "s2i_weight" in g else [])]
             for k in keys:
-                a = np.ascontiguousarray(g[k][()])
+                a = g[k][()]
+                a = np.ascontiguousarray(a.astype(np.float32) if a.dtype.kind == "f" else a)
                 h.update(f"{name}/{k}:{a.dtype.str}:{a.shape}".encode())
                 h.update(a.tobytes())
     return h.hexdigest()[:12]

@@ -34,6 +34,7 @@ from typing import Callable, Mapping
 
 from s2i.bench.methods import METHODS, MethodResult, apply_method, check_annotation, method_spec, s2i_run_config
 from s2i.bench.policies import BCRNNConfig, BCRNNTrainer, checkpoints_of, training_digest
+from s2i.bench.rollout import horizon_for
 from s2i.errors import ConfigError, DataError
 from s2i.io import atomic_path
 
@@ -43,23 +44,28 @@ PAPER_SEEDS = (1, 42, 233, 3407, 9989)
 
 @dataclass(frozen=True)
 class Setting:
-    """One task setting, e.g. ``lift-10``: a simulated subset and its rollout horizon."""
+    """One task setting, e.g. ``lift-10``: a simulated subset and its rollout horizon (robomimic's
+    ``experiment.rollout.horizon``, 400 for every task; each episode's success step is recorded, so
+    success within a shorter horizon comes from the same rollouts)."""
 
     name: str
     task: str  # s2i.sim task: lift, can, square
     env_name: str  # robosuite env
-    horizon: int
+
+    @property
+    def horizon(self) -> int:
+        return horizon_for(self.env_name)
 
 
 SETTINGS: dict[str, Setting] = {
     s.name: s
     for s in (
-        Setting("lift-10", "lift", "Lift", 200),
-        Setting("lift-30", "lift", "Lift", 200),
-        Setting("can-30", "can", "PickPlaceCan", 400),
-        Setting("can-100", "can", "PickPlaceCan", 400),
-        Setting("square-50", "square", "NutAssemblySquare", 400),
-        Setting("square-150", "square", "NutAssemblySquare", 400),
+        Setting("lift-10", "lift", "Lift"),
+        Setting("lift-30", "lift", "Lift"),
+        Setting("can-30", "can", "PickPlaceCan"),
+        Setting("can-100", "can", "PickPlaceCan"),
+        Setting("square-50", "square", "NutAssemblySquare"),
+        Setting("square-150", "square", "NutAssemblySquare"),
     )
 }
 
@@ -82,6 +88,8 @@ class Profile:
             1e-4, 100; Diffusion Policy: 1e-4, 256).
         episodes: start states rolled out per checkpoint and seed (the paper: 50).
         last_n: checkpoints averaged for the "last-N" figure (the paper: 10).
+        early_episodes: start states rolled out at the checkpoints before the last ``last_n``
+            (None: ``episodes``; 0: those checkpoints are not evaluated, only trained through).
         data_seed: seed of the simulated datasets and of the S2I pipeline.
         expert_demos: size of the expert reference set D* (the paper: 3).
         workers: processes running cells in parallel.
@@ -109,6 +117,7 @@ class Profile:
     policy: str = "bc_rnn"
     policy_options: dict = field(default_factory=dict)
     operators: str = "v2"
+    early_episodes: int | None = None
     description: str = ""
 
     def __post_init__(self) -> None:
@@ -126,6 +135,8 @@ class Profile:
             raise ConfigError(f"last_n ({self.last_n}) must be between 1 and the number of checkpoints ({n_ckpt})")
         if self.episodes < 1 or self.workers < 1 or self.batch_size < 1:
             raise ConfigError("episodes, workers and batch_size must be >= 1")
+        if self.early_episodes is not None and not 0 <= self.early_episodes <= self.episodes:
+            raise ConfigError(f"early_episodes must be between 0 and episodes ({self.episodes}), got {self.early_episodes}")
         if not self.learning_rate > 0:
             raise ConfigError(f"learning_rate must be > 0, got {self.learning_rate}")
         if self.operators not in ("v1", "v2"):
@@ -154,7 +165,20 @@ class Profile:
 
     @property
     def checkpoints(self) -> list[int]:
+        """The iterations at which the trainer stops (evaluated or not, see :meth:`episodes_at`)."""
         return checkpoints_of(self.iterations, self.checkpoint_every)
+
+    @property
+    def evaluated(self) -> list[int]:
+        """The checkpoints that are rolled out (``episodes_at(it) > 0``)."""
+        return [it for it in self.checkpoints if self.episodes_at(it)]
+
+    def episodes_at(self, iteration: int) -> int:
+        """Start states rolled out at checkpoint ``iteration``: ``episodes`` in the last-N window,
+        ``early_episodes`` before it."""
+        if iteration in self.checkpoints[-self.last_n:] or self.early_episodes is None:
+            return self.episodes
+        return self.early_episodes
 
     def cells(self) -> list["Cell"]:
         """Every cell, seed-major so that a partial run holds complete seeds for all methods."""
@@ -168,9 +192,10 @@ class Profile:
         keys = ("iterations", "checkpoint_every", "learning_rate", "batch_size", "episodes", "data_seed", "expert_demos",
                 "policy", "policy_options")
         fields = {k: getattr(self, k) for k in keys}
-        # v2 profiles keep the fingerprint they had before the field existed (the calibration's
-        # finished v2 cells stay valid); v1 data gets a fingerprint of its own.
-        if self.operators != "v2":
+        # The rollout horizons and the start states rolled out at each checkpoint change a cell's records too.
+        fields["horizons"] = {name: s.horizon for name, s in SETTINGS.items()}
+        fields["episodes_at"] = [self.episodes_at(it) for it in self.checkpoints]
+        if self.operators != "v2":  # the field came after v2 profiles' first cells
             fields["operators"] = self.operators
         blob = json.dumps(fields, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:12]
@@ -208,19 +233,22 @@ _FULL = Profile(
 
 PROFILES: dict[str, Profile] = {
     "quick": _QUICK,
-    # Issue 11's decisive comparison: the paper's 3 seeds x 50 start states on the two settings,
-    # long enough for Can (Lift's curve shows where it flattens), every peer and S2I variant.
+    # The decisive comparison: the paper's 5 seeds x 50 start states on the two settings at
+    # robomimic's horizon, 8 checkpoints over the second half of training (best and last-8 mean).
+    # Can-30 runs the same at 48k iterations, a checkpoint every 3k (--iterations, --checkpoint-every).
     "decisive": replace(
         _QUICK,
         name="decisive",
-        methods=("original", "s2i", "s2i_hold", "l2d_oracle", "awe", "demo_discard", "seg_discard"),
-        seeds=(1, 42, 233),
+        methods=("original", "s2i", "s2i_target", "demo_discard", "l2d_oracle"),
+        seeds=PAPER_SEEDS,
         iterations=16_000,
-        checkpoint_every=4000,
+        checkpoint_every=1000,
         episodes=50,
-        description="issue 11's decisive grid: Lift-10 and Can-30; Original, S2I (and with the grasp held), "
-        "L2D (oracle), AWE, demo- and segment-level selection (add s2i_target, sal, deminf with --methods); "
-        "seeds 1, 42, 233; BC-RNN 16k iterations of batch 32 at lr 1e-3; 50 start states at 4k, 8k, 12k, 16k; last 2",
+        last_n=8,
+        early_episodes=0,
+        description="Lift-10 and Can-30; Original, S2I (speed and target relabeling), demo-level selection with "
+        "S2I's selector, L2D (oracle) (more with --methods); the paper's 5 seeds; BC-RNN 16k iterations of batch 32 "
+        "at lr 1e-3; 50 start states at each of the last 8 checkpoints (9k-16k), horizon 400; best and last-8 mean",
     ),
     # Diffusion Policy on the quick grid: its own (CPU-sized) network, optimizer settings and checkpoints.
     "quick-dp": replace(
@@ -404,18 +432,21 @@ def _run_cell(job: CellJob) -> dict:
     for it, policy in trainer.train(Path(job.dataset), cell.seed, **({"state": partial} if resumable else {})):
         t1 = time.perf_counter()
         t_train += t1 - t0
-        rng_state = torch.get_rng_state()  # rollouts reseed torch per episode; training must not notice
-        res = rollout.evaluate(env, policy, cell.seed, prof.episodes, setting.horizon)
-        torch.set_rng_state(rng_state)
+        episodes = prof.episodes_at(it)  # 0: trained through, not evaluated (before the last-N window)
+        if episodes:
+            rng_state = torch.get_rng_state()  # rollouts reseed torch per episode; training must not notice
+            res = rollout.evaluate(env, policy, cell.seed, episodes, setting.horizon)
+            torch.set_rng_state(rng_state)
+            sr = sum(r.success for r in res) / len(res)
+            checkpoints.append({
+                "iteration": it, "success_rate": sr, "successes": int(sum(r.success for r in res)),
+                "episodes": len(res), "mean_steps": float(sum(r.steps for r in res) / len(res)),
+                "success": [bool(r.success) for r in res], "steps": [int(r.steps) for r in res],
+            })
         t0 = time.perf_counter()
         t_eval += t0 - t1
-        sr = sum(r.success for r in res) / len(res)
-        checkpoints.append({
-            "iteration": it, "success_rate": sr, "successes": int(sum(r.success for r in res)),
-            "episodes": len(res), "mean_steps": float(sum(r.steps for r in res) / len(res)),
-            "success": [bool(r.success) for r in res],
-        })
-        _log(f"  {cell.label}: iteration {it}: success {sr:.2f} (train {t_train:.0f} s, eval {t_eval:.0f} s)")
+        if episodes:
+            _log(f"  {cell.label}: iteration {it}: success {sr:.2f} (train {t_train:.0f} s, eval {t_eval:.0f} s)")
         if resumable:
             partial.mkdir(parents=True, exist_ok=True)
             with atomic_path(partial / "checkpoints.json") as tmp:
@@ -425,13 +456,44 @@ def _run_cell(job: CellJob) -> dict:
     record = {
         **asdict(cell), "policy": prof.policy, "fingerprint": prof.fingerprint(), "utilization": job.utilization,
         "data_digest": job.digest, "checkpoints": checkpoints, "train_s": round(t_train, 1), "eval_s": round(t_eval, 1),
-        "horizon": setting.horizon, "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "horizon": setting.horizon, "machine": machine(), "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
     with atomic_path(Path(job.result_path)) as tmp:
         tmp.write_text(json.dumps(record, indent=1))
     if partial.is_dir():
         shutil.rmtree(partial)
     return record
+
+
+def machine() -> dict:
+    """What a cell ran on: CPU model and family, and the versions of what trains and simulates.
+    Floating point differs between CPU families (training, the selector's fit), so two machines
+    give two draws of the same seed: the record says which draw a cell is."""
+    import platform
+
+    import numpy
+    import torch
+
+    cpu: dict[str, str] = {}
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = line.partition(":")
+            key = key.strip()
+            if key in ("model name", "cpu family", "model") and key not in cpu:
+                cpu[key] = value.strip()
+    except OSError:
+        pass
+    try:
+        import mujoco
+
+        mujoco_version = mujoco.__version__
+    except ImportError:
+        mujoco_version = ""
+    return {
+        "cpu": cpu.get("model name", platform.processor()), "cpu_family": cpu.get("cpu family", ""),
+        "cpu_model": cpu.get("model", ""), "torch": torch.__version__, "mujoco": mujoco_version,
+        "numpy": numpy.__version__,
+    }
 
 
 def _partial_cell(partial: Path, job: CellJob) -> tuple[list[dict], float, float]:

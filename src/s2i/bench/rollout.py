@@ -24,9 +24,10 @@ import numpy as np
 from s2i.bench.policies import OBS_KEYS, Policy
 from s2i.errors import ConfigError, DataError, MissingDependencyError
 
-#: robosuite env name -> rollout horizon in steps (robomimic evaluates Can and Square with 400;
-#: Lift demos are shorter, so 200 leaves a failing Lift policy room to recover at half the cost).
-HORIZONS = {"Lift": 200, "PickPlaceCan": 400, "NutAssemblySquare": 400}
+#: robosuite env name -> rollout horizon in steps: robomimic's (its base config's
+#: ``experiment.rollout.horizon``) for every task. A tighter horizon would reward fast demos, not
+#: only clean ones, and S2I makes demos faster.
+HORIZONS = {"Lift": 400, "PickPlaceCan": 400, "NutAssemblySquare": 400}
 
 #: Range of absolute targets the controller accepts (metres / radians): wide enough for any pose
 #: (robosuite clips actions to ``input_min..input_max``, [-1, 1] in the delta config).

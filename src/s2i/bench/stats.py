@@ -82,40 +82,88 @@ def gain_ci(success: np.ndarray, reference: np.ndarray, n_boot: int = N_BOOT, se
     return {"mean": float(point), "ci95": [float(lo), float(hi)]}
 
 
-def success_matrix(records, checkpoint: int | None = None) -> tuple[np.ndarray, list[int]]:
-    """(S, E) successes of one (method, setting)'s cell records at ``checkpoint`` (None: the last).
+#: How a cell's checkpoints become one figure per start state (paper, section IV-A): the mean
+#: over the last N evaluated checkpoints, the best checkpoint, or the last one.
+READINGS = ("last_n", "best", "last")
 
-    Rows are ordered by seed, so two methods' matrices pair up when they have the same seeds.
+
+def _successes(ck: dict, within: int | None) -> np.ndarray:
+    """(E,) successes of one checkpoint; with ``within``, success at step <= ``within`` only."""
+    s = np.asarray(ck["success"], dtype=bool)
+    if within is None:
+        return s
+    if "steps" not in ck:
+        raise DataError(f"checkpoint {ck['iteration']} has no per-episode steps: success within {within} steps is unknown")
+    return s & (np.asarray(ck["steps"]) <= within)
+
+
+def success_matrix(
+    records, checkpoint: int | None = None, reading: str = "last", last_n: int = 1, within: int | None = None
+) -> tuple[np.ndarray, list[int]]:
+    """(S, E) success of one (method, setting)'s cell records, one row per seed (ordered by
+    seed, so two methods' matrices pair up when they have the same seeds).
+
+    Args:
+        checkpoint: this iteration alone (``reading`` is then ignored).
+        reading: ``"last"`` (the last checkpoint), ``"last_n"`` (per start state, the mean over the
+            last ``last_n`` checkpoints: a share, not a 0/1), ``"best"`` (per seed, the checkpoint
+            with the highest success rate, the earliest on a tie), all among the checkpoints
+            evaluated on the cell's full set of start states.
+        within: count a success only if it came within this many steps (a shorter horizon, read
+            from the same rollouts).
     """
+    if reading not in READINGS:
+        raise DataError(f"reading must be one of {', '.join(READINGS)}, got {reading!r}")
     recs = sorted(records, key=lambda r: r["seed"])
     if not recs:
         raise DataError("no cell records to aggregate")
     rows = []
     for r in recs:
         cks = r["checkpoints"]
-        ck = cks[-1] if checkpoint is None else next((c for c in cks if c["iteration"] == checkpoint), None)
-        if ck is None:
-            raise DataError(f"cell {r['method']}/{r['setting']}/seed {r['seed']} has no checkpoint at {checkpoint}")
-        rows.append(ck["success"])
+        label = f"cell {r['method']}/{r['setting']}/seed {r['seed']}"
+        if checkpoint is not None:
+            ck = next((c for c in cks if c["iteration"] == checkpoint), None)
+            if ck is None:
+                raise DataError(f"{label} has no checkpoint at {checkpoint}")
+            rows.append(_successes(ck, within).astype(np.float64))
+            continue
+        full = [c for c in cks if len(c["success"]) == len(cks[-1]["success"])]  # early checkpoints may have fewer
+        if reading == "last_n":
+            if len(full) < last_n:
+                raise DataError(f"{label} has {len(full)} checkpoints on its full start states, fewer than last_n = {last_n}")
+            rows.append(np.mean([_successes(c, within) for c in full[-last_n:]], axis=0))
+        elif reading == "best":
+            per_ck = [_successes(c, within) for c in full]
+            rows.append(per_ck[int(np.argmax([x.mean() for x in per_ck]))].astype(np.float64))
+        else:
+            rows.append(_successes(cks[-1], within).astype(np.float64))
     if len({len(x) for x in rows}) != 1:
         raise DataError("cells of one method were evaluated on different numbers of start states")
-    return np.asarray(rows, dtype=bool), [int(r["seed"]) for r in recs]
+    return np.asarray(rows, dtype=np.float64), [int(r["seed"]) for r in recs]
 
 
-def decisive_summary(records, reference: str = "original", checkpoint: int | None = None, seed: int = 0) -> dict:
+def decisive_summary(
+    records, reference: str = "original", checkpoint: int | None = None, seed: int = 0,
+    reading: str = "last", last_n: int = 1, within: int | None = None,
+) -> dict:
     """``{"settings": {setting: {method: success_ci(...), ..., "gains": {method: gain_ci(...)}, "gain": ...}}}``.
 
     Every method is compared with ``reference`` on the seeds both have finished; ``gain`` repeats
-    S2I's entry of ``gains``.
+    S2I's entry of ``gains``. ``checkpoint``, ``reading``, ``last_n`` and ``within`` choose the
+    figure per start state (:func:`success_matrix`).
     """
     groups: dict[tuple[str, str], list] = {}
     for r in records:
         if not all("success" in c for c in r["checkpoints"]):  # no per-start-state results: no interval
             continue
         groups.setdefault((r["setting"], r["method"]), []).append(r)
+
+    def matrix(recs):
+        return success_matrix(recs, checkpoint, reading, last_n, within)
+
     out: dict[str, dict] = {}
     for (setting, method), recs in sorted(groups.items()):
-        m, seeds = success_matrix(recs, checkpoint)
+        m, seeds = matrix(recs)
         entry = out.setdefault(setting, {})
         entry[method] = {**success_ci(m, seed=seed), "seeds": seeds}
         ref_recs = groups.get((setting, reference))
@@ -124,11 +172,12 @@ def decisive_summary(records, reference: str = "original", checkpoint: int | Non
         common = sorted(set(seeds) & {int(r["seed"]) for r in ref_recs})
         if not common:
             continue
-        a, _ = success_matrix([r for r in recs if r["seed"] in common], checkpoint)
-        b, _ = success_matrix([r for r in ref_recs if r["seed"] in common], checkpoint)
+        a, _ = matrix([r for r in recs if r["seed"] in common])
+        b, _ = matrix([r for r in ref_recs if r["seed"] in common])
         if a.shape == b.shape:
             entry.setdefault("gains", {})[method] = {**gain_ci(a, b, seed=seed), "seeds": common}
     for entry in out.values():  # the headline: S2I's gain (the issue's and the paper's figure)
         if "s2i" in entry.get("gains", {}):
             entry["gain"] = entry["gains"]["s2i"]
-    return {"settings": out, "reference": reference, "checkpoint": "last" if checkpoint is None else checkpoint}
+    return {"settings": out, "reference": reference, "checkpoint": reading if checkpoint is None else checkpoint,
+            "last_n": last_n, "within": within}

@@ -242,11 +242,13 @@ def write_all(records: Sequence[Mapping], out: Path, last_n: int, title: str | N
     write_csv(records, out / "results.csv")
     with atomic_path(out / "summary.json") as tmp:
         tmp.write_text(json.dumps(summary, indent=1, allow_nan=True))
-    ci = decisive_summary(records)
+    ci = decisive_summary(records, reading="last_n", last_n=last_n)
+    best = decisive_summary(records, reading="best")
     with atomic_path(out / "ci.json") as tmp:
-        tmp.write_text(json.dumps(ci, indent=1, allow_nan=True))
+        tmp.write_text(json.dumps({**ci, "best": best}, indent=1, allow_nan=True))
     with atomic_path(out / "table.md") as tmp:
-        tmp.write_text(markdown(summary, title) + "\nLast checkpoint, 95% bootstrap CI over seeds x start states "
-                       "(gain: paired with Original)\n\n" + ci_markdown(ci, summary["methods"]))
+        tmp.write_text(markdown(summary, title) + f"\nMean of the last {last_n} checkpoints, 95% bootstrap CI over seeds x "
+                       "start states (gain: paired with Original, by start state)\n\n" + ci_markdown(ci, summary["methods"])
+                       + "\nBest checkpoint per seed, the same intervals\n\n" + ci_markdown(best, summary["methods"]))
     plot(summary, out / "success.png")
     return summary

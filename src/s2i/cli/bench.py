@@ -40,6 +40,9 @@ def run(
     learning_rate: Optional[float] = typer.Option(None, "--learning-rate", help="Training learning rate."),
     episodes: Optional[int] = typer.Option(None, "--episodes", help="Start states per checkpoint and seed."),
     last_n: Optional[int] = typer.Option(None, "--last-n", help="Checkpoints averaged in the last-N figure."),
+    early_episodes: Optional[int] = typer.Option(
+        None, "--early-episodes", help="Start states at the checkpoints before the last N (0: not evaluated)."
+    ),
     workers: Optional[int] = typer.Option(None, "--workers", "-j", help="Worker processes (one core each)."),
     operators: Optional[str] = typer.Option(
         None, "--operators", help="Operator model of the simulated data: v2 (default) or v1 (the data of results before 2026-12-15)."
@@ -63,6 +66,7 @@ def run(
         learning_rate=learning_rate,
         episodes=episodes,
         last_n=last_n,
+        early_episodes=early_episodes,
         workers=workers,
         operators=operators,
     )
