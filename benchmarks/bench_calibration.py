@@ -3,7 +3,7 @@
 Per task (Lift, Can) it generates one dataset with the default operator model (v2) and an equal
 number of demos per level, splits it into ``better_only``, ``okay_only`` and ``worse_only``
 training sets, and trains BC-RNN on each with the policy benchmark's own cells
-(:func:`s2i.bench.protocol.run_cell`: the same trainer, the same fixed start states per seed,
+(:func:`s2i_eval.bench.protocol.run_cell`: the same trainer, the same fixed start states per seed,
 the same rollouts and horizons: Lift 200 steps, Can 400), the same iterations for every level.
 robomimic's study (Mandlekar et al. 2021, "What Matters in Learning from Offline Human
 Demonstrations") found data of lower-quality operators trains worse policies; the target here is
@@ -49,13 +49,13 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from s2i.bench import cost, protocol
+from s2i_eval.bench import cost, protocol
 from s2i.errors import ConfigError, S2IError
 from s2i.io import atomic_path
-from s2i.sim import load_ground_truth
-from s2i.sim.hdf5 import ground_truth_path
-from s2i.sim.operators import LEVELS
-from s2i.sim.subsets import POOL_SIZE, pool_assignment
+from s2i_eval.sim import load_ground_truth
+from s2i_eval.sim.hdf5 import ground_truth_path
+from s2i_eval.sim.operators import LEVELS
+from s2i_eval.sim.subsets import POOL_SIZE, pool_assignment
 
 RESULTS = Path(__file__).parent / "results" / "operator_calibration.json"
 #: Benchmark setting whose rollout horizon (and env) each task's cells use.
@@ -73,7 +73,7 @@ TARGET_RATIO = 0.6
 
 
 def balanced_ids(task: str, per_level: int) -> list[int]:
-    """The first ``per_level`` pool IDs of each level (the MH-like pool of :mod:`s2i.sim.subsets`)."""
+    """The first ``per_level`` pool IDs of each level (the MH-like pool of :mod:`s2i_eval.sim.subsets`)."""
     levels, _ = pool_assignment(task, np.arange(1, POOL_SIZE + 1))
     return sorted(int(i) + 1 for lv in range(len(LEVELS)) for i in np.flatnonzero(levels == lv)[:per_level])
 
@@ -153,7 +153,7 @@ def split_levels(mixed: Path, d: Path) -> dict[str, Path]:
 
 def prepare_task(task: str, per_level: int, seed: int, workers: int, out: Path) -> tuple[dict[str, Path], dict]:
     """Generate (or reuse) the task's v2 dataset; return the level files and data.json's content."""
-    from s2i.sim import generate_dataset
+    from s2i_eval.sim import generate_dataset
 
     d = out / "data" / task
     d.mkdir(parents=True, exist_ok=True)

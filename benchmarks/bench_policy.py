@@ -26,7 +26,7 @@ import time
 from datetime import date
 from pathlib import Path
 
-from s2i.bench import cost, protocol, tables
+from s2i_eval.bench import cost, protocol, tables
 
 
 def main() -> None:

@@ -2,7 +2,7 @@
 
 For each method (default: ``original``, ``s2i``, ``s2i_target``, ``s2i_reseq``, ``s2i_norelabel``)
 the benchmark's transform is applied to a simulated dataset and its S2I annotation, then every
-written demo is replayed open loop in robosuite from its first recorded state (``s2i.sim``'s
+written demo is replayed open loop in robosuite from its first recorded state (``s2i_eval.sim``'s
 replay check): the task success at the end, and the grip site's mean distance to the optimized
 path (the demo's kept positions, resampled by arc length) as a measure of how closely the
 actions follow tau'. Also the share of relabeled steps whose command sits at the full-scale limit.
@@ -30,7 +30,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import h5py  # noqa: E402
 import numpy as np  # noqa: E402
 
-from s2i.bench.methods import apply_method  # noqa: E402
+from s2i_eval.bench.methods import apply_method  # noqa: E402
 
 DEFAULT_METHODS = ("original", "s2i", "s2i_target", "s2i_reseq", "s2i_norelabel")
 
@@ -53,7 +53,7 @@ def _distance_to(points: np.ndarray, path: np.ndarray) -> float:
 
 def replay_file(path: Path, kept_paths: dict[str, np.ndarray]) -> list[dict]:
     """Replay every demo of a method's file; per demo: success, steps, distance to tau'."""
-    from s2i.sim import env as E
+    from s2i_eval.sim import env as E
 
     with h5py.File(path, "r") as f:
         args = json.loads(f["data"].attrs["env_args"])

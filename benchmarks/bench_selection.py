@@ -13,7 +13,7 @@ Sources (``--source``):
   least max(5, 20 %) of its steps do. The experts are separate clean demos.
 * ``sim``: a dataset written by ``s2i sim generate ... --expert-demos M`` (robosuite operators);
   ``--data X.hdf5`` with ``X.gt.hdf5`` beside it, experts from ``X_expert.hdf5`` (or
-  ``--experts-data``). Ground truth: ``s2i.sim.segment_ground_truth`` (> 20 % of steps flagged).
+  ``--experts-data``). Ground truth: ``s2i_eval.sim.segment_ground_truth`` (> 20 % of steps flagged).
 
 Suite mode (``--seeds`` and/or several ``--data LABEL=PATH``, sim only): every dataset x expert
 count x seed of ``SelectionConfig`` (the seed of ``s2i run``) is one fit; it reports low-quality F1,
@@ -65,7 +65,7 @@ def load_synthetic(task: str, n_demos: int, low_fraction: float, max_experts: in
 
 def load_sim(data: Path, experts_data: Path | None, max_experts: int):
     from s2i.formats import open_dataset
-    from s2i.sim import load_ground_truth, segment_ground_truth
+    from s2i_eval.sim import load_ground_truth, segment_ground_truth
 
     experts_data = experts_data or data.with_name(data.stem + "_expert.hdf5")
     gt = load_ground_truth(data.with_suffix(".gt.hdf5"))

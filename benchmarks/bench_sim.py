@@ -1,4 +1,4 @@
-"""Benchmark of the simulated mixed-quality data (``s2i.sim``).
+"""Benchmark of the simulated mixed-quality data (``s2i_eval.sim``).
 
 Per task it measures:
 
@@ -32,12 +32,12 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from s2i.sim import load_ground_truth
-from s2i.sim.generate import _runner, generate_dataset
-from s2i.sim.hdf5 import ground_truth_path
-from s2i.sim.operators import LEVELS
-from s2i.sim.rollout import ROLE_EXPERT, ROLE_MIXED, demo_seed
-from s2i.sim.subsets import POOL_SIZE, pool_assignment
+from s2i_eval.sim import load_ground_truth
+from s2i_eval.sim.generate import _runner, generate_dataset
+from s2i_eval.sim.hdf5 import ground_truth_path
+from s2i_eval.sim.operators import LEVELS
+from s2i_eval.sim.rollout import ROLE_EXPERT, ROLE_MIXED, demo_seed
+from s2i_eval.sim.subsets import POOL_SIZE, pool_assignment
 
 RESULTS = Path(__file__).parent / "results"
 

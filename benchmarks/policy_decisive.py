@@ -6,7 +6,7 @@ checkpoint every 16k; a profile's folder holds one configuration) and keeps thos
 their setting's budget (Lift-10: 16k iterations, the decisive profile; Can-30: 48k, where the
 budget probe's Original curve flattened, ``benchmarks/results/can_budget``). Success at the last
 checkpoint with a 95 % bootstrap CI over seeds x start states, and each method's gain over
-Original paired on the seeds both finished, are the library's (``s2i.bench.stats.decisive_summary``,
+Original paired on the seeds both finished, are the library's (``s2i_eval.bench.stats.decisive_summary``,
 the figures of ``s2i bench table``). The file says which cells of the grid (the issue's six
 methods x 3 seeds x 2 settings) are still missing; other methods with finished cells (ablations,
 SAL, DemInf) are reported too. ``s2i_against`` gives, per setting, S2I's gain over each baseline
@@ -80,8 +80,8 @@ def main() -> None:
                     help="the Diffusion Policy cells' folder (item 4; a missing one holds no cells)")
     ap.add_argument("--out", type=Path, default=RESULTS / "policy_decisive.json")
     args = ap.parse_args()
-    from s2i.bench.protocol import cell_records
-    from s2i.bench.stats import decisive_summary
+    from s2i_eval.bench.protocol import cell_records
+    from s2i_eval.bench.stats import decisive_summary
     from s2i.io import atomic_path
 
     def at_budget(folders: list[Path], budget: dict[str, int]) -> list[dict]:

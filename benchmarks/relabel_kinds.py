@@ -31,7 +31,7 @@ def main() -> int:
     from s2i.formats import open_dataset
     from s2i.optimization import OptimizationConfig
     from s2i.optimization.relabel import optimize_episode
-    from s2i.sim import ground_truth_path, load_ground_truth, segment_ground_truth
+    from s2i_eval.sim import ground_truth_path, load_ground_truth, segment_ground_truth
 
     gt = load_ground_truth(ground_truth_path(args.mixed))
     kinds = gt.kinds

@@ -30,7 +30,7 @@ def segment_rows(path: Path) -> list[tuple[str, str, str, bool]]:
     """(level, place, dominant kind or "none", truly low) per segment, in the suite's order."""
     from s2i.formats import open_dataset
     from s2i.segmentation import segment_episode
-    from s2i.sim import load_ground_truth, segment_ground_truth
+    from s2i_eval.sim import load_ground_truth, segment_ground_truth
 
     gt = load_ground_truth(path.with_suffix(".gt.hdf5"))
     rows = []

@@ -2,7 +2,7 @@
 
 `bench_selection.py` fits selectors of its own; this script reads the labels a finished run wrote
 (the `s2i_quality` of each segment of an s2i robomimic output, e.g. a benchmark cell's
-`data/<setting>/s2i_annotated.hdf5`) and compares them with `s2i.sim.segment_ground_truth` of the
+`data/<setting>/s2i_annotated.hdf5`) and compares them with `s2i_eval.sim.segment_ground_truth` of the
 mixed dataset it was made from (`MIXED.gt.hdf5` beside it). It prints one line per demo (level,
 predicted and true label strings, the vote scores, each segment's pace: the median step of the
 end effector in mm) and the low-quality F1, per level too, the mean pace of the clean segments
@@ -31,7 +31,7 @@ def run_labels(annotated: Path, mixed: Path) -> list[dict]:
     """One record per demo: level, boundaries, predicted and true low flags, scores."""
     from s2i.episode import LOW
     from s2i.formats import open_dataset
-    from s2i.sim import ground_truth_path, load_ground_truth, segment_ground_truth
+    from s2i_eval.sim import ground_truth_path, load_ground_truth, segment_ground_truth
 
     gt = load_ground_truth(ground_truth_path(mixed))
     rows = []

@@ -56,7 +56,7 @@ def _load(label: str, path: Path, max_experts: int, image_keys: Sequence[str] = 
     from s2i.episode import KeyMap
     from s2i.formats import open_dataset
     from s2i.segmentation import segment_episode, segments_of
-    from s2i.sim import load_ground_truth, segment_ground_truth
+    from s2i_eval.sim import load_ground_truth, segment_ground_truth
 
     gt = load_ground_truth(path.with_suffix(".gt.hdf5"))
     keys = KeyMap(images=tuple(image_keys))

@@ -1,35 +1,60 @@
-"""The package's shape: no import cycles (lazy imports inside functions count too), small modules."""
+"""The packages' shape: the product (``s2i``) never imports the evaluation harness (``s2i_eval``);
+no import cycles (lazy imports inside functions count too); small modules."""
 
 from __future__ import annotations
 
 import ast
 from pathlib import Path
 
-SRC = Path(__import__("s2i").__file__).resolve().parent
+PACKAGES = ("s2i", "s2i_eval")  # the product, the evaluation harness
 MAX_LINES = 650  # "< ~600 lines": room for a docstring more, not for a second module's worth
 
 
-def _modules() -> dict[str, Path]:
+def _modules(packages: tuple[str, ...] = PACKAGES) -> dict[str, Path]:
     mods = {}
-    for p in SRC.rglob("*.py"):
-        parts = ("s2i", *p.relative_to(SRC).with_suffix("").parts)
-        mods[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = p
+    for package in packages:
+        src = Path(__import__(package).__file__).resolve().parent
+        for p in src.rglob("*.py"):
+            parts = (package, *p.relative_to(src).with_suffix("").parts)
+            mods[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = p
     return mods
+
+
+def _imports(path: Path) -> set[str]:
+    """Every module name ``path`` imports, at the top or inside functions, with ``from x import y``
+    counted as both ``x`` and ``x.y``."""
+    out: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            out |= {node.module, *(f"{node.module}.{a.name}" for a in node.names)}
+        elif isinstance(node, ast.Import):
+            out |= {a.name for a in node.names}
+    return out
 
 
 def _graph(mods: dict[str, Path]) -> dict[str, set[str]]:
     graph: dict[str, set[str]] = {m: set() for m in mods}
     for m, p in mods.items():
-        for node in ast.walk(ast.parse(p.read_text())):
-            if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-                targets = [node.module, *(f"{node.module}.{a.name}" for a in node.names)]
-            elif isinstance(node, ast.Import):
-                targets = [a.name for a in node.names]
-            else:
-                continue
-            # A package importing its own submodules (registration) is not a cycle by itself.
-            graph[m] |= {t for t in targets if t in mods and t != m and not t.startswith(m + ".")}
+        # A package importing its own submodules (registration) is not a cycle by itself.
+        graph[m] = {t for t in _imports(p) if t in mods and t != m and not t.startswith(m + ".")}
     return graph
+
+
+def _crossing(mods: dict[str, Path], forbidden: str) -> dict[str, list[str]]:
+    """Modules of ``mods`` that import anything of package ``forbidden``, with what they import."""
+    hits = {m: sorted(t for t in _imports(p) if t == forbidden or t.startswith(forbidden + ".")) for m, p in mods.items()}
+    return {m: t for m, t in hits.items() if t}
+
+
+def test_the_product_never_imports_the_harness():
+    assert _crossing(_modules(("s2i",)), "s2i_eval") == {}
+
+
+def test_the_boundary_check_finds_a_planted_import(tmp_path):
+    planted = tmp_path / "planted.py"
+    planted.write_text("def f():\n    from s2i_eval.bench import protocol\n")
+    assert _crossing({"s2i.planted": planted}, "s2i_eval") == {"s2i.planted": ["s2i_eval.bench", "s2i_eval.bench.protocol"]}
+    assert _crossing({"s2i.ok": planted}, "s2i_evaluation") == {}
 
 
 def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:

@@ -9,10 +9,16 @@ import os
 # to 16k; docs/results.md, "LeRobot writer"). A pool the user chose is kept.
 os.environ.setdefault("ARROW_DEFAULT_MEMORY_POOL", "jemalloc")
 
+from importlib.metadata import entry_points  # noqa: E402
+
 import typer  # noqa: E402
 
-from s2i.cli import bench, common, core, report, run, sim  # noqa: E402
+from s2i.cli import common, core, report, run  # noqa: E402
 from s2i.cli.common import handle_errors  # noqa: E402
+
+#: Entry point group through which other installed packages add command groups (the evaluation
+#: harness adds ``sim`` and ``bench``); each entry point names a typer app.
+PLUGIN_GROUP = "s2i.commands"
 
 app = typer.Typer(
     name="s2i",
@@ -25,8 +31,9 @@ app = typer.Typer(
 core.register(app)
 app.command(name="run")(handle_errors(run.run))
 report.register(app)
-app.add_typer(sim.app, name="sim")
-app.add_typer(bench.app, name="bench")
+for _plugin in sorted(entry_points(group=PLUGIN_GROUP), key=lambda e: e.name):
+    # Listed after s2i's own commands, under a panel of their own.
+    app.add_typer(_plugin.load(), name=_plugin.name, rich_help_panel="Evaluation harness")
 
 
 def main() -> None:  # pragma: no cover - console script

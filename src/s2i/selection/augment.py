@@ -239,7 +239,7 @@ def reach_profile(p: np.ndarray, rng: np.random.Generator, amount: float) -> np.
     """The same path retimed towards a bell-shaped speed profile (a positive).
 
     New step k of L replays the path at time ``(L - 1) phi(k / (L - 1))``, phi the blend
-    ``(1 - s) u + s (10 u^3 - 15 u^4 + 6 u^5)`` (:func:`s2i.sim.operators_v2.time_scaling`'s
+    ``(1 - s) u + s (10 u^3 - 15 u^4 + 6 u^5)`` (:func:`s2i_eval.sim.operators_v2.time_scaling`'s
     minimum-jerk curve), s uniform in 0..``amount``: slow at both ends, up to 1.875x the mean
     speed in the middle; monotone, so it never stops or turns back.
 

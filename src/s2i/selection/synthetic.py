@@ -10,7 +10,7 @@ more than 6 mm off, ...) are marked in a per-step ground-truth mask.
 
 The perturbations here are deliberately *not* the functions of ``augment.py`` (different shapes
 and magnitudes, in metres), so the benchmark does not grade the selector on its own training
-distribution. ``s2i.sim`` (robosuite operators) is the realistic source when available.
+distribution. ``s2i_eval.sim`` (robosuite operators) is the realistic source when available.
 """
 
 from __future__ import annotations
