@@ -189,7 +189,7 @@ def run(
     mixed = Path(mixed).resolve()
     expert_path = Path(expert).resolve() if expert is not None else mixed
     if expert is None and expert_demos is None:
-        raise ConfigError("give the expert demos: a separate dataset (--expert) or their names / filter key")
+        raise ConfigError("give the expert demos: a separate dataset (--expert) or their names / filter key (--expert-demos)")
     if config.selection is None:
         config = replace(config, selection=SelectionConfig())
     fmt = get_format(format, mixed)
@@ -274,12 +274,12 @@ def _check_expert_set(ex_names: Sequence[str], names: Sequence[str], same_file: 
         warnings.warn(
             f"every demo being processed ({len(names)}) is also an expert demo, so S2I judges the data against "
             "itself and will call most of it high quality; give a handful (paper: 3) of your best demos with "
-            "--expert (names, a filter key, or a separate file)", S2IWarning, stacklevel=3,
+            "--expert-demos (names or a filter key) or --expert (a separate file)", S2IWarning, stacklevel=3,
         )
     elif len(ex_names) > MAX_EXPERTS:
         warnings.warn(
             f"the expert set holds {len(ex_names)} demos; S2I is meant to use a handful (paper: 3) of the best "
-            "demos as D*: pass fewer with --expert/--expert-demos if these are not all expert quality",
+            "demos as D*: pass fewer with --expert-demos if these are not all expert quality",
             S2IWarning, stacklevel=3,
         )
 

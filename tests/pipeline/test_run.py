@@ -76,19 +76,23 @@ def test_run_is_deterministic(tmp_path, data):
 
 def test_expert_inside_the_same_file(tmp_path, data):
     mixed, _ = data
-    r = run(mixed, "--expert", "demo_0,demo_2", "-o", tmp_path / "o.hdf5", *FAST)
+    r = run(mixed, "--expert-demos", "demo_0,demo_2", "-o", tmp_path / "o.hdf5", *FAST)
     assert r.exit_code == 0, r.output
 
 
-@pytest.mark.parametrize("expert_arg, message", [
-    ("nope_key", "no episode or filter key"),
-    ("missing/expert.hdf5", "does not exist"),
+@pytest.mark.parametrize("args, message", [
+    (("--expert-demos", "nope_key"), "no episode or filter key"),
+    (("--expert", "missing/expert.hdf5"), "expert dataset missing/expert.hdf5 does not exist"),
+    # a mistyped file name is never taken for demo names
+    (("--expert", "expert.hdf"), "expert dataset expert.hdf does not exist"),
+    # names given where a path goes: refused, with the option that takes names
+    (("--expert", "demo_0,demo_2"), "use --expert-demos demo_0,demo_2"),
 ])
-def test_bad_expert(tmp_path, data, expert_arg, message):
+def test_bad_expert(tmp_path, data, args, message):
     mixed, _ = data
     out = tmp_path / "o.hdf5"
-    r = run(mixed, "--expert", expert_arg, "-o", out, *FAST)
-    assert r.exit_code == 2 and message in r.output
+    r = run(mixed, *args, "-o", out, *FAST)
+    assert r.exit_code == 2 and message in r.output, r.output
     assert not out.exists() and not (tmp_path / "o_s2i").exists()
 
 
@@ -128,7 +132,7 @@ def test_self_training_scores_the_mixed_demos_but_not_the_experts(tmp_path, data
 
     monkeypatch.setattr(SegmentSelector, "_self_train", spy)
     ckpt = tmp_path / "model.pt"
-    r = run(mixed, "--expert", "demo_0,demo_2", "-o", tmp_path / "o.hdf5", "--self-training", "0.5",
+    r = run(mixed, "--expert-demos", "demo_0,demo_2", "-o", tmp_path / "o.hdf5", "--self-training", "0.5",
             "--checkpoint", ckpt, *FAST)
     assert r.exit_code == 0, r.output
     assert seen == ["demo_1", "demo_3", "demo_4", "demo_5"]

@@ -30,7 +30,7 @@ def test_report_numbers_match_the_written_dataset(tmp_path: Path) -> None:
     pytest.importorskip("torch")
     src = synthetic.write_robomimic(tmp_path / "in.hdf5", synthetic.synthetic_episodes(lengths=(40, 45, 38, 50, 42)))
     out = tmp_path / "out.hdf5"
-    r = CliRunner().invoke(app, ["run", str(src), "--expert", "demo_0", "-o", str(out), *FAST])
+    r = CliRunner().invoke(app, ["run", str(src), "--expert-demos", "demo_0", "-o", str(out), *FAST])
     assert r.exit_code == 0, r.output
     page = (tmp_path / "out_s2i" / "report" / "index.html").read_text()
     # Recount everything from the dataset s2i wrote.
@@ -83,7 +83,7 @@ def test_run_on_a_dataset_written_by_lerobot(tmp_path: Path, monkeypatch: pytest
     out = tmp_path / "out_lerobot"
     keys = ["--eef-pos-key", "observation.state[0:3]", "--eef-quat-key", "observation.state[3:7]",
             "--gripper-key", "observation.state[7:9]"]
-    r = CliRunner().invoke(app, ["run", str(src), "--expert", "episode_0", "-o", str(out), "--no-report", *keys, *FAST])
+    r = CliRunner().invoke(app, ["run", str(src), "--expert-demos", "episode_0", "-o", str(out), "--no-report", *keys, *FAST])
     assert r.exit_code == 0, r.output
     # LeRobot reads the output back, and the actions it trains on are finite and as long as the input.
     lerobot_dataset = require("lerobot.datasets.lerobot_dataset")

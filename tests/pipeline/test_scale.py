@@ -268,7 +268,7 @@ def test_run_on_a_columnar_format_records_every_demo(tmp_path):
     # annotations; the run must still record every demo and the time spent.
     pytest.importorskip("torch")
     store = synthetic.write_zarr(tmp_path / "in_zarr", synthetic.synthetic_episodes([40, 55, 33, 61, 47], seed=3))
-    r = CliRunner().invoke(app, ["run", str(store), "--expert", "episode_0,episode_1", "-o", str(tmp_path / "out_zarr"),
+    r = CliRunner().invoke(app, ["run", str(store), "--expert-demos", "episode_0,episode_1", "-o", str(tmp_path / "out_zarr"),
                                  "--min-gap", "5", *FAST])
     assert r.exit_code == 0, r.output
     summary = json.loads((tmp_path / "out_zarr_s2i" / "summary.json").read_text())

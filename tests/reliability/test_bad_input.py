@@ -239,7 +239,7 @@ class Case:
 OPT = ("optimize", "{in}", "-o", "{out}", "-q")
 LEROBOT_OPT = (*OPT, "--eef-pos-key", "observation.state[0:3]", "--eef-quat-key", "observation.state[3:7]",
                "--gripper-key", "observation.state[7:9]")
-RUN = ("run", "{in}", "--expert", "demo_0", "-o", "{out}", *FAST_RUN)
+RUN = ("run", "{in}", "--expert-demos", "demo_0", "-o", "{out}", *FAST_RUN)
 
 CASES = [
     # malformed files
@@ -297,7 +297,7 @@ CASES = [
                          ("--num-negative", "0", "n_negative_per_demo"), ("--image-size", "2", "image_size"),
                          ("--train-threads", "0", "train_threads"))],
     # accepted, with a warning that says how to override
-    Case("expert-set-is-mixed-set", _h5, ("run", "{in}", "--expert", "demo_0,demo_1,demo_2", "-o", "{out}", *FAST_RUN),
+    Case("expert-set-is-mixed-set", _h5, ("run", "{in}", "--expert-demos", "demo_0,demo_1,demo_2", "-o", "{out}", *FAST_RUN),
          warning="expert"),
 ]
 
@@ -347,7 +347,7 @@ def test_run_without_torch_is_one_line(tmp_path: Path, monkeypatch: pytest.Monke
     for name in [m for m in sys.modules if m == "torch" or m.startswith(("torch.", "s2i.selection"))]:
         monkeypatch.delitem(sys.modules, name)
     monkeypatch.setitem(sys.modules, "torch", None)  # import torch now raises ImportError
-    result = CliRunner().invoke(app, ["run", str(inp), "--expert", "demo_0", "-o", str(tmp_path / "o.hdf5"), *FAST_RUN])
+    result = CliRunner().invoke(app, ["run", str(inp), "--expert-demos", "demo_0", "-o", str(tmp_path / "o.hdf5"), *FAST_RUN])
     assert result.exit_code == 2, result.output
     errors = [line for line in result.output.splitlines() if line.startswith("error:")]
     assert len(errors) == 1 and "s2i[select]" in errors[0]

@@ -18,12 +18,12 @@ from s2i.pipeline import run as run_pipeline
 def run(
     mixed: Path = typer.Argument(..., help="Mixed-quality dataset D (never modified)."),
     out: str = typer.Option(..., "-o", "--out", help="New, processed dataset (same format)."),
-    expert: Optional[str] = typer.Option(
-        None, "--expert",
-        help="Expert demos D*: a separate dataset path, or demo names / a filter key inside MIXED.",
+    expert: Optional[Path] = typer.Option(
+        None, "--expert", help="A separate dataset holding the expert demos D* (an existing path)."
     ),
     expert_demos: Optional[str] = typer.Option(
-        None, "--expert-demos", help="With a separate --expert file: use only these demos (names or filter key)."
+        None, "--expert-demos",
+        help="Expert demos by name (comma-separated) or filter key: inside --expert if given, else inside MIXED.",
     ),
     format: Optional[str] = c.FormatOpt,
     eef_pos_key: str = c.EefPosOpt,
@@ -106,13 +106,13 @@ def run(
         ),
         optimize=optimize,
     )
-    mixed_is_expert = expert is None or not Path(expert).exists()
-    if expert is not None and mixed_is_expert and ("/" in expert or Path(expert).suffix):
-        raise FormatError(f"expert dataset {expert} does not exist; give an existing path, or demo names / a filter key of MIXED")
+    if expert is not None and not expert.exists():
+        hint = f"; to name demos of MIXED, use --expert-demos {expert}" if not (expert.suffix or "/" in str(expert)) else ""
+        raise FormatError(f"expert dataset {expert} does not exist{hint}")
     summary = run_pipeline(
         mixed, out,
-        expert=None if mixed_is_expert else Path(expert),
-        expert_demos=expert if mixed_is_expert else expert_demos,
+        expert=expert,
+        expert_demos=expert_demos,
         config=config, format=format, keys=c._keys(eef_pos_key, eef_quat_key, gripper_key, image_key),
         demos=demos, overwrite=overwrite, report=report, checkpoint=checkpoint, progress=not quiet,
         workers=workers, engine=engine, ray_address=ray_address,
