@@ -199,15 +199,15 @@ def test_resequenced_rejects_a_mask_of_the_wrong_length() -> None:
         resequenced(np.zeros((5, 7)), np.ones(4, dtype=bool))
 
 
-def test_mode_none_equals_relabel_false_and_unknown_modes_are_rejected() -> None:
+def test_mode_none_keeps_actions_and_the_same_waypoints_and_unknown_modes_are_rejected() -> None:
     pos, actions, _ = _tracked(DETOUR)
     ep = Episode("d", actions, pos)
     b, low = np.array([0, len(pos)]), np.array([True])
     a_none, k_none = optimize_episode(ep, b, low, OptimizationConfig(rot_dims=(), relabel_mode="none"), "relative")
-    a_off, k_off = optimize_episode(ep, b, low, OptimizationConfig(rot_dims=(), relabel=False), "relative")
+    a_target, k_target = optimize_episode(ep, b, low, OptimizationConfig(rot_dims=(), relabel_mode="target"), "relative")
     np.testing.assert_array_equal(a_none, actions)
-    np.testing.assert_array_equal(a_none, a_off)
-    np.testing.assert_array_equal(k_none, k_off)
+    assert not np.array_equal(a_target, actions)  # the detour is relabeled in the other mode
+    np.testing.assert_array_equal(k_none, k_target)  # Algorithm 1 does not depend on the relabeling
     with pytest.raises(ConfigError, match="relabel_mode"):
         OptimizationConfig(relabel_mode="fast")
     with pytest.raises(ConfigError, match="speed_window"):

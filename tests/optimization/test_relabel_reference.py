@@ -184,8 +184,8 @@ def test_optimize_episode_equals_segment_wise_relabeling():
     k30 = optimize_episode(ep, b, flags, OptimizationConfig(delta_theta=30.0), "relative")[1]
     k180 = optimize_episode(ep, b, flags, OptimizationConfig(delta_theta=180.0), "relative")[1]
     assert not np.array_equal(k30, k180)
-    # relabel=False: the kept mask only, actions as recorded
-    same, kept = optimize_episode(ep, b, flags, OptimizationConfig(relabel=False), "relative")
+    # relabel_mode "none": the kept mask only, actions as recorded
+    same, kept = optimize_episode(ep, b, flags, OptimizationConfig(relabel_mode="none"), "relative")
     np.testing.assert_array_equal(same, ep.actions)
     assert same is not ep.actions and not kept.all()
 

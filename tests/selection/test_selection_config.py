@@ -30,8 +30,6 @@ def test_paper_defaults() -> None:
     ({"path_frame": "object"}, "path_frame must be one of"),
     ({"context_length": -1}, "context_length must be an integer >= 0"),
     ({"context_length": 2.5}, "context_length must be an integer >= 0"),
-    ({"pace_warp": -0.1}, "pace_warp must be >= 0"),
-    ({"positive_crop": 0.0}, "positive_crop must lie in"),
     ({"image_size": 16}, "image_size"),
 ])
 def test_bad_options_raise_config_error(kw, match) -> None:

@@ -68,7 +68,6 @@ def run(
     rot_scale: float = c.RotScaleOpt,
     relabel_mode: str = c.RelabelModeOpt,
     gripper_hold: float = c.GripperHoldOpt,
-    no_relabel: bool = typer.Option(False, "--no-relabel", help="Ablation: mark kept steps but leave actions as recorded."),
     report: bool = typer.Option(True, "--report/--no-report", help="Write the HTML report into the run folder."),
     workers: Optional[int] = c.WorkersOpt,
     engine: str = c.EngineOpt,
@@ -102,7 +101,6 @@ def run(
         optimization=OptimizationConfig(
             delta_theta=delta_theta, action_type=action_type, pos_scale=pos_scale, rot_scale=rot_scale,
             relabel_mode=c._relabel_mode(relabel_mode), gripper_hold=gripper_hold,
-            relabel=not no_relabel,
         ),
         optimize=optimize,
     )

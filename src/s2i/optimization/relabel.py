@@ -45,7 +45,7 @@ docs/results.md "Decisive comparison", sixth stage):
   to the next kept state and no training window walks through the discarded detour (the official
   release's Diffusion Policy sampler, expressed as data that robomimic's ``SequenceDataset``
   trains on unchanged). The pipeline's output carries it as the ``s2i_kept`` mask.
-* ``"none"``: the kept mask only, actions as recorded (the same as ``relabel=False``).
+* ``"none"``: the kept mask only, actions as recorded.
 """
 
 from __future__ import annotations
@@ -81,10 +81,9 @@ class OptimizationConfig:
         gripper_dims: action dimensions of the gripper, kept as recorded.
         pos_scale: metres per unit of a relative position action (robosuite OSC: 0.05).
         rot_scale: radians per unit of a relative rotation action (robosuite OSC: 0.5).
-        relabel: relabel the discarded steps' actions (the paper's choice); if False only the
-            kept mask is computed and actions are left unchanged.
-        relabel_mode: how (see the module docstring): ``"speed"`` (default), ``"pace"``,
-            ``"target"``, ``"resequence"`` or ``"none"``.
+        relabel_mode: how the discarded steps' actions are relabeled (see the module docstring):
+            ``"speed"`` (default), ``"pace"``, ``"target"``, ``"resequence"``, or ``"none"`` (only
+            the kept mask is computed, actions stay as recorded).
         speed_window: steps of the centred moving median of the operator's speed (``"speed"``,
             ``"pace"``).
         gripper_hold: if > 0, steps whose finger joints move by more than this (summed over
@@ -99,7 +98,6 @@ class OptimizationConfig:
     gripper_dims: tuple[int, ...] = (-1,)
     pos_scale: float = 0.05
     rot_scale: float = 0.5
-    relabel: bool = True
     relabel_mode: str = "speed"
     speed_window: int = 5
     gripper_hold: float = 0.0
@@ -107,6 +105,8 @@ class OptimizationConfig:
     # As ``SelectionConfig.BEFORE_ADDED``: relabeling was the paper's ``target`` rule before the
     # modes existed.
     BEFORE_ADDED: ClassVar[Mapping[str, Any]] = {"relabel_mode": "target"}
+    # As ``SelectionConfig.REMOVED``: ``relabel=False`` was ``relabel_mode="none"`` written twice.
+    REMOVED: ClassVar[Mapping[str, Any]] = {"relabel": True}
 
     def __post_init__(self) -> None:
         if self.relabel_mode not in RELABEL_MODES:
@@ -325,7 +325,7 @@ def optimize_episode(
         kept[a:b] = False
         kept[a + idx] = True
         sources[a:b] = a + relabel_sources(idx, b - a)
-    if not config.relabel or config.relabel_mode == "none":
+    if config.relabel_mode == "none":
         return episode.actions.copy(), kept
     relabel = relabel_actions_speed if config.relabel_mode in ("speed", "pace") else relabel_actions
     actions = relabel(episode.actions, episode.eef_pos, episode.eef_quat, sources, kind, config)

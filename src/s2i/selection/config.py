@@ -64,6 +64,21 @@ def _normalize_calibration(value: Any) -> tuple[tuple[str, tuple, tuple], ...]:
     return tuple(sorted(out))
 
 
+def without_removed(cls: Any, data: Mapping[str, Any], what: str) -> dict[str, Any]:
+    """``data`` (a config's recorded fields) without the options ``cls.REMOVED`` lists, where they
+    hold the value that switched them off; any other unknown option is an error."""
+    known = {f.name for f in dataclasses.fields(cls)}
+    removed = getattr(cls, "REMOVED", {})
+    active = sorted(k for k in set(data) - known if k in removed and data[k] != removed[k])
+    if active:
+        raise ConfigError(f"{what} options {active} were set in a file written by an earlier s2i version, which "
+                          "this version no longer has; refit with this version")
+    unknown = sorted(set(data) - known - set(removed))
+    if unknown:
+        raise ConfigError(f"unknown {what} options {unknown}; the file was written by another s2i version")
+    return {k: v for k, v in data.items() if k in known}
+
+
 def _tuplify(value: Any) -> Any:
     """Lists (e.g. from a saved dict) back to tuples so configs compare equal after a round trip."""
     if isinstance(value, (list, tuple)):
@@ -150,24 +165,6 @@ class SelectionConfig:
             (objects elsewhere, another pace) fall among the positives.
         time_scale: positives are also replayed uniformly faster or slower by up to this fraction
             (ours: a calm expert at another pace is still an expert; hesitation is local).
-        pace_warp: positives are also replayed at a slowly varying pace, log-rate amplitude up
-            to this (ours, ``augment.pace_warp``): operators speed up and slow down within a move
-            (a fast reach, a slow final approach) without making a mistake.
-        positive_crop: when < 1, half of the positives are a piece of the path (a window of
-            positive_crop..100 % of its steps): segmentation cuts an operator's clean move at
-            its extra stops, where the expert's move had none. 1 = off.
-        style_bow: positives also bow sideways by up to this fraction of their chord
-            (``augment.bow``; ours): a person's free-space moves are curved, by an amount that
-            is their habit, not a mistake. 0 = off.
-        start_shift: positives also start elsewhere: the start moves by up to this x the
-            workspace half-extent in a random direction and the shift fades out along the path by
-            the minimum-jerk curve, so the end stays put (``augment.shift_start``; ours): where a
-            move starts is where the previous phase left the arm, which three demos cover
-            sparsely; where it ends is the task's. 0 = off.
-        style_profile: positives are also retimed towards the bell-shaped speed profile of
-            human reaching by a blend of up to this (``augment.reach_profile``; ours): slow at
-            both ends and fast in the middle, where a servoing script moves at constant speed.
-            0 = off, 1 = up to the full minimum-jerk profile.
         noise_kinds: trajectory noises for negatives; each negative draws 1..max_compose distinct
             kinds and applies them in sequence, each to the output of the previous one.
         noise_scale: multiplies every noise magnitude (they are expressed in the expert's own
@@ -227,11 +224,6 @@ class SelectionConfig:
     view_scale: float = 0.15
     view_shift: float = 0.3
     time_scale: float = 0.3
-    pace_warp: float = 0.0
-    positive_crop: float = 1.0
-    style_bow: float = 0.0
-    style_profile: float = 0.0
-    start_shift: float = 0.0
     noise_kinds: tuple[str, ...] = NOISE_KINDS
     max_compose: int = 3
     noise_scale: float = 1.0
@@ -245,6 +237,13 @@ class SelectionConfig:
     # did: a record written before then (a model file, an annotated dataset) lacks the key and
     # was made with this value, not with today's default.
     BEFORE_ADDED: ClassVar[Mapping[str, Any]] = {"smoothness_weight": 0.0}
+    # Options earlier versions had (positive augmentations whose measured effect was nil or
+    # negative), with the value that switched them off: a record holding one at that value
+    # reads as today's configuration; at any other value it describes a model this version
+    # cannot make.
+    REMOVED: ClassVar[Mapping[str, Any]] = {
+        "pace_warp": 0.0, "positive_crop": 1.0, "style_bow": 0.0, "style_profile": 0.0, "start_shift": 0.0,
+    }
 
     def __post_init__(self) -> None:
         # Normalise containers first (a dict calibration, lists from a saved file) so that equal
@@ -280,17 +279,13 @@ class SelectionConfig:
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
         for name in ("momentum", "weight_decay", "workspace_margin", "chord_rotation_deg", "view_rotation_deg",
-                     "view_shift", "time_scale", "view_scale", "pace_warp", "style_bow", "start_shift", "smoothness_weight"):
+                     "view_shift", "time_scale", "view_scale", "smoothness_weight"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.self_training is not None and not (
                 isinstance(self.self_training, (int, float, np.floating)) and not isinstance(self.self_training, bool)
                 and 0.0 < self.self_training <= 1.0):
             raise ConfigError(f"self_training must be None (off) or a score threshold in (0, 1], got {self.self_training!r}")
-        if not 0.0 <= self.style_profile <= 1.0:
-            raise ConfigError(f"style_profile must lie in [0, 1], got {self.style_profile}")
-        if not 0.0 < self.positive_crop <= 1.0:
-            raise ConfigError(f"positive_crop must lie in (0, 1], got {self.positive_crop}")
         for name in ("time_scale", "view_scale"):
             if getattr(self, name) >= 0.9:
                 raise ConfigError(f"{name} must be < 0.9, got {getattr(self, name)}")
@@ -355,11 +350,7 @@ class SelectionConfig:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "SelectionConfig":
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ConfigError(f"unknown selection options {unknown}; the file was written by another s2i version")
-        return cls(**dict(data))
+        return cls(**without_removed(cls, data, "selection"))
 
     def differences(self, other: "SelectionConfig") -> list[str]:
         """Human-readable ``name: mine != theirs`` for each option that differs."""

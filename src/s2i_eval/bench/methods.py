@@ -458,26 +458,34 @@ def annotations_of(annotated: Path) -> tuple[dict[str, Annotation], Optimization
               **{k: tuple(v) if isinstance(v, list) else v for k, v in opt.items() if k in OptimizationConfig.__dataclass_fields__}}
     if fields.get("relabel_mode") == "none":  # the family's *_norelabel methods are the no-relabel variants
         fields["relabel_mode"] = "target"
-    return anns, OptimizationConfig(**{**fields, "relabel": True}), str(meta.get("action_type", "auto"))
+    if not opt.get("relabel", True):  # recorded before relabel_mode "none" replaced relabel=False
+        fields["relabel_mode"] = "target"
+    return anns, OptimizationConfig(**fields), str(meta.get("action_type", "auto"))
 
 
 _MISSING = object()
 
 
-def _changes(old: object, new: object, before: object = _MISSING, key: str = "") -> list[str]:
+def _changes(old: object, new: object, before: object = _MISSING, removed: object = _MISSING, key: str = "") -> list[str]:
     """The settings that differ between a recorded config ``old`` and ``new``, as ``"key old -> new"``.
 
     A key the record lacks is an option added to s2i after the record was made; ``before`` holds
     the value each option has that reproduces s2i before it existed, and the record counts as made
-    with that value.
+    with that value. A key only the record has is an option s2i has since removed; ``removed``
+    holds the value that had it switched off, which is no change.
     """
     if isinstance(old, dict) and isinstance(new, dict):
         b = before if isinstance(before, dict) else {}
+        r = removed if isinstance(removed, dict) else {}
         return [c for k in sorted(set(old) | set(new), key=str)
-                for c in _changes(old.get(k, _MISSING), new.get(k), b.get(k, _MISSING), f"{key}.{k}" if key else str(k))]
+                for c in _changes(old.get(k, _MISSING), new.get(k, _MISSING), b.get(k, _MISSING), r.get(k, _MISSING),
+                                  f"{key}.{k}" if key else str(k))]
     if old is _MISSING and before is not _MISSING:
         return [] if new == before else [f"{key} {before!r} (not recorded) -> {new!r}"]
-    return [] if old == new else [f"{key} {None if old is _MISSING else old!r} -> {new!r}"]
+    if new is _MISSING and removed is not _MISSING:
+        return [] if old == removed else [f"{key} {old!r} -> (removed from s2i)"]
+    show = lambda v: None if v is _MISSING else v  # noqa: E731
+    return [] if old == new else [f"{key} {show(old)!r} -> {show(new)!r}"]
 
 
 def s2i_run_config(seed: int, action_type: str):
@@ -501,7 +509,8 @@ def check_annotation(annotated: Path, config: Mapping[str, object]) -> None:
 
     before = RunConfig(selection=SelectionConfig(**SelectionConfig.BEFORE_ADDED),
                        optimization=OptimizationConfig(**OptimizationConfig.BEFORE_ADDED)).to_dict()
-    changes = _changes(made, as_recorded(config), as_recorded(before))
+    removed = {"selection": dict(SelectionConfig.REMOVED), "optimization": dict(OptimizationConfig.REMOVED)}
+    changes = _changes(made, as_recorded(config), as_recorded(before), removed)
     if changes:
         shown = "; ".join(changes[:4]) + ("; ..." if len(changes) > 4 else "")
         raise DataError(f"{annotated} was made with other S2I settings than this version's ({shown}); remove it and "

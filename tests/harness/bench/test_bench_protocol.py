@@ -244,6 +244,24 @@ def test_an_option_added_after_the_annotation_counts_as_its_value_before_it_exis
     # a recorded key the new config lacks, and a key without a known value before, are changes
     assert _changes({"a": 1, "b": 2}, {"a": 1}, {"a": 1}) == ["b 2 -> None"]
     assert _changes({"a": 1}, {"a": 1, "c": 3}, {"a": 1}) == ["c None -> 3"]
+    # an option s2i has removed since: no change where the record had it switched off
+    removed = {"selection": {"bow": 0.0}}
+    assert _changes({"selection": {"k": 64, "bow": 0.0}}, {"selection": {"k": 64}}, {}, removed) == []
+    assert _changes({"selection": {"k": 64, "bow": 0.2}}, {"selection": {"k": 64}}, {}, removed) == [
+        "selection.bow 0.2 -> (removed from s2i)"]
+
+
+def test_records_of_removed_options_read_as_todays_config_where_they_were_off() -> None:
+    from s2i.optimization import OptimizationConfig
+    from s2i.selection import SelectionConfig
+    from s2i.errors import ConfigError
+
+    assert SelectionConfig.from_dict({**SelectionConfig().to_dict(), "style_bow": 0.0, "positive_crop": 1.0}) == SelectionConfig()
+    with pytest.raises(ConfigError, match=r"\['style_bow'\] were set"):
+        SelectionConfig.from_dict({**SelectionConfig().to_dict(), "style_bow": 0.2})
+    with pytest.raises(ConfigError, match="unknown selection options"):
+        SelectionConfig.from_dict({**SelectionConfig().to_dict(), "nonsense": 1})
+    assert set(OptimizationConfig.REMOVED) == {"relabel"} and "relabel" not in OptimizationConfig.__dataclass_fields__
 
 
 def test_diffusion_profiles_train_on_absolute_actions() -> None:
