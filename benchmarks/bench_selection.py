@@ -49,6 +49,8 @@ from pathlib import Path
 
 import numpy as np
 
+from s2i_eval.selection import low_quality_metrics
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -75,18 +77,6 @@ def load_sim(data: Path, experts_data: Path | None, max_experts: int):
         mixed = list(r.episodes())
     truth = {ep.name: (lambda b, name=ep.name: segment_ground_truth(gt, name, b)) for ep in mixed}
     return experts, mixed, truth
-
-
-def metrics(pred_low: np.ndarray, true_low: np.ndarray) -> dict[str, float]:
-    """Accuracy, and precision / recall / F1 of the low-quality class."""
-    tp = int((pred_low & true_low).sum())
-    fp = int((pred_low & ~true_low).sum())
-    fn = int((~pred_low & true_low).sum())
-    p = tp / (tp + fp) if tp + fp else 0.0
-    r = tp / (tp + fn) if tp + fn else 0.0
-    f1 = 2 * p * r / (p + r) if p + r else 0.0
-    return {"accuracy": float((pred_low == true_low).mean()), "precision": p, "recall": r, "f1": f1,
-            "tp": tp, "fp": fp, "fn": fn, "tn": int((~pred_low & ~true_low).sum())}
 
 
 def step_times(args: argparse.Namespace) -> int:
@@ -181,8 +171,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.step_times:
         return step_times(args)
     if args.source == "sim" and args.data and (args.seeds is not None or len(args.data) > 1):
-        sys.path.insert(0, str(Path(__file__).resolve().parent))
-        from suite_selection import run_suite
+        from suite_selection import run_suite  # the module beside this script (its folder is on the import path)
 
         return run_suite(args)
     if args.data is not None:
@@ -231,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
             scores = sel.score(queries)
             t_score = time.perf_counter() - t0
             pred_low = scores < cfg.delta_c
-            m = metrics(pred_low, true_low)
+            m = low_quality_metrics(pred_low, true_low)
             row = {"backbone": backbone, "experts": n_exp, "expert_segments": len(segs),
                    "labeled": int(len(sel.labeled_kinds_)), **m, "fit_s": t_fit, "score_s": t_score,
                    "stages_s": dict(sel.timings_), "train_losses": [float(x) for x in sel.train_losses_]}

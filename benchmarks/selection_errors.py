@@ -16,14 +16,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from suite_selection import _metrics  # noqa: E402
+from s2i_eval.selection import auc, low_quality_metrics
 
 
 def segment_rows(path: Path) -> list[tuple[str, str, str, bool]]:
@@ -45,12 +43,6 @@ def segment_rows(path: Path) -> list[tuple[str, str, str, bool]]:
                 place = "first" if i == 0 else ("last" if i == len(b) - 2 else "middle")
                 rows.append((truth.level, place, kind, bool(low[i])))
     return rows
-
-
-def auc(scores: np.ndarray, low: np.ndarray) -> float:
-    """P(score of a clean segment > score of a low one), ties counted half."""
-    clean, bad = scores[~low][:, None], scores[low][None, :]
-    return float(np.mean(clean > bad) + 0.5 * np.mean(clean == bad))
 
 
 def main() -> None:
@@ -82,7 +74,7 @@ def main() -> None:
         print("  false alarms by level/place:", ", ".join(f"{a}/{b} {alarm[a, b]}/{clean[a, b]}" for a, b in sorted(clean)))
     for n in sorted({f["experts"] for f in fits}):
         scores = np.mean([f["scores"] for f in fits if f["experts"] == n], axis=0)
-        f1 = _metrics(scores < 0.5, truth)["f1"]
+        f1 = low_quality_metrics(scores < 0.5, truth)["f1"]
         print(f"{args.label} experts {n}, ensemble of {sum(f['experts'] == n for f in fits)} seeds: F1 {f1:.3f}, "
               f"AUC {auc(scores, truth):.3f}")
 

@@ -18,13 +18,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_selection import metrics  # noqa: E402
+from s2i_eval.selection import low_quality_metrics
 
 
 def run_labels(annotated: Path, mixed: Path) -> list[dict]:
@@ -92,7 +90,7 @@ def summarize(rows: list[dict]) -> dict:
     def m(sub):
         p = np.concatenate([r["pred_low"] for r in sub]).astype(bool)
         t = np.concatenate([r["true_low"] for r in sub]).astype(bool)
-        out = metrics(p, t)
+        out = low_quality_metrics(p, t)
         out["false_alarm_rate"] = float(p[~t].mean()) if (~t).any() else float("nan")
         return out
 

@@ -23,14 +23,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from selection_errors import auc  # noqa: E402
-from suite_selection import _load, _metrics, vote_alone_suites  # noqa: E402
+from s2i_eval.selection import auc, load_segments, low_quality_metrics, vote_alone_suites
 
 
 def otsu_cut(scores: np.ndarray) -> float:
@@ -54,7 +51,7 @@ def oracle_cut(scores: np.ndarray, low: np.ndarray) -> tuple[float, float]:
     between and above the distinct (N,) scores (the first best on ties)."""
     s = np.unique(scores)
     cuts = np.concatenate([[s[0] - 1e-9], (s[:-1] + s[1:]) / 2, [s[-1] + 1e-9]])
-    f1 = [_metrics(scores < t, low)["f1"] for t in cuts]
+    f1 = [low_quality_metrics(scores < t, low)["f1"] for t in cuts]
     i = int(np.argmax(f1))
     return float(cuts[i]), float(f1[i])
 
@@ -73,7 +70,7 @@ def main() -> None:
         fits = [f for f in suite["rows"] if f["data"] == label and f["experts"] == args.experts]
         if not fits:
             raise SystemExit(f"error: no fit of {label} with {args.experts} experts in {suite_path}")
-        expert_segs, queries, info = _load(label, data, args.experts)
+        expert_segs, queries, info = load_segments(label, data, args.experts)
         low = info["true"].astype(bool)
         if any(len(f["scores"]) != len(low) for f in fits):
             raise SystemExit(f"error: {suite_path} {label}: the fits do not have {len(low)} segments")
@@ -83,8 +80,8 @@ def main() -> None:
             t_otsu = otsu_cut(s)
             t_or, f1_or = oracle_cut(s, low)
             row = {"data": label, "seed": f["seed"], "segments": len(low), "low": int(low.sum()),
-                   "auc": auc(s, low), "fixed": _metrics(s < 0.5, low), "otsu_cut": t_otsu,
-                   "otsu": _metrics(s < t_otsu, low), "oracle_cut": t_or, "oracle_f1": f1_or,
+                   "auc": auc(s, low), "fixed": low_quality_metrics(s < 0.5, low), "otsu_cut": t_otsu,
+                   "otsu": low_quality_metrics(s < t_otsu, low), "oracle_cut": t_or, "oracle_f1": f1_or,
                    # How sure the false alarms are: a cut can only rescue those near it.
                    "false_alarms": int((~low & (s < 0.5)).sum()), "false_alarms_below_0.1": int((~low & (s < 0.1)).sum())}
             out.append(row)

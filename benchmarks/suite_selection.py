@@ -21,16 +21,8 @@ from typing import Sequence
 
 import numpy as np
 
-LEVELS = ("better", "okay", "worse")
-
-
-def _metrics(pred: np.ndarray, true: np.ndarray) -> dict[str, float]:
-    tp, fp = int((pred & true).sum()), int((pred & ~true).sum())
-    fn, tn = int((~pred & true).sum()), int((~pred & ~true).sum())
-    p = tp / (tp + fp) if tp + fp else 0.0
-    r = tp / (tp + fn) if tp + fn else 0.0
-    return {"precision": p, "recall": r, "f1": 2 * p * r / (p + r) if p + r else 0.0,
-            "false_alarm": fp / (fp + tn) if fp + tn else 0.0, "tp": tp, "fp": fp, "fn": fn, "tn": tn}
+from s2i_eval.selection import load_segments, low_quality_metrics
+from s2i_eval.sim.operators import LEVELS
 
 
 def camera_calibration(path: Path, keys: Sequence[str]) -> dict:
@@ -51,66 +43,13 @@ def camera_calibration(path: Path, keys: Sequence[str]) -> dict:
     return out
 
 
-def _load(label: str, path: Path, max_experts: int, image_keys: Sequence[str] = ()):
-    """Segments of one dataset: (expert segment lists, query segments, per-segment info arrays)."""
-    from s2i.episode import KeyMap
-    from s2i.formats import open_dataset
-    from s2i.segmentation import segment_episode, segments_of
-    from s2i_eval.sim import load_ground_truth, segment_ground_truth
-
-    gt = load_ground_truth(path.with_suffix(".gt.hdf5"))
-    keys = KeyMap(images=tuple(image_keys))
-    with open_dataset(path.with_name(path.stem + "_expert.hdf5"), keys=keys) as r:
-        experts = list(r.episodes(r.names[:max_experts]))
-    with open_dataset(path, keys=keys) as r:
-        mixed = list(r.episodes())
-    if len(experts) < max_experts:
-        raise SystemExit(f"error: {label}: only {len(experts)} expert demos, asked for {max_experts}")
-    queries, info = [], {"true": [], "true_min5": [], "level": [], "demo": [], "index": [], "length": [], "flagged": []}
-    for ep in mixed:
-        b = segment_episode(ep)
-        segs = segments_of(ep, b)
-        queries += segs
-        flagged = np.add.reduceat(gt[ep.name].flags.astype(np.int64), b[:-1])
-        n = np.diff(b)
-        info["true"] += list(segment_ground_truth(gt, ep.name, b))
-        # The held-out set's rule: at least max(5 steps, 20 %) of a segment's steps perturbed.
-        info["true_min5"] += list(flagged >= np.maximum(5, 0.2 * n))
-        info["level"] += [gt[ep.name].level] * len(segs)
-        info["demo"] += [ep.name] * len(segs)
-        info["index"] += list(range(len(segs)))
-        info["length"] += n.tolist()
-        info["flagged"] += flagged.tolist()
-    info = {k: np.asarray(v) for k, v in info.items()}
-    expert_segs = [segments_of(ep, segment_episode(ep)) for ep in experts]
-    return expert_segs, queries, info
-
-
-def vote_alone_suites(sets: Sequence[str]) -> list[tuple[str, str, Path, dict]]:
-    """(suite path, data label, data path, suite JSON) per ``SUITE LABEL DATA`` triple of ``sets``,
-    for the scripts that move stored vote scores offline: a suite fitted with the roughness check
-    on is refused, since its scores were moved already."""
-    if len(sets) % 3:
-        raise SystemExit("error: give SUITE LABEL DATA triples")
-    out = []
-    for suite_path, label, data in zip(*[iter(sets)] * 3):
-        suite = json.loads(Path(suite_path).read_text())
-        if not isinstance(suite, dict) or not all("data" in r and "scores" in r for r in suite.get("rows", [None])):
-            raise SystemExit(f"error: {suite_path} is not a bench_selection.py suite (no rows with data and scores)")
-        if suite.get("config", {}).get("smoothness_weight", 0.0) != 0.0:
-            # The stored scores would already be moved: moving them again measures nothing real.
-            raise SystemExit(f"error: {suite_path} was fitted with the roughness check on; rerun it with "
-                             "bench_selection.py ... --set smoothness_weight=0")
-        out.append((suite_path, label, Path(data), suite))
-    return out
-
-
 def _cell(pred: np.ndarray, info: dict[str, np.ndarray]) -> dict:
-    out = {**_metrics(pred, info["true"]), "f1_min5": _metrics(pred, info["true_min5"])["f1"], "levels": {}}
+    out = {**low_quality_metrics(pred, info["true"]), "f1_min5": low_quality_metrics(pred, info["true_min5"])["f1"],
+           "levels": {}}
     for lv in LEVELS:
         m = info["level"] == lv
         if m.any():
-            out["levels"][lv] = {**_metrics(pred[m], info["true"][m]), "segments": int(m.sum()),
+            out["levels"][lv] = {**low_quality_metrics(pred[m], info["true"][m]), "segments": int(m.sum()),
                                  "low": int(info["true"][m].sum())}
     return out
 
@@ -170,7 +109,7 @@ def run_suite(args: argparse.Namespace) -> int:
     specs_path = dict(specs)
     for label, path in specs:
         t0 = time.perf_counter()
-        data[label] = _load(label, path, max(args.experts), args.image_keys)
+        data[label] = load_segments(label, path, max(args.experts), args.image_keys)
         info = data[label][2]
         meta[label] = {"path": str(path), "segments": int(info["true"].size), "low_segments": int(info["true"].sum()),
                        "low_segments_min5": int(info["true_min5"].sum()),
