@@ -1,18 +1,11 @@
-"""What one run's labels hand to the repair, step by step (benchmarks/selection_of_run.py), on hand-made records."""
+"""What one run's labels hand to the repair, step by step (experiments/run_labels/selection_of_run.py), on
+hand-made records."""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import pytest
 
-_PATH = Path(__file__).resolve().parents[3] / "benchmarks" / "selection_of_run.py"
-_SPEC = importlib.util.spec_from_file_location("selection_of_run", _PATH)
-sor = importlib.util.module_from_spec(_SPEC)
-sys.modules["selection_of_run"] = sor
-_SPEC.loader.exec_module(sor)  # type: ignore[union-attr]
+from experiments.run_labels import selection_of_run as sor
 
 
 def test_step_shares_count_perturbed_and_clean_steps_of_flagged_segments() -> None:

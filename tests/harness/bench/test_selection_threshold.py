@@ -1,19 +1,12 @@
-"""The cuts of benchmarks/selection_threshold.py against plain loops written from their definitions."""
+"""The cuts of experiments/selection_errors/selection_threshold.py against plain loops written from their
+definitions."""
 
 from __future__ import annotations
-
-import importlib.util
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-_BENCH = Path(__file__).resolve().parents[3] / "benchmarks"
-sys.path.insert(0, str(_BENCH))
-_SPEC = importlib.util.spec_from_file_location("selection_threshold", _BENCH / "selection_threshold.py")
-st = importlib.util.module_from_spec(_SPEC)
-_SPEC.loader.exec_module(st)  # type: ignore[union-attr]
+from experiments.selection_errors import selection_threshold as st
 
 
 def _otsu_loop(scores: list[float]) -> float:

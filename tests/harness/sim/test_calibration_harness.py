@@ -1,22 +1,16 @@
-"""The calibration harness's summary (benchmarks/bench_calibration.py) on hand-made cell records."""
+"""The calibration harness's summary (experiments/operator_calibration/bench_calibration.py) on hand-made
+cell records."""
 
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-_SPEC = importlib.util.spec_from_file_location(
-    "bench_calibration", Path(__file__).resolve().parents[3] / "benchmarks" / "bench_calibration.py"
-)
-cal = importlib.util.module_from_spec(_SPEC)
-sys.modules["bench_calibration"] = cal  # dataclasses look their module up while being defined
-_SPEC.loader.exec_module(cal)  # type: ignore[union-attr]
+from experiments.operator_calibration import bench_calibration as cal
 
 
 def _args(**kw) -> argparse.Namespace:

@@ -1,23 +1,15 @@
-"""benchmarks/truncate_at_success.py: a generated set cut after each demo's first success."""
+"""experiments/short_demos/truncate_at_success.py: a generated set cut after each demo's first success."""
 
 import hashlib
-import importlib.util
-import sys
 from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
 
+from experiments.short_demos import truncate_at_success as cut
 from s2i.errors import DataError
 from s2i_eval.sim.hdf5 import load_ground_truth, phase_runs
-
-_spec = importlib.util.spec_from_file_location(
-    "truncate_at_success", Path(__file__).resolve().parents[3] / "benchmarks" / "truncate_at_success.py"
-)
-cut = importlib.util.module_from_spec(_spec)
-sys.modules["truncate_at_success"] = cut
-_spec.loader.exec_module(cut)
 
 
 def _write_set(stem: Path, first_success: dict[str, int | None], length: int = 12) -> None:

@@ -24,12 +24,13 @@ finished cell in OUT (those of earlier runs' seeds too), the success rate at the
 (``ci95``), ``n_seeds``, ``episodes`` (start states per seed), the per-checkpoint ``curve``, and
 the demo statistics (lengths, path ratios, flagged share, try success).
 
-Usage::
+Usage, from the repository root::
 
-    python benchmarks/bench_calibration.py                 # the full run (prints its cost first)
-    python benchmarks/bench_calibration.py --quick --out /tmp/cal --results /tmp/cal.json   # smoke
-    python benchmarks/bench_calibration.py --tasks lift --per-level 10 --iterations 8000 --checkpoint-every 2000
-    python benchmarks/bench_calibration.py --tasks can --seeds 1 --levels better,worse   # a part of the grid first
+    M=experiments.operator_calibration.bench_calibration
+    python -m $M                                                 # the full run (prints its cost first)
+    python -m $M --quick --out /tmp/cal --results /tmp/cal.json  # smoke
+    python -m $M --tasks lift --per-level 10 --iterations 8000 --checkpoint-every 2000
+    python -m $M --tasks can --seeds 1 --levels better,worse     # a part of the grid first
 
 A run of some tasks keeps the other tasks' entries of ``--results``.
 """
@@ -57,7 +58,7 @@ from s2i_eval.sim.hdf5 import ground_truth_path
 from s2i_eval.sim.operators import LEVELS
 from s2i_eval.sim.subsets import POOL_SIZE, pool_assignment
 
-RESULTS = Path(__file__).parent / "results" / "operator_calibration.json"
+RESULTS = Path(__file__).resolve().parents[2] / "benchmarks" / "results" / "operator_calibration.json"
 #: Benchmark setting whose rollout horizon (and env) each task's cells use.
 SETTING = {"lift": "lift-30", "can": "can-30"}
 SEEDS = (1, 42, 233)

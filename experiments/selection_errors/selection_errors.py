@@ -9,7 +9,8 @@ then, per expert count, the F1 and AUC of the seeds' ensemble (each segment's me
 the fits, low below 0.5) beside each fit's AUC (probability that a clean segment scores above a
 low one)::
 
-    python benchmarks/selection_errors.py benchmarks/results/bench_selection_v2_experts.json lift/A lift_a.hdf5
+    python -m experiments.selection_errors.selection_errors \
+        benchmarks/results/bench_selection_v2_experts.json lift/A lift_a.hdf5
 """
 
 from __future__ import annotations

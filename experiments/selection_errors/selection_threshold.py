@@ -1,21 +1,18 @@
-"""Where to cut the vote: delta_c = 0.5 against a threshold read off the pool's own scores.
+"""Cuts of the vote score: delta_c = 0.5 against a threshold read off the pool's own scores.
 
-On most simulated sets the selector's errors are mostly false alarms (precision below
-recall), while the score often ranks clean above low well (AUC 0.8-0.96). If the clean segments
-of styles the experts do not show sat just below delta_c, a threshold chosen on the mixed pool's
-score distribution would rescue them; measured, it does not, and no cut does (docs/results.md,
-"Where the errors left are"): the false alarms score near 0. This reads ``bench_selection.py``
-suites fitted with the vote alone (``smoothness_weight=0``), applies the roughness check with the
-library's code, and prints per fit the low-quality F1 with
+Reads ``bench_selection.py`` suites fitted with the vote alone (``smoothness_weight=0``), one
+``SUITE LABEL DATA`` triple per set, applies the roughness check with the library's code at
+``--weight``, and prints per fit (``--experts`` expert demos) the AUC and the low-quality F1 with
 
 - ``fixed``: low below delta_c = 0.5 (the paper's rule, today's default);
 - ``otsu``: low below the cut that maximises the between-class variance of the pool's scores
   (Otsu's rule, exact over the sorted scores; no labels used);
 - ``oracle``: the best cut for this fit's truth (a ceiling, not a rule);
 
-and how many false alarms (truly clean, low below 0.5) score below 0.1, out of reach of any cut::
+and how many false alarms (truly clean, low below 0.5) score below 0.1, out of reach of any cut
+near 0.5; then the mean per set. ``--out`` writes the rows as JSON. From the repository root::
 
-    python benchmarks/selection_threshold.py --weight 1 --out X.json \
+    python -m experiments.selection_errors.selection_threshold --weight 1 --out X.json \
         benchmarks/results/bench_selection_screen/liftA_default.json lift/A /work/sel/lift_a.hdf5 ...
 """
 

@@ -10,7 +10,8 @@ it kept and of those it flagged, and what the labels hand to the repair step by 
 the perturbed steps inside flagged segments, and of the clean steps, which Algorithm 1 rewrites
 too; for the predicted labels and for the true ones on the same segments), and writes them as JSON::
 
-    python benchmarks/selection_of_run.py benchmarks/results/decisive/data/lift-10/s2i_annotated.hdf5 \
+    python -m experiments.run_labels.selection_of_run \
+        benchmarks/results/decisive/data/lift-10/s2i_annotated.hdf5 \
         benchmarks/results/decisive/data/lift-10/mixed.hdf5 --out benchmarks/results/decisive/selection_lift-10.json
 """
 

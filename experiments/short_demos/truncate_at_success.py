@@ -1,12 +1,11 @@
 """Copy a generated set with every demo ending at its first successful step.
 
-``s2i sim generate`` holds each demo for ``hold_steps`` (10) steps after the task first succeeds,
-so the last segment of a Can demo (release and retreat) is about 19 steps long. Demos that stop
-at the first success, as robomimic's human demos and the held-out selection set of issue 12 do,
-end on an 8-9-step retreat piece instead: the short segments that ``context_length`` is meant
-for. This script makes such a set from a generated one, for measuring selection on it:
+``s2i sim generate`` holds each demo for ``hold_steps`` (10) steps after the task first succeeds;
+robomimic's human demos, and the held-out selection set of issue 12, stop at the first success.
+This script makes such a set from a generated one, for measuring selection on its short last
+segments (``SelectionConfig.context_length``). From the repository root::
 
-    python benchmarks/truncate_at_success.py can_a.hdf5 can_a_short.hdf5
+    python -m experiments.short_demos.truncate_at_success can_a.hdf5 can_a_short.hdf5
 
 reads ``can_a.hdf5``, ``can_a.gt.hdf5``, ``can_a_expert.hdf5`` and ``can_a_expert.gt.hdf5`` and
 writes the four ``can_a_short*`` files (demo ``k`` keeps steps ``0 .. s_k``, ``s_k`` its first
