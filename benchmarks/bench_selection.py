@@ -50,6 +50,7 @@ from pathlib import Path
 import numpy as np
 
 from s2i_eval.selection import low_quality_metrics
+from suite_selection import fit_overrides  # the module beside this script (its folder is on the import path)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -171,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.step_times:
         return step_times(args)
     if args.source == "sim" and args.data and (args.seeds is not None or len(args.data) > 1):
-        from suite_selection import run_suite  # the module beside this script (its folder is on the import path)
+        from suite_selection import run_suite
 
         return run_suite(args)
     if args.data is not None:
@@ -206,12 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for backbone in args.backbones:
         for n_exp in args.experts:
-            overrides = {**args.overrides, "backbone": backbone, "seed": args.seed}
-            if args.epochs is not None:
-                overrides["epochs"] = args.epochs
-            if args.image_size is not None:
-                overrides["image_size"] = args.image_size
-            cfg = SelectionConfig(**overrides)
+            cfg = SelectionConfig(**fit_overrides(args, backbone, args.seed))
             segs = [s for demo in expert_segs[:n_exp] for s in demo]
             t0 = time.perf_counter()
             sel = SegmentSelector(cfg).fit(segs)

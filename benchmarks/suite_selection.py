@@ -43,6 +43,17 @@ def camera_calibration(path: Path, keys: Sequence[str]) -> dict:
     return out
 
 
+def fit_overrides(args: argparse.Namespace, backbone: str, seed: int) -> dict:
+    """``SelectionConfig`` fields of one fit: ``--set`` overrides, then the fit's backbone and seed,
+    then ``--epochs`` and ``--image-size`` where given (single-run and suite mode alike)."""
+    overrides = {**getattr(args, "overrides", {}), "backbone": backbone, "seed": seed}
+    if args.epochs is not None:
+        overrides["epochs"] = args.epochs
+    if args.image_size is not None:
+        overrides["image_size"] = args.image_size
+    return overrides
+
+
 def _cell(pred: np.ndarray, info: dict[str, np.ndarray]) -> dict:
     out = {**low_quality_metrics(pred, info["true"]), "f1_min5": low_quality_metrics(pred, info["true_min5"])["f1"],
            "levels": {}}
@@ -146,14 +157,10 @@ def run_suite(args: argparse.Namespace) -> int:
                         continue
                     expert_segs, queries, info = data[label]
                     segs = [s for demo in expert_segs[:n_exp] for s in demo]
-                    overrides = {**getattr(args, "overrides", {}), "backbone": backbone, "seed": seed}
+                    overrides = fit_overrides(args, backbone, seed)
                     if args.image_keys:
                         overrides.update(image_keys=tuple(args.image_keys),
                                          camera_calibration=camera_calibration(specs_path[label], args.image_keys))
-                    if args.epochs is not None:
-                        overrides["epochs"] = args.epochs
-                    if args.image_size is not None:
-                        overrides["image_size"] = args.image_size
                     cfg = SelectionConfig(**overrides)
                     t0 = time.perf_counter()
                     sel = SegmentSelector(cfg).fit(segs)
