@@ -49,6 +49,9 @@ from pathlib import Path
 
 import numpy as np
 
+from s2i_eval.selection import low_quality_metrics
+from suite_selection import fit_overrides  # the module beside this script (its folder is on the import path)
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -75,18 +78,6 @@ def load_sim(data: Path, experts_data: Path | None, max_experts: int):
         mixed = list(r.episodes())
     truth = {ep.name: (lambda b, name=ep.name: segment_ground_truth(gt, name, b)) for ep in mixed}
     return experts, mixed, truth
-
-
-def metrics(pred_low: np.ndarray, true_low: np.ndarray) -> dict[str, float]:
-    """Accuracy, and precision / recall / F1 of the low-quality class."""
-    tp = int((pred_low & true_low).sum())
-    fp = int((pred_low & ~true_low).sum())
-    fn = int((~pred_low & true_low).sum())
-    p = tp / (tp + fp) if tp + fp else 0.0
-    r = tp / (tp + fn) if tp + fn else 0.0
-    f1 = 2 * p * r / (p + r) if p + r else 0.0
-    return {"accuracy": float((pred_low == true_low).mean()), "precision": p, "recall": r, "f1": f1,
-            "tp": tp, "fp": fp, "fn": fn, "tn": int((~pred_low & ~true_low).sum())}
 
 
 def step_times(args: argparse.Namespace) -> int:
@@ -181,7 +172,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.step_times:
         return step_times(args)
     if args.source == "sim" and args.data and (args.seeds is not None or len(args.data) > 1):
-        sys.path.insert(0, str(Path(__file__).resolve().parent))
         from suite_selection import run_suite
 
         return run_suite(args)
@@ -217,12 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for backbone in args.backbones:
         for n_exp in args.experts:
-            overrides = {**args.overrides, "backbone": backbone, "seed": args.seed}
-            if args.epochs is not None:
-                overrides["epochs"] = args.epochs
-            if args.image_size is not None:
-                overrides["image_size"] = args.image_size
-            cfg = SelectionConfig(**overrides)
+            cfg = SelectionConfig(**fit_overrides(args, backbone, args.seed))
             segs = [s for demo in expert_segs[:n_exp] for s in demo]
             t0 = time.perf_counter()
             sel = SegmentSelector(cfg).fit(segs)
@@ -231,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
             scores = sel.score(queries)
             t_score = time.perf_counter() - t0
             pred_low = scores < cfg.delta_c
-            m = metrics(pred_low, true_low)
+            m = low_quality_metrics(pred_low, true_low)
             row = {"backbone": backbone, "experts": n_exp, "expert_segments": len(segs),
                    "labeled": int(len(sel.labeled_kinds_)), **m, "fit_s": t_fit, "score_s": t_score,
                    "stages_s": dict(sel.timings_), "train_losses": [float(x) for x in sel.train_losses_]}

@@ -1,21 +1,18 @@
-"""Where to cut the vote: delta_c = 0.5 against a threshold read off the pool's own scores.
+"""Cuts of the vote score: delta_c = 0.5 against a threshold read off the pool's own scores.
 
-On most simulated sets the selector's errors are mostly false alarms (precision below
-recall), while the score often ranks clean above low well (AUC 0.8-0.96). If the clean segments
-of styles the experts do not show sat just below delta_c, a threshold chosen on the mixed pool's
-score distribution would rescue them; measured, it does not, and no cut does (docs/results.md,
-"Where the errors left are"): the false alarms score near 0. This reads ``bench_selection.py``
-suites fitted with the vote alone (``smoothness_weight=0``), applies the roughness check with the
-library's code, and prints per fit the low-quality F1 with
+Reads ``bench_selection.py`` suites fitted with the vote alone (``smoothness_weight=0``), one
+``SUITE LABEL DATA`` triple per set, applies the roughness check with the library's code at
+``--weight``, and prints per fit (``--experts`` expert demos) the AUC and the low-quality F1 with
 
 - ``fixed``: low below delta_c = 0.5 (the paper's rule, today's default);
 - ``otsu``: low below the cut that maximises the between-class variance of the pool's scores
   (Otsu's rule, exact over the sorted scores; no labels used);
 - ``oracle``: the best cut for this fit's truth (a ceiling, not a rule);
 
-and how many false alarms (truly clean, low below 0.5) score below 0.1, out of reach of any cut::
+and how many false alarms (truly clean, low below 0.5) score below 0.1, out of reach of any cut
+near 0.5; then the mean per set. ``--out`` writes the rows as JSON. From the repository root::
 
-    python benchmarks/selection_threshold.py --weight 1 --out X.json \
+    python -m experiments.selection_errors.selection_threshold --weight 1 --out X.json \
         benchmarks/results/bench_selection_screen/liftA_default.json lift/A /work/sel/lift_a.hdf5 ...
 """
 
@@ -23,14 +20,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from selection_errors import auc  # noqa: E402
-from suite_selection import _load, _metrics, vote_alone_suites  # noqa: E402
+from s2i_eval.selection import auc, load_segments, low_quality_metrics, vote_alone_suites
 
 
 def otsu_cut(scores: np.ndarray) -> float:
@@ -54,7 +48,7 @@ def oracle_cut(scores: np.ndarray, low: np.ndarray) -> tuple[float, float]:
     between and above the distinct (N,) scores (the first best on ties)."""
     s = np.unique(scores)
     cuts = np.concatenate([[s[0] - 1e-9], (s[:-1] + s[1:]) / 2, [s[-1] + 1e-9]])
-    f1 = [_metrics(scores < t, low)["f1"] for t in cuts]
+    f1 = [low_quality_metrics(scores < t, low)["f1"] for t in cuts]
     i = int(np.argmax(f1))
     return float(cuts[i]), float(f1[i])
 
@@ -73,7 +67,7 @@ def main() -> None:
         fits = [f for f in suite["rows"] if f["data"] == label and f["experts"] == args.experts]
         if not fits:
             raise SystemExit(f"error: no fit of {label} with {args.experts} experts in {suite_path}")
-        expert_segs, queries, info = _load(label, data, args.experts)
+        expert_segs, queries, info = load_segments(label, data, args.experts)
         low = info["true"].astype(bool)
         if any(len(f["scores"]) != len(low) for f in fits):
             raise SystemExit(f"error: {suite_path} {label}: the fits do not have {len(low)} segments")
@@ -83,8 +77,8 @@ def main() -> None:
             t_otsu = otsu_cut(s)
             t_or, f1_or = oracle_cut(s, low)
             row = {"data": label, "seed": f["seed"], "segments": len(low), "low": int(low.sum()),
-                   "auc": auc(s, low), "fixed": _metrics(s < 0.5, low), "otsu_cut": t_otsu,
-                   "otsu": _metrics(s < t_otsu, low), "oracle_cut": t_or, "oracle_f1": f1_or,
+                   "auc": auc(s, low), "fixed": low_quality_metrics(s < 0.5, low), "otsu_cut": t_otsu,
+                   "otsu": low_quality_metrics(s < t_otsu, low), "oracle_cut": t_or, "oracle_f1": f1_or,
                    # How sure the false alarms are: a cut can only rescue those near it.
                    "false_alarms": int((~low & (s < 0.5)).sum()), "false_alarms_below_0.1": int((~low & (s < 0.1)).sum())}
             out.append(row)

@@ -10,7 +10,8 @@ it kept and of those it flagged, and what the labels hand to the repair step by 
 the perturbed steps inside flagged segments, and of the clean steps, which Algorithm 1 rewrites
 too; for the predicted labels and for the true ones on the same segments), and writes them as JSON::
 
-    python benchmarks/selection_of_run.py benchmarks/results/decisive/data/lift-10/s2i_annotated.hdf5 \
+    python -m experiments.run_labels.selection_of_run \
+        benchmarks/results/decisive/data/lift-10/s2i_annotated.hdf5 \
         benchmarks/results/decisive/data/lift-10/mixed.hdf5 --out benchmarks/results/decisive/selection_lift-10.json
 """
 
@@ -18,13 +19,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_selection import metrics  # noqa: E402
+from s2i_eval.selection import low_quality_metrics
 
 
 def run_labels(annotated: Path, mixed: Path) -> list[dict]:
@@ -92,7 +91,7 @@ def summarize(rows: list[dict]) -> dict:
     def m(sub):
         p = np.concatenate([r["pred_low"] for r in sub]).astype(bool)
         t = np.concatenate([r["true_low"] for r in sub]).astype(bool)
-        out = metrics(p, t)
+        out = low_quality_metrics(p, t)
         out["false_alarm_rate"] = float(p[~t].mean()) if (~t).any() else float("nan")
         return out
 
