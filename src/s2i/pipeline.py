@@ -22,6 +22,7 @@ from s2i.annotate import (  # noqa: F401  (RunConfig, annotate_episode, ...: the
     EpisodeWork, RunConfig, Tally, action_type_of, annotate_episode, expert_segments, optimized_segments,
     utilization,
 )
+from s2i.configfile import config_text
 from s2i.engine import Engine, map_episodes
 from s2i.episode import Annotation, KeyMap, Segment
 from s2i.errors import ConfigError, DataError, MissingDependencyError, OutputError, S2IWarning
@@ -179,8 +180,10 @@ def run(
         The run summary, as in ``<run dir>/summary.json`` but without the per-demo records
         (``demos``), which stay in that file so memory does not grow with the dataset.
     """
+    from s2i.selection import SelectionConfig
+
     try:
-        from s2i.selection import SelectionConfig  # optional dependency: torch
+        from s2i.selection import SegmentSelector  # noqa: F401  (optional dependency: torch)
     except ImportError as exc:
         raise MissingDependencyError(
             f"s2i run needs the segment model's dependencies ({exc}): pip install 's2i[select]'"
@@ -255,6 +258,14 @@ def run(
         summary["self_training_references"] = selector.references_
         tail = {"keys": asdict(keys)}
         write_json(staged_run / RUN_MARKER, {"s2i_version": _version(), "output": str(out)})
+        run_inputs = {"mixed": mixed, "out": out, "expert": expert_path if expert is not None else None,
+                      "expert_demos": list(ex_names), "format": fmt.name,
+                      "demos": demos if isinstance(demos, str) or demos is None else list(demos), "optimize": config.optimize}
+        # "" keeps a key that is off (None) off when the file is read back, where a missing one means the default.
+        key_table = {k: ("" if v is None else v) for k, v in asdict(keys).items()}
+        (staged_run / "config.toml").write_text(config_text(
+            run_inputs, key_table, {"segmentation": config.segmentation, "selection": config.selection,
+                                    "optimization": config.optimization}))
         records.finish(summary, tail)
         if report:
             from s2i.report import write_report

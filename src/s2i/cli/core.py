@@ -13,90 +13,22 @@ from rich.markup import escape
 from rich.table import Table
 
 from s2i.annotate import RunConfig
+from s2i.cli import options as o
 from s2i.cli.common import handle_errors
 from s2i.commands import inspect_dataset, optimize_dataset, segment_dataset
-from s2i.episode import KeyMap
-from s2i.errors import ConfigError
-from s2i.optimization import RELABEL_MODES, OptimizationConfig
+from s2i.configfile import stage_config
+from s2i.optimization import OptimizationConfig
 from s2i.segmentation import SegmentationConfig
 
 out_console = Console()
 
-# Options shared by every command that reads a dataset.
-FormatOpt = typer.Option(None, "--format", help="Dataset format (default: detected from the path).")
-EefPosOpt = typer.Option("robot0_eef_pos", "--eef-pos-key", help="Observation key of the end-effector position (T, 3).")
-EefQuatOpt = typer.Option("robot0_eef_quat", "--eef-quat-key", help="Observation key of the end-effector quaternion (T, 4), x y z w.")
-GripperOpt = typer.Option("robot0_gripper_qpos", "--gripper-key", help="Observation key of the gripper joint positions.")
-ImageOpt = typer.Option(None, "--image-key", help="Camera observation key(s) for selection; none = state-based (empty images).")
-DemosOpt = typer.Option(None, "--demos", help="Process only these demos: a filter key or comma-separated names.")
-OverwriteOpt = typer.Option(
-    False, "--overwrite", help="Replace an existing output that s2i wrote (never anything else, never an input)."
-)
-QuietOpt = typer.Option(False, "--quiet", "-q", help="No progress bars.")
-EngineOpt = typer.Option(
-    "local", "--engine", help="Where per-episode work runs: local, or ray (Ray tasks; pip install 's2i[ray]')."
-)
-RayAddressOpt = typer.Option(
-    None, "--ray-address", help="With --engine ray: the Ray cluster to join (default: start a local one)."
-)
-WorkersOpt = typer.Option(
-    None, "--workers",
-    help="Worker processes over episode shards (default: the machine's cores, one per 100 demos at most; "
-         "1 = this process). The output is the same for any count.",
-)
-
-
-#: The CLI's relabel modes: "resequence" changes what is trained on, not the written actions.
-CLI_RELABEL_MODES = tuple(m for m in RELABEL_MODES if m != "resequence")
-
-
-def _relabel_mode(mode: str) -> str:
-    if mode not in CLI_RELABEL_MODES:
-        names = f"{', '.join(CLI_RELABEL_MODES[:-1])} or {CLI_RELABEL_MODES[-1]}"
-        raise ConfigError(f"--relabel-mode must be {names}, got {mode!r}; to train on tau' alone, "
-                          "keep the steps whose s2i_kept is true (what the benchmark method s2i_reseq does)")
-    return mode
-
-
-def _keys(eef_pos: str, eef_quat: str, gripper: str, images: Optional[list[str]] = None) -> KeyMap:
-    return KeyMap(eef_pos=eef_pos, eef_quat=eef_quat or None, gripper=gripper or None, images=tuple(images or ()))
-
-
-def _seg_config(min_gap: int, velocity: bool, velocity_threshold: Optional[float], gripper_source: str) -> SegmentationConfig:
-    return SegmentationConfig(
-        min_gap=min_gap, velocity_keyframes=velocity, velocity_threshold=velocity_threshold, gripper_source=gripper_source
-    )
-
-
-MinGapOpt = typer.Option(15, "--min-gap", help="Merge keyframes closer than this many steps.")
-VelocityOpt = typer.Option(True, "--velocity-keyframes/--no-velocity-keyframes", help="Keyframes where the arm stops.")
-VelThreshOpt = typer.Option(None, "--velocity-threshold",
-                            help="Speed (position units per step) that counts as stopped "
-                                 "(default: a fifth of each demo's peak speed).")
-GripSrcOpt = typer.Option("auto", "--gripper-source", help="Gripper keyframes from: auto, action, qpos or none.")
-DeltaThetaOpt = typer.Option(75.0, "--delta-theta", help="Algorithm 1 tolerance angle (degrees).")
-ActionTypeOpt = typer.Option("auto", "--action-type", help="relative, absolute or auto (guessed).")
-PosScaleOpt = typer.Option(0.05, "--pos-scale", help="Metres per unit of a relative position action (robosuite OSC: 0.05).")
-RotScaleOpt = typer.Option(0.5, "--rot-scale", help="Radians per unit of a relative rotation action (robosuite OSC: 0.5).")
-RelabelModeOpt = typer.Option(
-    "speed", "--relabel-mode",
-    help="Relabeling of discarded steps: speed (toward the paper's target at the operator's local speed; the "
-         "default, measured better with predicted labels), pace (speed, but never slower than the demo's median "
-         "pace: pauses far from the next waypoint move on), target (the paper's rule), none. "
-         "(Training on tau' alone is the benchmark method s2i_reseq; the output's s2i_kept mask marks tau'.)",
-)
-GripperHoldOpt = typer.Option(
-    0.0, "--gripper-hold",
-    help="Keep steps whose finger joints move more than this per step on the optimized path (0: off, the paper).",
-)
-
 
 def inspect(
     data: Path = typer.Argument(..., help="Dataset to describe."),
-    format: Optional[str] = FormatOpt,
-    eef_pos_key: str = EefPosOpt,
-    eef_quat_key: str = EefQuatOpt,
-    gripper_key: str = GripperOpt,
+    format: Optional[str] = o.FormatOpt,
+    eef_pos_key: str = o.EefPosOpt,
+    eef_quat_key: str = o.EefQuatOpt,
+    gripper_key: str = o.GripperOpt,
     as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
 ) -> None:
     """Describe a dataset: demos, lengths, keys, masks, action type and scale.
@@ -105,7 +37,7 @@ def inspect(
     names), the description is made from the actions alone, and the ``--eef-pos-key`` /
     ``--eef-quat-key`` / ``--gripper-key`` specs guessed from the feature names are proposed.
     """
-    info = inspect_dataset(data, format, _keys(eef_pos_key, eef_quat_key, gripper_key))
+    info = inspect_dataset(data, format, o.keys_of(eef_pos_key, eef_quat_key, gripper_key))
     if as_json:
         out_console.print_json(json.dumps(info))
         return
@@ -120,26 +52,30 @@ def inspect(
 def segment(
     data: Path = typer.Argument(..., help="Input dataset (never modified)."),
     out: str = typer.Option(..., "-o", "--out", help="New dataset with segment boundaries."),
-    format: Optional[str] = FormatOpt,
-    eef_pos_key: str = EefPosOpt,
-    eef_quat_key: str = EefQuatOpt,
-    gripper_key: str = GripperOpt,
-    demos: Optional[str] = DemosOpt,
-    min_gap: int = MinGapOpt,
-    velocity: bool = VelocityOpt,
-    velocity_threshold: Optional[float] = VelThreshOpt,
-    gripper_source: str = GripSrcOpt,
-    workers: Optional[int] = WorkersOpt,
-    engine: str = EngineOpt,
-    ray_address: Optional[str] = RayAddressOpt,
-    overwrite: bool = OverwriteOpt,
-    quiet: bool = QuietOpt,
+    config_file: Optional[Path] = o.ConfigFileOpt,
+    format: Optional[str] = o.FormatOpt,
+    eef_pos_key: str = o.EefPosOpt,
+    eef_quat_key: str = o.EefQuatOpt,
+    gripper_key: str = o.GripperOpt,
+    demos: Optional[str] = o.DemosOpt,
+    min_gap: Optional[int] = o.MinGapOpt,
+    velocity: Optional[bool] = o.VelocityOpt,
+    velocity_threshold: Optional[float] = o.VelThreshOpt,
+    gripper_source: Optional[str] = o.GripSrcOpt,
+    workers: Optional[int] = o.WorkersOpt,
+    engine: str = o.EngineOpt,
+    ray_address: Optional[str] = o.RayAddressOpt,
+    overwrite: bool = o.OverwriteOpt,
+    quiet: bool = o.QuietOpt,
 ) -> None:
     """Split every demo into segments at keyframes (section III-B) and write the boundaries."""
+    file = o.read_stage_file(config_file)
+    segmentation = stage_config(SegmentationConfig, file.get("segmentation"), o.stage_values(
+        min_gap=min_gap, velocity_keyframes=velocity, velocity_threshold=velocity_threshold,
+        gripper_source=gripper_source), "segmentation")
     report = segment_dataset(
-        data, out, RunConfig(segmentation=_seg_config(min_gap, velocity, velocity_threshold, gripper_source),
-                             optimize="none"),
-        format=format, keys=_keys(eef_pos_key, eef_quat_key, gripper_key), demos=demos, overwrite=overwrite,
+        data, out, RunConfig(segmentation=segmentation, optimize="none"),
+        format=format, keys=o.keys_of(eef_pos_key, eef_quat_key, gripper_key), demos=demos, overwrite=overwrite,
         workers=workers, engine=engine, ray_address=ray_address,
         progress=not quiet,
     )
@@ -152,42 +88,45 @@ def optimize(
     only_low: bool = typer.Option(
         False, "--only-low", help="Optimize only segments marked low quality by an earlier s2i annotation."
     ),
-    format: Optional[str] = FormatOpt,
-    eef_pos_key: str = EefPosOpt,
-    eef_quat_key: str = EefQuatOpt,
-    gripper_key: str = GripperOpt,
-    demos: Optional[str] = DemosOpt,
-    min_gap: int = MinGapOpt,
-    velocity: bool = VelocityOpt,
-    velocity_threshold: Optional[float] = VelThreshOpt,
-    gripper_source: str = GripSrcOpt,
-    delta_theta: float = DeltaThetaOpt,
-    action_type: str = ActionTypeOpt,
-    pos_scale: float = PosScaleOpt,
-    rot_scale: float = RotScaleOpt,
-    relabel_mode: str = RelabelModeOpt,
-    gripper_hold: float = GripperHoldOpt,
-    workers: Optional[int] = WorkersOpt,
-    engine: str = EngineOpt,
-    ray_address: Optional[str] = RayAddressOpt,
-    overwrite: bool = OverwriteOpt,
-    quiet: bool = QuietOpt,
+    config_file: Optional[Path] = o.ConfigFileOpt,
+    format: Optional[str] = o.FormatOpt,
+    eef_pos_key: str = o.EefPosOpt,
+    eef_quat_key: str = o.EefQuatOpt,
+    gripper_key: str = o.GripperOpt,
+    demos: Optional[str] = o.DemosOpt,
+    min_gap: Optional[int] = o.MinGapOpt,
+    velocity: Optional[bool] = o.VelocityOpt,
+    velocity_threshold: Optional[float] = o.VelThreshOpt,
+    gripper_source: Optional[str] = o.GripSrcOpt,
+    delta_theta: Optional[float] = o.DeltaThetaOpt,
+    action_type: Optional[str] = o.ActionTypeOpt,
+    pos_scale: Optional[float] = o.PosScaleOpt,
+    rot_scale: Optional[float] = o.RotScaleOpt,
+    relabel_mode: Optional[str] = o.RelabelModeOpt,
+    gripper_hold: Optional[float] = o.GripperHoldOpt,
+    workers: Optional[int] = o.WorkersOpt,
+    engine: str = o.EngineOpt,
+    ray_address: Optional[str] = o.RayAddressOpt,
+    overwrite: bool = o.OverwriteOpt,
+    quiet: bool = o.QuietOpt,
 ) -> None:
     """Optimize segments with Algorithm 1 and relabel their actions (section III-D).
 
     Segments come from an earlier ``s2i segment``/``s2i run`` annotation when the input has one,
     else they are computed here.
     """
+    file = o.read_stage_file(config_file)
     config = RunConfig(
-        segmentation=_seg_config(min_gap, velocity, velocity_threshold, gripper_source),
-        optimization=OptimizationConfig(
+        segmentation=stage_config(SegmentationConfig, file.get("segmentation"), o.stage_values(
+            min_gap=min_gap, velocity_keyframes=velocity, velocity_threshold=velocity_threshold,
+            gripper_source=gripper_source), "segmentation"),
+        optimization=stage_config(OptimizationConfig, file.get("optimization"), o.stage_values(
             delta_theta=delta_theta, action_type=action_type, pos_scale=pos_scale, rot_scale=rot_scale,
-            relabel_mode=_relabel_mode(relabel_mode), gripper_hold=gripper_hold,
-        ),
+            relabel_mode=o.relabel_mode(relabel_mode), gripper_hold=gripper_hold), "optimization"),
         optimize="low" if only_low else "all",
     )
     report = optimize_dataset(
-        data, out, config, format=format, keys=_keys(eef_pos_key, eef_quat_key, gripper_key), demos=demos,
+        data, out, config, format=format, keys=o.keys_of(eef_pos_key, eef_quat_key, gripper_key), demos=demos,
         only_low=only_low, overwrite=overwrite, workers=workers, engine=engine, ray_address=ray_address,
         progress=not quiet,
     )

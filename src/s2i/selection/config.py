@@ -15,6 +15,7 @@ from typing import Any, ClassVar, Mapping
 
 import numpy as np
 
+from s2i.configfile import without_removed
 from s2i.errors import ConfigError
 
 BACKBONES = ("small", "resnet18", "resnet50")
@@ -62,21 +63,6 @@ def _normalize_calibration(value: Any) -> tuple[tuple[str, tuple, tuple], ...]:
             raise ConfigError(f"camera_calibration[{key!r}] needs 'world_to_camera' (4x4) or 'camera_pose' (4x4, camera-to-world)")
         out.append((str(key), k, t))
     return tuple(sorted(out))
-
-
-def without_removed(cls: Any, data: Mapping[str, Any], what: str) -> dict[str, Any]:
-    """``data`` (a config's recorded fields) without the options ``cls.REMOVED`` lists, where they
-    hold the value that switched them off; any other unknown option is an error."""
-    known = {f.name for f in dataclasses.fields(cls)}
-    removed = getattr(cls, "REMOVED", {})
-    active = sorted(k for k in set(data) - known if k in removed and data[k] != removed[k])
-    if active:
-        raise ConfigError(f"{what} options {active} were set in a file written by an earlier s2i version, which "
-                          "this version no longer has; refit with this version")
-    unknown = sorted(set(data) - known - set(removed))
-    if unknown:
-        raise ConfigError(f"unknown {what} options {unknown}; the file was written by another s2i version")
-    return {k: v for k, v in data.items() if k in known}
 
 
 def _tuplify(value: Any) -> Any:
