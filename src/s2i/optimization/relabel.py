@@ -21,25 +21,24 @@ Gripper dimensions are never relabeled: segments are cut at gripper changes, and
 grasp in time would change what the demo does.
 
 **Relabeling modes** (``OptimizationConfig.relabel_mode``; chosen on the policy benchmark,
-docs/results.md "Decisive comparison", sixth stage):
+docs/results.md, "Policy benchmark, decisive grid: the account by component"):
 
 * ``"speed"`` (default, :func:`relabel_actions_speed`): the direction of the rule above, but
   the magnitude is the operator's own local commanded speed (a moving median of the recorded
   action norms), never past the target and never above full scale. With the selector's labels
-  it trained better BC-RNN policies than ``"target"`` (Lift-10, 3 seeds x 50: +30 % paired, CI
-  above 0), because a clean segment flagged low by mistake keeps nearly its recorded actions.
+  it trained better BC-RNN policies than ``"target"`` on Lift-10, because a clean segment
+  flagged low by mistake keeps nearly its recorded actions.
 * ``"pace"``: ``"speed"``, except that a moved step is never slower than the operator's typical
   pace over the whole demo (the median of its recorded command lengths). A pause or a crawl far
   from the next kept waypoint then moves on at that pace, while a step near its target still
   stops on it; a clean segment flagged by mistake gets at most its demo's median pace, not the
-  full-scale steps of ``"target"`` (issue 11: ``"speed"`` keeps a pause's steps at their
-  recorded size, so the pause stays in the training data). Measured a tie with ``"speed"`` on
-  the selector's labels and between ``"speed"`` and ``"target"`` on true ones (eleventh stage).
+  full-scale steps of ``"target"`` (``"speed"`` keeps a pause's steps at their recorded size,
+  so the pause stays in the training data). On the selector's labels it tied with ``"speed"``.
 * ``"target"``: the paper's rule above; a discarded step's action points at the next kept
-  step's commanded target, at full scale when that target is farther than one step. Better
-  when the labels are right (the same benchmark with the simulator's true labels), and on
-  Can-30 with the selector's labels too (+41 % over ``"speed"`` on the same labels, nineteenth
-  stage), where the false alarms are segments it barely changes: the winner depends on the task.
+  step's commanded target, at full scale when that target is farther than one step. Better on
+  Lift-10 when the labels are right (the simulator's true labels), and ahead in the mean on
+  Can-30 with the selector's labels, where the false alarms are segments it barely changes: the
+  winner depends on the task and the labels.
 * ``"resequence"``: the actions are those of ``"target"``; what changes is what is trained on:
   tau' alone, the kept steps in order (:func:`resequenced`), so each kept state's action leads
   to the next kept state and no training window walks through the discarded detour (the official
@@ -339,7 +338,7 @@ def optimize_episode(
 
 
 # --------------------------------------------------------------------------------------------
-# Alternative relabeling modes (issue 11): "speed", "pace" and "resequence"
+# Alternative relabeling modes: "speed", "pace" and "resequence"
 
 
 def local_speed(values: np.ndarray, window: int) -> np.ndarray:

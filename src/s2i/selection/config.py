@@ -3,8 +3,8 @@
 The paper fixes the representation size (256), the vote (k = 64, delta_c = 0.5), the augmentation
 budget (500 positives + 500 negatives per expert demo), the optimizer (SGD, lr 0.005) and the
 backbone (ResNet-50 per branch). Everything else -- rendering, noise magnitudes, epochs -- is ours,
-documented per field. The CPU default backbone is the small CNN (see ``docs/results.md``): ResNet-50
-costs ~1.6 s per batch of 32 at 128 px on 2 cores, minutes per epoch on 3 x 1,000 samples.
+documented per field. The CPU default backbone is the small CNN: ResNet-50's training steps cost
+far more on a CPU (docs/log/selection.md, "2026-12-13, Segment selection").
 """
 
 from __future__ import annotations
@@ -175,15 +175,15 @@ class SelectionConfig:
         smoothness_weight: lambda of the roughness check beside the vote (``smoothness.py``;
             ours, not in the paper): each score becomes clip(s - lambda (r / r*_phase - 1), 0, 1),
             r the segment path's roughness and r*_phase the roughest expert segment of its
-            gripper phase. 0 = the paper's vote alone. Default 1: chosen on family A; on the
-            8 sets of families B, v1 and C it raised the low F1 on 6, mean +0.024, and lowered it
-            on Can v1 and Square C (docs/results.md, "A roughness check beside the vote").
+            gripper phase. 0 = the paper's vote alone. Default 1: chosen on family A, then
+            tested on families B, v1 and C (docs/results.md, "Selection accuracy on the
+            simulated operator families").
         self_training: tau of self-training (ours, not in the paper; ``SegmentSelector.fit``'s
             ``unlabeled``): None = off (default). When set, the model fitted on the experts scores
             the unlabeled (mixed) segments, those scored >= tau join D*_s as extra references, and
-            a second model is fitted on both. With one expert demo, tau 0.9 raised the low F1
-            on 5 of 6 test sets (Lift B/C to 0.896/0.851) and the tuning family chose 0.8; with
-            three expert demos it did not help (docs/results.md, "self-training").
+            a second model is fitted on both. It helped with one expert demo, not with three;
+            tau 0.8 was chosen on the tuning family (docs/results.md, "Self-training with one
+            expert demo").
         seed: seeds augmentation, initialisation and batch order.
         train_threads: torch threads while the encoder trains (the caller's count is restored
             after). Fixed, not the machine's core count: CPU kernels split the batch sums of the
