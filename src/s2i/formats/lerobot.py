@@ -106,8 +106,8 @@ def _decode_images(col) -> np.ndarray:
 
 def _episode_rows(f: Path) -> list[dict]:
     """The rows of one ``meta/episodes`` parquet file without its ``stats/*`` columns, read row group by
-    row group (a whole-file read of LeRobot's recorder layout, row groups of 10 episodes, held 100 MB
-    more at 16k episodes)."""
+    row group (a whole-file read of LeRobot's recorder layout, row groups of 10 episodes, holds much
+    more; docs/log/scale.md, "2026-12-17, LeRobot: the footer of LeRobot's recorder layout")."""
     _, pq = _pa()
     with pq.ParquetFile(f) as pf:
         cols = [c for c in pf.schema_arrow.names if not c.startswith("stats/")]
@@ -195,11 +195,12 @@ class LeRobotReader(base.DatasetReader):
         For v3.0 the stats columns of ``meta/episodes`` are first copied into a temporary Arrow
         file (zstd, :attr:`STATS_ROWS` rows a batch) and the parquet files closed, then streamed
         from that copy a batch at a time. A parquet footer is parsed whole and held while its file
-        is open, and LeRobot's recorder writes row groups of 10 episodes: at 16k episodes that
-        footer is 9 MB on disk and 61 MB parsed, which would stay for the whole write. The copy
-        needs a parquet row group in memory at a time, read one column at a time (decoding all
-        columns together needs about twice the memory). It is deleted when the stream ends or is
-        dropped."""
+        is open, and LeRobot's recorder writes row groups of 10 episodes: with many episodes that
+        footer is large once parsed, and it would stay for the whole write. The copy needs a
+        parquet row group in memory at a time, read one column at a time (decoding all columns
+        together needs more memory). It is deleted when the stream ends or is dropped. See
+        docs/log/scale.md, "2026-12-17, LeRobot: the footer of LeRobot's recorder layout" and
+        "2026-12-17, LeRobot: the source's per-episode stats read one column at a time"."""
         if self.version != "v3.0":
             f = self.path / "meta" / "episodes_stats.jsonl"
             if f.is_file():

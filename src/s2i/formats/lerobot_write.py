@@ -59,7 +59,7 @@ def feature_stats(values: np.ndarray) -> dict[str, list]:
     v = v.reshape(v.shape[0], -1)
     finite = np.isfinite(v)
     qs = list(QUANTILES.values())
-    if finite.all():  # the usual case, and ~30x faster: nanquantile loops over the columns in Python
+    if finite.all():  # the usual case, and much faster: nanquantile loops over the columns in Python
         stats = {"min": v.min(axis=0), "max": v.max(axis=0), "mean": v.mean(axis=0), "std": v.std(axis=0),
                  **dict(zip(QUANTILES, np.quantile(v, qs, axis=0)))}
     else:
@@ -152,10 +152,11 @@ class _EpisodeFiles:
     """The ``meta/episodes`` table, written as parquet files of :attr:`ROWS` episodes each (LeRobot
     v3 splits it into chunk/file parts like the data), in row groups of :attr:`BATCH` rows.
 
-    A row carries every feature's stats (about 150 columns here: ~30 KB per episode as Python
-    dicts, ~4 KB as Arrow), so the writer holds one batch of rows at a time. Columns are in
-    first-seen order with types inferred over the first batch; every later batch is written with
-    that schema, since LeRobot loads all the parts as one table.
+    A row carries every feature's stats (many columns, far larger as Python dicts than as Arrow;
+    docs/log/scale.md, "2026-12-17, LeRobot writer: per-episode metadata streamed"), so the writer
+    holds one batch of rows at a time. Columns are in first-seen order with types inferred over
+    the first batch; every later batch is written with that schema, since LeRobot loads all the
+    parts as one table.
     """
 
     ROWS = 1000
@@ -305,8 +306,9 @@ class _DataFiles:
 
     Episodes are gathered into row groups of about :data:`ROW_GROUP_ROWS` rows (or
     :data:`ROW_GROUP_BYTES`), not one each: a parquet writer holds every row group's metadata
-    until the file is closed, ~25 KB for one short episode (measured: 4,000 one-episode row groups
-    cost ~100 MB of memory), so one-episode groups made memory grow with the episodes per file.
+    until the file is closed, so one-episode groups made memory grow with the episodes per file
+    (docs/log/scale.md, "2026-12-17, LeRobot at 1k, 4k and 16k episodes: row groups, stats and the
+    allocator").
     """
 
     def __init__(self, root: Path, limit_bytes: int, chunks_size: int) -> None:

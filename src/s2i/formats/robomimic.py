@@ -29,9 +29,10 @@ from s2i.formats.keys import DictSource, load_pose
 METADATA_CACHE = 2 << 20
 
 
-#: Demo groups a reader visits before it reopens its file. HDF5 keeps ~1.1 KB per object header
-#: visited for as long as a file stays open (measured with HDF5 2.0: +18 MB after 16k demo
-#: groups, within the 2 MiB metadata cache, not returned by malloc_trim); reopening bounds it.
+#: Demo groups a reader visits before it reopens its file. HDF5 keeps memory for every object
+#: header visited for as long as a file stays open, even with the metadata cache bounded, and
+#: malloc_trim does not return it; reopening bounds it (docs/log/scale.md, "2026-12-17, robomimic reader and
+#: writer: memory flat at 16k demos").
 REOPEN_EVERY = 1024
 
 

@@ -19,8 +19,8 @@ def release_freed_memory() -> None:
 
     glibc keeps the pages of many small freed objects, such as a parsed parquet footer, in the
     process for later reuse. Python objects and large arrays are not allocated from that heap, so
-    the pages would stay resident for the rest of the run (measured: a footer of 1,600 row groups
-    parsed into 61 MB, all of it still resident after it was freed, 1 MB after a trim)."""
+    the pages would stay resident for the rest of the run (docs/log/scale.md, "2026-12-17, LeRobot:
+    the footer of LeRobot's recorder layout")."""
     trim = _malloc_trim()
     if trim is not None:
         trim(0)

@@ -128,8 +128,8 @@ def tsne(reps: Representations, mixed_quality: dict[tuple[str, int], int], seed:
         perplexity = float(min(30.0, (len(sel) - 1) / 3))
         from threadpoolctl import threadpool_limits  # installed with scikit-learn
 
-        # One thread: t-SNE's OpenMP threads spin against each other on small, shared machines
-        # (8x slower on 2 busy cores), and a few thousand points take seconds on one core.
+        # One thread: t-SNE's OpenMP threads spin against each other on small, shared machines,
+        # and one core is enough for a few thousand points.
         with threadpool_limits(limits=1):
             xy = TSNE(n_components=2, perplexity=perplexity, init="pca", random_state=seed).fit_transform(z)
         for g, (label, color, marker, size, zorder) in KIND_STYLE.items():

@@ -122,7 +122,7 @@ class SegmentEncoder(nn.Module):
         """uint8 (B, C, S, S) -> float normalised with per-channel ImageNet statistics."""
         c = x.shape[1]
         x = x.float() / 255.0
-        # channels_last: the CPU convolution kernels run ~1.5x faster on it.
+        # channels_last: the CPU convolution kernels run faster on it.
         return ((x - self.mean[:, :c]) / self.std[:, :c]).contiguous(memory_format=torch.channels_last)
 
     def forward(self, start: torch.Tensor, end: torch.Tensor | None = None) -> torch.Tensor:
