@@ -7,14 +7,14 @@ from typing import Mapping
 from s2i_eval.bench.protocol import SETTINGS, Profile
 
 
-#: Per-process speeds on this project's 2-core CPU (one torch thread; docs/results.md): a BC-RNN
-#: iteration costs ``train_s_fixed + train_s_per_sample * batch`` seconds (14.5 it/s at batch 32,
-#: 6.2 it/s at batch 100), an env step with policy inference ``1 / env_steps_per_s`` (40/s: what the
-#: quick profile's rollouts averaged, two workers, robomimic's RolloutPolicy included). Diffusion
-#: Policy, measured with the quick-dp U-Net (32, 64, 128; 1.39M parameters) on the loaded machine:
-#: ``dp_train_s_per_sample * batch`` per iteration and ``dp_forward_s`` per denoising step of a
-#: plan; other U-Nets scale with (parameters / 1.39M) ** 0.86 (the exponent fitted on DP's own
-#: 65.8M-parameter U-Net: 2.98 s per batch-64 iteration, 47 ms per denoising step).
+#: Per-process speeds on this project's 2-core CPU (one torch thread), measured once on the quick
+#: and quick-dp profiles' runs (docs/log/policy-quick.md) and kept as constants: a BC-RNN iteration
+#: costs ``train_s_fixed + train_s_per_sample * batch`` seconds, an env step with policy inference
+#: ``1 / env_steps_per_s`` (robomimic's RolloutPolicy included). Diffusion Policy, for the quick-dp
+#: U-Net (32, 64, 128; ``dp_reference_params`` parameters): ``dp_train_s_per_sample * batch`` per
+#: iteration and ``dp_forward_s`` per denoising step of a plan; other U-Nets scale with
+#: (parameters / ``dp_reference_params``) ** ``dp_exponent``, the exponent fitted on DP's own
+#: 65.8M-parameter U-Net.
 SPEEDS = {"train_s_fixed": 0.0257, "train_s_per_sample": 0.00135, "env_steps_per_s": 40.0, "reset_s": 0.05,
           "dp_train_s_per_sample": 0.00168, "dp_forward_s": 0.004, "dp_reference_params": 1.39e6, "dp_exponent": 0.86}
 

@@ -155,7 +155,7 @@ def _vae_embed(x: np.ndarray, cfg: DemInfConfig) -> np.ndarray:
     from torch import nn
 
     threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # a tiny MLP: more threads only add contention (17x slower on a busy 2-core machine)
+    torch.set_num_threads(1)  # a tiny MLP: more threads only add contention, the more so on a busy machine
     try:
         return _fit_vae(torch, nn, x, cfg)
     finally:

@@ -47,7 +47,7 @@ The S2I family reads one annotated file written by :func:`s2i.pipeline.run` (bou
 segment labels), so all its variants share one segmentation and one selection; demo-level
 quality is the length-weighted share of high segments (>= 0.5), as in the paper's section IV-C.
 
-The relabeling variants of issue 11 (see :mod:`s2i.optimization.relabel`) differ from ``s2i``
+The relabeling variants (see :mod:`s2i.optimization.relabel`) differ from ``s2i``
 in one thing each: ``s2i_target`` relabels with the paper's rule (full-scale steps toward the next
 kept target; ``s2i`` follows the pipeline's default, ``speed``: toward the same targets at the
 operator's speed); ``s2i_pace`` moves no slower than the demo's median pace, so a pause far from
@@ -60,8 +60,8 @@ utilization is the kept share, as for ``s2i_norelabel``); ``s2i_weighted`` write
 with each step's ``s2i_weight`` (the segment's vote score) and flags the file so the trainers
 draw each training window with probability proportional to its first step's weight
 (:func:`s2i_eval.bench.policies.sampling_weights`). ``s2i``, ``s2i_gt`` and the other variants
-without a mode of their own use the pipeline's mode (the default, ``"speed"``: the measured winner
-on Lift-10, while ``"target"`` won on Can-30).
+without a mode of their own use the pipeline's mode (the default, ``"speed"``; docs/results.md,
+"Policy benchmark, decisive grid: the account by component").
 The names ``s2i_speed`` and ``s2i_gt_speed`` of results before 2026-12-17 are today's ``s2i`` and
 ``s2i_gt``; the ``s2i`` and ``s2i_gt`` of those results are today's ``s2i_target`` and ``s2i_gt_target``.
 """

@@ -10,9 +10,9 @@ written to disk. A trainer with ``resumable = True`` also takes ``state=DIR``: w
 asks for more after a checkpoint, it saves its whole training state there (weights, optimizer,
 random states, position in the batch sequence) before it goes on, and a later ``train`` with the
 same ``DIR`` continues from the last save with the same batches and random draws as a run that
-was never stopped (a benchmark cell killed at the end of a session loses at most one checkpoint
-interval). A policy has ``reset()`` (start of an episode) and ``act(obs) -> (Da,) action``
-where ``obs`` maps the dataset's observation keys to (D,) arrays.
+was never stopped (a benchmark cell that is killed loses at most one checkpoint interval). A
+policy has ``reset()`` (start of an episode) and ``act(obs) -> (Da,) action`` where ``obs`` maps
+the dataset's observation keys to (D,) arrays.
 """
 
 from __future__ import annotations

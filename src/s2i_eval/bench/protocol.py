@@ -213,7 +213,7 @@ _QUICK = Profile(
     last_n=2,
     learning_rate=1e-3,
     batch_size=32,
-    description="80 min on the 2-core CPU (measured, 2 workers): Lift-10 and Can-30; Original, L2D (oracle), AWE, S2I; "
+    description="a smoke test of the harness: Lift-10 and Can-30; Original, L2D (oracle), AWE, S2I; "
     "seeds 1 and 42; BC-RNN 3000 iterations of batch 32 at lr 1e-3; 20 start states at 1k, 2k, 3k; last 2",
 )
 

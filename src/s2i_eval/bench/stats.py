@@ -176,7 +176,7 @@ def decisive_summary(
         b, _ = matrix([r for r in ref_recs if r["seed"] in common])
         if a.shape == b.shape:
             entry.setdefault("gains", {})[method] = {**gain_ci(a, b, seed=seed), "seeds": common}
-    for entry in out.values():  # the headline: S2I's gain (the and the paper's figure)
+    for entry in out.values():  # the headline: S2I's gain (the paper's figure)
         if "s2i" in entry.get("gains", {}):
             entry["gain"] = entry["gains"]["s2i"]
     return {"settings": out, "reference": reference, "checkpoint": reading if checkpoint is None else checkpoint,

@@ -115,7 +115,7 @@ def make_env(task: str, images: bool = False, kwargs: Mapping[str, Any] | None =
 
 
 def disable_shadows(env: Any) -> None:
-    """Turn off shadows and reflections of the offscreen renderer: ~3x faster on a CPU (platform notes)."""
+    """Turn off shadows and reflections of the offscreen renderer: a CPU renders much faster without them."""
     import mujoco
 
     ctx = getattr(env.sim, "_render_context_offscreen", None)

@@ -229,8 +229,9 @@ def _expert_profile(profiles: Sequence[Any], demo_id: int, source: str = "operat
     Why not the bare scripted expert: the paper's expert demos D* are human demos of the same
     task (robomimic MH in simulation), so they share the operators' style (pace, speed profile,
     path curvature, tremor). Three demos of a noiseless, constant-speed script show none of it,
-    and a selector trained on them reads every operator's habits as mistakes (docs/results.md,
-    "Segment selection on v2 data"). ``all_levels`` shows the selector every level's habits
+    and a selector trained on them reads every operator's habits as mistakes (docs/log/selection.md,
+    "2026-12-16, Segment selection on v2 data" and "2026-12-16, Expert demos by the better
+    operators"). ``all_levels`` shows the selector every level's habits
     without a mistake: it measures how much of the selector's false alarms is D*'s single style.
     """
     if source == "all_levels":

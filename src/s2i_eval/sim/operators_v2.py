@@ -1,7 +1,7 @@
 """Operator model v2: the operator, not the expert, owns its motion and its recoveries.
 
-Why a second model (project issue 11): in v1 (:mod:`s2i_eval.sim.operators`) a mistake perturbs the
-commanded action of a closed-loop expert, which then steers back from wherever the robot ended
+Why a second model: in v1 (:mod:`s2i_eval.sim.operators`) a mistake perturbs the commanded
+action of a closed-loop expert, which then steers back from wherever the robot ended
 up. That is noise injection with expert recovery (DART), which makes behaviour cloning *more*
 robust: BC-RNN trained on v1's ``worse`` demos did at least as well as on its ``better`` ones.
 Human operators of low skill differ (Mandlekar et al. 2021, "What Matters in Learning from
@@ -49,8 +49,8 @@ KIND_CODE = {k: i for i, k in enumerate(KINDS)}
 #: Kinds a phase can be given (regrasps are drawn separately, at the grasp).
 PHASE_KINDS: tuple[str, ...] = ("pause", "overshoot", "correction")
 
-#: Metres per step of the arm at a steady action of 1.0 (robosuite OSC_POSE deltas at 20 Hz; the
-#: bare expert's Can transport, measured: 1.2-1.3 cm/step), so a peak speed of 1.0 is the expert's.
+#: Metres per step of the arm at a steady action of 1.0 (robosuite OSC_POSE deltas at 20 Hz; set to
+#: the bare expert's speed on Can's transport), so a peak speed of 1.0 is the expert's.
 STEP_M = 0.0125
 #: Feedback gain (action units per metre) while the operator tracks its own planned path.
 TRACK_GAIN = 15.0

@@ -19,7 +19,7 @@ def _worker_init() -> None:
 def start_method(rendered: bool = False) -> str:
     """``fork`` where it is safe, else ``spawn``.
 
-    Forking skips re-importing robosuite (~5 s per worker), but a fork copies only the calling
+    Forking skips re-importing robosuite in every worker, but a fork copies only the calling
     thread: a lock another thread held (zarr's I/O loop, a progress bar's monitor) stays held in
     the child forever. So fork only from a single-threaded process that has not rendered (a GL
     context must not be forked either).
