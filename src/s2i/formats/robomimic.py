@@ -6,6 +6,12 @@ to a temporary sibling, adds s2i's datasets to each annotated demo (names in
 ``actions_original``), adds the ``mask/s2i_high`` / ``mask/s2i_low`` filter keys, and renames the
 copy into place. Everything else (attributes, ``env_args``, ``model_file``, other masks, every obs
 key, states) is preserved because it is never touched.
+
+What the writer writes into (``data``, ``mask``, each annotated demo group, its ``actions``) must
+be part of the copy: where one of them is a soft or external link (or ``actions`` a virtual
+dataset), the copy's link would lead the write into another file, an input. Such an object is
+first replaced in the copy by a copy of what the link points to, resolved through the source
+opened read-only (as the reader resolved it), see :func:`_own`.
 """
 
 from __future__ import annotations
@@ -177,22 +183,57 @@ class RobomimicReader(base.DatasetReader):
             self._file.close()
 
 
+def _has(group: h5py.Group, name: str) -> bool:
+    """``group`` has a link ``name``. Only the link is looked at: ``name in group`` resolves it,
+    and resolving an external link in a writable file opens its target file writable."""
+    return group.id.links.exists(name.encode())
+
+
 def _replace(group: h5py.Group, name: str, data: np.ndarray) -> None:
-    if name in group:
-        del group[name]
+    if _has(group, name):
+        del group[name]  # removes the link only, never what it points to
     group.create_dataset(name, data=data)
 
 
+def _own(src: h5py.File, dst: h5py.File, path: str, where: str) -> None:
+    """Make object ``path`` of the writable copy ``dst``, about to be written into, part of ``dst``.
+
+    ``path``'s parent must be part of ``dst`` already. A soft or external link at ``path`` is
+    replaced by a copy of its object read through ``src`` (the source, opened read-only, so the
+    link resolves as the reader resolved it), with the links inside it expanded too, so the
+    output holds it whole; a virtual dataset by a plain one holding the values it reads.
+    """
+    parent, _, name = path.rpartition("/")
+    group = dst[parent or "/"]
+    if not _has(group, name):
+        return
+    if isinstance(group.get(name, getlink=True), h5py.HardLink):
+        obj = group[name]  # in the copy itself: safe to open
+        if not (isinstance(obj, h5py.Dataset) and obj.is_virtual):
+            return
+    obj = src.get(path)
+    if obj is None:
+        raise DataError(f"{where}: {path} is a link to a missing object or file; repair the file "
+                        "(an HDF5 external link to a missing file?) or leave the demo out with --demos")
+    del group[name]
+    if isinstance(obj, h5py.Dataset) and obj.is_virtual:
+        copy = group.create_dataset(name, data=obj[()], dtype=obj.dtype)
+        copy.attrs.update(dict(obj.attrs))
+    else:
+        src.copy(obj, group, name, expand_soft=True, expand_external=True)
+
+
 def write_annotation(demo: h5py.Group, ann: Annotation) -> None:
-    """Write one demo's annotation into an open, writable robomimic demo group."""
+    """Write one demo's annotation into an open, writable robomimic demo group (in which
+    ``actions`` and ``actions_original`` are datasets of the group's own file)."""
     t = demo["actions"].shape[0]
     if ann.length != t:
         raise DataError(f"annotation of {demo.name} covers {ann.length} steps, the demo has {t}")
     if ann.actions is not None:
-        if base.ORIGINAL_ACTIONS not in demo:
+        if not _has(demo, base.ORIGINAL_ACTIONS):
             demo.move("actions", base.ORIGINAL_ACTIONS)
         _replace(demo, "actions", ann.actions.astype(demo[base.ORIGINAL_ACTIONS].dtype))
-    elif base.ORIGINAL_ACTIONS in demo:  # input was relabeled by an earlier run: restore its originals
+    elif _has(demo, base.ORIGINAL_ACTIONS):  # input was relabeled by an earlier run: restore its originals
         del demo["actions"]
         demo.move(base.ORIGINAL_ACTIONS, "actions")
     _replace(demo, base.BOUNDARIES, ann.boundaries.astype(np.int64))
@@ -227,12 +268,19 @@ class RobomimicFormat(base.DatasetFormat):
 
     def write_into(self, source: RobomimicReader, tmp: Path, annotations: base.AnnotationStream, metadata: dict) -> None:
         shutil.copyfile(source.path, tmp)
+        src = small_metadata_cache(h5py.File(source.path, "r"))  # resolves links as the reader did
         f = small_metadata_cache(h5py.File(tmp, "r+"))
         try:
+            for group in ("data", "mask"):
+                _own(src, f, group, str(source.path))
             for i, (name, ann) in enumerate(annotations, 1):  # one demo in memory at a time
+                for path in (f"data/{name}", f"data/{name}/actions", f"data/{name}/{base.ORIGINAL_ACTIONS}"):
+                    _own(src, f, path, f"{source.path}: {name}")
                 write_annotation(f["data"][name], ann)
                 if i % REOPEN_EVERY == 0:  # bounds HDF5's per-visited-object memory, as in the reader
                     f.close()
+                    src.close()
+                    src = small_metadata_cache(h5py.File(source.path, "r"))
                     f = small_metadata_cache(h5py.File(tmp, "r+"))
             masks = f.require_group("mask")
             for key, names in annotations.masks().items():
@@ -241,6 +289,7 @@ class RobomimicFormat(base.DatasetFormat):
             f["data"].attrs["s2i"] = json.dumps(metadata)
         finally:
             f.close()
+            src.close()
 
 
 base.register(RobomimicFormat())
