@@ -1,9 +1,9 @@
 """Every file an input reaches, and a sha256 snapshot of them, to show that s2i modified none.
 
 An input is more than the path given: a folder's files, the targets of its symbolic links, and
-for HDF5 the files its external links and virtual datasets read from. :func:`snapshot` hashes
-each of them (a missing target as None, so one that appears counts as a change);
-:func:`assert_unchanged` compares a later snapshot of the same files.
+for HDF5 the files its external links, virtual datasets and external raw storage read from.
+:func:`snapshot` hashes each of them (a missing target as None, so one that appears counts as a
+change); :func:`assert_unchanged` compares a later snapshot of the same files.
 """
 
 from __future__ import annotations
@@ -44,6 +44,8 @@ def _h5_targets(path: Path) -> set[Path]:
                 for src in obj.virtual_sources():
                     if src.file_name != ".":
                         found.add(resolve(src.file_name))
+            elif isinstance(obj, h5py.Dataset) and obj.external:  # raw data kept in other files
+                found.update(resolve(name.decode() if isinstance(name, bytes) else name) for name, *_ in obj.external)
 
     with h5py.File(path, "r") as f:
         walk(f)

@@ -9,6 +9,7 @@ input/leftover guarantees.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -156,6 +157,47 @@ def _dangling_link(folder: Path) -> Path:
     return _h5_edit(folder, edit)
 
 
+def _virtual(key: str, source: str = "src.hdf5", remove: str | None = None) -> Callable[[Path], Path]:
+    """demo_1's ``key`` as a virtual dataset over a copy of its values in ``source`` ("." = the
+    file itself); then ``remove`` ("file" or "dataset") takes the source away."""
+    def build(folder: Path) -> Path:
+        path = _h5(folder)
+        with h5py.File(path, "r+") as f:
+            demo = f["data/demo_1"]
+            values = demo[key][()]
+            del demo[key]
+            other = path if source == "." else folder / source
+            with (h5py.File(other, "a") if source != "." else contextlib.nullcontext(f)) as g:
+                g.create_dataset(f"/vds/{key}", data=values)
+            layout = h5py.VirtualLayout(shape=values.shape, dtype=values.dtype)
+            layout[...] = h5py.VirtualSource(source, f"/vds/{key}", shape=values.shape)
+            demo.create_virtual_dataset(key, layout, fillvalue=0)
+        if remove == "file":
+            (folder / source).unlink()
+        elif remove == "dataset":
+            with h5py.File(folder / source, "r+") as g:
+                del g[f"/vds/{key}"]
+        return path
+
+    return build
+
+
+def _unwritten(key: str) -> Callable[[Path], Path]:
+    """demo_1's ``key`` as a chunked dataset whose later chunks were never written (HDF5 reads
+    them as its fill value)."""
+    def build(folder: Path) -> Path:
+        def edit(f):
+            demo = f["data/demo_1"]
+            values = demo[key][()]
+            del demo[key]
+            ds = demo.create_dataset(key, shape=values.shape, dtype=values.dtype, chunks=(8, *values.shape[1:]))
+            ds[:16] = values[:16]
+
+        return _h5_edit(folder, edit)
+
+    return build
+
+
 def _hard_linked(folder: Path) -> Path:
     def edit(f):
         f["data/demo_3"] = f["data/demo_1"]  # a second name for the same group
@@ -264,6 +306,20 @@ CASES = [
     Case("zarr-missing-chunk", _zarr_missing_chunk, OPT, error="chunk"),
     Case("zarr-fractional-episode-ends", _zarr_fractional_ends, OPT, error="episode_ends"),
     Case("hdf5-hard-linked-demo", _hard_linked, OPT, error=r"demo_1.*demo_3|demo_3.*demo_1"),
+    # fill values taken as data before
+    Case("hdf5-virtual-actions-source-file-missing", _virtual("actions", remove="file"), OPT,
+         error=r"in\.hdf5.*demo_1.*actions.*virtual.*src\.hdf5.*missing"),
+    Case("hdf5-virtual-actions-source-file-missing-run", _virtual("actions", remove="file"), RUN,
+         error=r"demo_1.*actions.*src\.hdf5"),
+    Case("hdf5-virtual-position-source-file-missing", _virtual("obs/robot0_eef_pos", remove="file"), OPT,
+         error=r"demo_1.*obs/robot0_eef_pos.*src\.hdf5.*missing"),
+    Case("hdf5-virtual-source-dataset-missing", _virtual("actions", remove="dataset"), OPT,
+         error=r"demo_1.*actions.*/vds/actions.*src\.hdf5"),
+    Case("hdf5-virtual-source-present", _virtual("actions"), OPT),
+    Case("hdf5-virtual-source-in-the-file-itself", _virtual("obs/robot0_eef_pos", source="."), OPT),
+    Case("hdf5-unwritten-chunks-actions", _unwritten("actions"), OPT, error=r"demo_1.*actions.*never written"),
+    Case("hdf5-unwritten-chunks-position", _unwritten("obs/robot0_eef_pos"), OPT,
+         error=r"demo_1.*obs/robot0_eef_pos.*never written"),
     Case("lerobot-fps-zero", lambda d: _lerobot(d, _lerobot_flag("fps", 0)), LEROBOT_OPT, error="'fps'"),
     Case("lerobot-fps-text", lambda d: _lerobot(d, _lerobot_flag("fps", "fast")), LEROBOT_OPT, error="'fps'"),
     Case("lerobot-info-list", lambda d: _lerobot(d, lambda info: [info]), LEROBOT_OPT, error="info.json"),

@@ -134,3 +134,30 @@ def test_symlinked_files_of_a_folder_dataset_are_never_written(tmp_path, fmt):
     shutil.rmtree(tmp_path / "originals")  # the output stands alone
     with open_dataset(out, fmt, synthetic.KEYMAPS[fmt]) as r:
         assert all(r.annotation(n) is not None for n in r.names)
+
+
+def test_virtual_actions_are_read_through_the_source_and_stored_whole(tmp_path):
+    # The relabeled demo's original actions live in src.hdf5 (a virtual dataset): the output keeps
+    # them as a plain dataset, so it reads the same wherever it is moved.
+    folder = tmp_path / "in"
+    folder.mkdir()
+    eps = _episodes()
+    inp = synthetic.write_robomimic(folder / "in.hdf5", eps)
+    with h5py.File(inp, "r+") as f, h5py.File(folder / "src.hdf5", "w") as g:
+        values = f["data/demo_1/actions"][()]
+        g["actions_1"] = values
+        del f["data/demo_1/actions"]
+        layout = h5py.VirtualLayout(shape=values.shape, dtype=values.dtype)
+        layout[...] = h5py.VirtualSource("src.hdf5", "actions_1", shape=values.shape)
+        f["data/demo_1"].create_virtual_dataset("actions", layout, fillvalue=0)
+    before = snapshot([inp])
+    assert folder / "src.hdf5" in reachable_files([inp])
+    out = tmp_path / "out.hdf5"
+    r = invoke("optimize", inp, "-o", out, "-q")
+    assert r.exit_code == 0, r.output
+    assert_unchanged(before)
+    shutil.rmtree(folder)
+    with h5py.File(out, "r") as f:
+        original = f["data/demo_1/actions_original"]
+        assert not original.is_virtual
+        np.testing.assert_array_equal(original[()], values)

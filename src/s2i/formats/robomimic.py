@@ -17,6 +17,7 @@ opened read-only (as the reader resolved it), see :func:`_own`.
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
 from pathlib import Path
@@ -55,6 +56,22 @@ def _natural_key(name: str) -> list[object]:
     return [int(p) if p.isdigit() else p for p in re.split(r"(\d+)", name)]
 
 
+def vds_source_candidates(path: Path, name: str) -> list[Path]:
+    """Where HDF5 looks for source file ``name`` of a virtual dataset in the file ``path``, in
+    its order ("." is the file itself): an absolute name first, then the name (an absolute one's
+    last part) under each folder of ``HDF5_VDS_PREFIX`` (``${ORIGIN}`` = the file's folder),
+    beside the file, in the working folder, and beside the file with its links resolved."""
+    if name == ".":
+        return [Path(path)]
+    folder = Path(os.path.abspath(path)).parent
+    given = Path(name)
+    rel = Path(given.name) if given.is_absolute() else given
+    out = [given] if given.is_absolute() else []
+    for prefix in filter(None, os.environ.get("HDF5_VDS_PREFIX", "").split(":")):
+        out.append(Path(prefix.replace("${ORIGIN}", str(folder))) / rel)
+    return [*out, folder / rel, Path.cwd() / rel, Path(os.path.realpath(path)).parent / given]
+
+
 class RobomimicReader(base.DatasetReader):
     def __init__(self, path: Path, keys: KeyMap = KeyMap()) -> None:
         self.path = Path(path)
@@ -62,6 +79,7 @@ class RobomimicReader(base.DatasetReader):
         if not h5py.is_hdf5(self.path):
             raise FormatError(f"{self.path} is not an HDF5 file; give a robomimic .hdf5 dataset")
         self._visits = 0
+        self._sources_ok: set[tuple[str, str]] = set()  # virtual datasets' sources found present
         self._open()
         if "data" not in self._file:
             self._file.close()
@@ -136,7 +154,8 @@ class RobomimicReader(base.DatasetReader):
             ) from None
 
     def _load(self, demo: h5py.Group, name: str, where: str) -> Episode:
-        actions = float_actions(demo[base.ORIGINAL_ACTIONS if base.ORIGINAL_ACTIONS in demo else "actions"][()], where)
+        key = base.ORIGINAL_ACTIONS if base.ORIGINAL_ACTIONS in demo else "actions"
+        actions = float_actions(self._values(demo[key], where, key), where)
         obs = demo["obs"] if "obs" in demo else None
         if obs is None:
             raise DataError(f"{where} has no 'obs' group")
@@ -157,7 +176,7 @@ class RobomimicReader(base.DatasetReader):
 
         # Key specs (slices, dimension names, fk(...)) work as in every other format; obs arrays
         # are read only when a spec asks for them.
-        source = DictSource({key: (lambda ds=ds: ds[()]) for key, ds in obs.items()})
+        source = DictSource({key: (lambda ds=ds, key=key: self._values(ds, where, f"obs/{key}")) for key, ds in obs.items()})
         eef_pos, eef_quat, gripper, images = load_pose(source, self.keys, where)
         return Episode(
             name=name, actions=actions, eef_pos=eef_pos, eef_quat=eef_quat, gripper=gripper,
@@ -168,15 +187,57 @@ class RobomimicReader(base.DatasetReader):
         demo = self._demo(name)
         if base.BOUNDARIES not in demo:
             return None
-        b = demo[base.BOUNDARIES][()].astype(np.int64)
+        where = f"{self.path}: {name}"
+
+        def values(key: str) -> np.ndarray:
+            return self._values(demo[key], where, key)
+
+        b = values(base.BOUNDARIES).astype(np.int64)
         starts = b[:-1]
         return Annotation(
             boundaries=b,
-            quality=demo[base.QUALITY][()][starts].astype(np.int8),
-            score=base.loaded_score(demo[base.SCORE][()][starts]),
-            actions=demo["actions"][()] if base.ORIGINAL_ACTIONS in demo else None,
-            kept=demo[base.KEPT][()].astype(bool) if base.KEPT in demo else None,
+            quality=values(base.QUALITY)[starts].astype(np.int8),
+            score=base.loaded_score(values(base.SCORE)[starts]),
+            actions=values("actions") if base.ORIGINAL_ACTIONS in demo else None,
+            kept=values(base.KEPT).astype(bool) if base.KEPT in demo else None,
         )
+
+    def _values(self, ds: h5py.Dataset, where: str, key: str) -> np.ndarray:
+        """Every value of ``ds`` (``key`` of the demo at ``where``), refused where HDF5 would
+        return its fill value instead of data: chunks never written, a virtual dataset's source
+        that is missing (HDF5 reads neither as an error)."""
+        if ds.is_virtual:
+            for src in ds.virtual_sources():
+                self._check_source(src.file_name, src.dset_name, ds, where, key)
+        elif ds.size and ds.id.get_space_status() != h5py.h5d.SPACE_STATUS_ALLOCATED:
+            raise DataError(
+                f"{where}: {key} has parts that were never written, which HDF5 would read as its fill value "
+                f"{ds.fillvalue}; the file is incomplete (a recording that stopped early?): write {key} again "
+                "in full, or leave the demo out with --demos"
+            )
+        return ds[()]
+
+    def _check_source(self, name: str, dset: str, ds: h5py.Dataset, where: str, key: str) -> None:
+        if "%b" in name or (name, dset) in self._sources_ok:  # %b: a pattern over many files
+            return
+        fill = f"{ds.fillvalue}"
+        found = next((p for p in vds_source_candidates(self.path, name) if p.is_file() and h5py.is_hdf5(p)), None)
+        if found is None:
+            raise DataError(
+                f"{where}: {key} is a virtual dataset whose source file {name!r} is missing (looked beside "
+                f"{self.path.name} and in the working folder), which HDF5 would read as its fill value {fill}; "
+                f"the file is incomplete: put {name} back {'there' if Path(name).is_absolute() else 'beside ' + self.path.name}, "
+                f"or store {key} as a plain dataset, or leave the demo out with --demos"
+            )
+        with h5py.File(found, "r") as f:
+            present = isinstance(f.get(dset), h5py.Dataset)
+        if not present:
+            raise DataError(
+                f"{where}: {key} is a virtual dataset whose source dataset {dset!r} is missing from {found}, "
+                f"which HDF5 would read as its fill value {fill}; the file is incomplete: restore {dset} in "
+                f"{found.name}, or store {key} as a plain dataset, or leave the demo out with --demos"
+            )
+        self._sources_ok.add((name, dset))
 
     def close(self) -> None:
         if self._file.id.valid:
