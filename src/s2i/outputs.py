@@ -22,7 +22,7 @@ import numpy as np
 from s2i.annotate import Tally
 from s2i.episode import HIGH, Annotation
 from s2i.formats import DatasetFormat
-from s2i.io import claim_output
+from s2i.io import claim_output, foreign_refusal
 
 if TYPE_CHECKING:
     from s2i.selection import SegmentSelector
@@ -31,6 +31,10 @@ RUN_MARKER = ".s2i-run"  # in every run folder s2i writes: only such a folder ma
 
 #: What a run folder of s2i 0.1 (written before the marker existed) holds, and nothing else.
 _LEGACY_RUN_ENTRIES = {"summary.json", "demo_scores.csv", "representations.npz", "model.pt", "report"}
+#: Everything s2i ever writes into a run folder (the report's page included, which ``s2i report``
+#: may add later; a run's partial files exist only in its staging folder). Anything else in one
+#: is the user's, and keeps ``--overwrite`` from replacing the folder.
+_RUN_ENTRIES = _LEGACY_RUN_ENTRIES | {RUN_MARKER, "report/index.html"}
 
 
 def claim_dataset_output(out: Path | str, fmt: DatasetFormat, inputs: Sequence[Path | str], overwrite: bool):
@@ -42,7 +46,17 @@ def claim_dataset_output(out: Path | str, fmt: DatasetFormat, inputs: Sequence[P
     """
     article = "an" if fmt.name == "npz" or fmt.name[:1] in "aeiou" else "a"  # "an npz", "a zarr"
     return claim_output(out, inputs=inputs, overwrite=overwrite, directory=fmt.writes_folder,
-                        owned=fmt.written_by_s2i, what=f"{article} {fmt.name} dataset")
+                        owned=fmt.written_by_s2i, what=f"{article} {fmt.name} dataset",
+                        refuse=fmt.overwrite_refusal)
+
+
+def claim_run_dir(out: Path, inputs: Sequence[Path | str], overwrite: bool):
+    """Check and lock the run folder of the output dataset ``out`` (a context manager yielding
+    its resolved path): ``overwrite`` may replace only a run folder of ``out`` that s2i wrote
+    and that holds nothing else (:func:`run_dir_refusal`)."""
+    return claim_output(run_dir_for(out), inputs, overwrite, directory=True, owned=is_run_dir,
+                        what=f"a run folder (one holding {RUN_MARKER})",
+                        refuse=lambda path: run_dir_refusal(path, out))
 
 
 def run_dir_for(out: Path) -> Path:
@@ -67,6 +81,12 @@ def is_run_dir(path: Path) -> bool:
     except (OSError, ValueError):
         return False
     return isinstance(summary, dict) and {"counts", "config", "utilization"} <= set(summary)
+
+
+def run_dir_refusal(path: Path, out: Path) -> str | None:
+    """Why the s2i run folder ``path`` must not be replaced by a run writing ``out`` (in words,
+    after its path), or None: it holds entries s2i did not write."""
+    return foreign_refusal(path, _RUN_ENTRIES.__contains__)
 
 
 def training_state_path(checkpoint: Path) -> Path:
@@ -201,5 +221,6 @@ def _dump_with_list(path: Path, head: dict, key: str, items: Path, n_items: int,
         f.write(",\n" + inner(tail) + "\n}" if tail else "\n}")
 
 
-__all__ = ["RUN_MARKER", "claim_dataset_output", "run_dir_for", "is_run_dir", "training_state_path", "write_json",
+__all__ = ["RUN_MARKER", "claim_dataset_output", "claim_run_dir", "run_dir_for", "is_run_dir",
+           "run_dir_refusal", "training_state_path", "write_json",
            "demo_record", "RunRecords"]

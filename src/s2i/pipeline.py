@@ -26,10 +26,11 @@ from s2i.engine import Engine, map_episodes
 from s2i.episode import Annotation, KeyMap, Segment
 from s2i.errors import ConfigError, DataError, MissingDependencyError, OutputError, S2IWarning
 from s2i.formats import DatasetReader, get_format, open_dataset
-from s2i.io import claim_output, commit, deferred_signals, remove
+from s2i.io import check_output_path, commit, deferred_signals, remove
 from s2i.optimization import OptimizationConfig
 from s2i.outputs import (  # noqa: F401  (re-exported: the run folder's helpers)
-    RUN_MARKER, RunRecords, claim_dataset_output, is_run_dir, run_dir_for, training_state_path, write_json,
+    RUN_MARKER, RunRecords, claim_dataset_output, claim_run_dir, is_run_dir, run_dir_for, run_dir_refusal,
+    training_state_path, write_json,
 )
 from s2i.segmentation import SegmentationConfig, segment_episode, segments_of
 
@@ -164,7 +165,8 @@ def run(
         config: stage options; ``config.selection`` None means the selection defaults.
         demos: restrict processing to these demos of ``mixed`` (names or a filter key).
         overwrite: replace an existing ``out`` that is a dataset of the same format written by
-            s2i, and an existing run folder that s2i wrote (it holds :data:`RUN_MARKER`).
+            s2i, and an existing run folder that s2i wrote for ``out`` (it holds
+            :data:`RUN_MARKER`), each only while it holds nothing s2i did not write.
         checkpoint: a segment model file to reuse: loaded instead of training if it exists (its
             configuration must equal ``config.selection``), else the trained model is saved
             there as soon as training ends, and until then the per-epoch training state sits
@@ -205,9 +207,7 @@ def run(
     eng = Engine(workers, engine, ray_address)
     with ExitStack() as stack:
         out = stack.enter_context(claim_dataset_output(out, fmt, inputs, overwrite))
-        run_dir = stack.enter_context(claim_output(
-            run_dir_for(out), inputs, overwrite, directory=True, owned=is_run_dir,
-            what=f"a run folder (one holding {RUN_MARKER})"))
+        run_dir = stack.enter_context(claim_run_dir(out, inputs, overwrite))
         staging = _staging_folder(out)
         stack.callback(_remove_deferred, staging)
         staged_out, staged_run = staging / out.name, staging / run_dir.name
@@ -260,6 +260,11 @@ def run(
             from s2i.report import write_report
 
             write_report(staged_run, dataset=staged_out)
+        # Asked again: a file of the user's may have been put into an old output meanwhile.
+        check_output_path(out, inputs, overwrite, directory=fmt.writes_folder, owned=fmt.written_by_s2i,
+                          refuse=fmt.overwrite_refusal)
+        check_output_path(run_dir, inputs, overwrite, directory=True, owned=is_run_dir,
+                          refuse=lambda path: run_dir_refusal(path, out))
         commit([(staged_out, out), (staged_run, run_dir)])
     return {**summary, **tail}
 

@@ -88,9 +88,12 @@ def test_overwrite_replaces_the_dataset_and_the_run_folder(data):
     before = sha256(mixed), sha256(expert)
     r = run(mixed, "--expert", expert, "-o", out, "--k", "3", *FAST)
     assert r.exit_code == 0, r.output
-    (work / "clean_s2i" / "stale.txt").write_text("from the first run")
     r = run(mixed, "--expert", expert, "-o", out, *FAST)
     assert r.exit_code == 2 and "already exists" in r.output
+    (work / "clean_s2i" / "stale.txt").write_text("a file of the user's")  # never deleted
+    r = run(mixed, "--expert", expert, "-o", out, "--overwrite", *FAST)
+    assert r.exit_code == 2 and "stale.txt" in r.output, r.output
+    (work / "clean_s2i" / "stale.txt").unlink()
     r = run(mixed, "--expert", expert, "-o", out, "--k", "5", "--overwrite", *FAST[:-1])  # with the report
     assert r.exit_code == 0, r.output
     summary = json.loads((work / "clean_s2i" / "summary.json").read_text())

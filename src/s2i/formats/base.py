@@ -17,7 +17,7 @@ import numpy as np
 
 from s2i.episode import UNLABELED, Annotation, Episode, KeyMap
 from s2i.errors import DataError, FormatError
-from s2i.io import atomic_path
+from s2i.io import atomic_path, foreign_refusal, write_manifest
 
 # Names of s2i's additions, shared by every writer.
 ORIGINAL_ACTIONS = "actions_original"  # the input's actions, where `actions` were relabeled
@@ -199,6 +199,12 @@ class DatasetFormat(abc.ABC):
         """
         return False
 
+    def overwrite_refusal(self, path: Path) -> str | None:
+        """Why ``path``, a dataset of this format that s2i wrote, must still not be replaced (in
+        words, after its path), or None: a folder that holds entries its manifest does not list
+        (a user's notes), which replacing it would delete."""
+        return foreign_refusal(Path(path)) if self.writes_folder else None
+
     @abc.abstractmethod
     def open(self, path: Path, keys: KeyMap = KeyMap()) -> DatasetReader:
         """Open ``path`` read-only."""
@@ -214,7 +220,9 @@ class DatasetFormat(abc.ABC):
 
         The checks every format needs happen here, then :meth:`write_into` fills a temporary
         path that is renamed onto ``out`` only when complete (:func:`s2i.io.atomic_path`; an
-        existing ``out`` is replaced only if :meth:`written_by_s2i`).
+        existing ``out`` is replaced only if :meth:`written_by_s2i` and not
+        :meth:`overwrite_refusal`). A folder gets the manifest of what was written into it
+        (:func:`s2i.io.write_manifest`).
 
         Args:
             annotations: name -> annotation, or (name, annotation) pairs produced lazily (a
@@ -230,8 +238,10 @@ class DatasetFormat(abc.ABC):
         stream = AnnotationStream(source, annotations)
         meta = json.loads(json.dumps({} if metadata is None else dict(metadata), default=str))
         with atomic_path(Path(out), directory=self.writes_folder, inputs=(source.path,),
-                         owned=self.written_by_s2i) as tmp:
+                         owned=self.written_by_s2i, refuse=self.overwrite_refusal) as tmp:
             self.write_into(source, tmp, stream, meta)
+            if self.writes_folder:
+                write_manifest(tmp)
 
     @abc.abstractmethod
     def write_into(self, source: DatasetReader, tmp: Path, annotations: AnnotationStream, metadata: dict) -> None:

@@ -1,8 +1,9 @@
 """Non-destructive output: every result is written to a temporary sibling, then renamed into place.
 
 The rules (README, "What s2i writes"): an input is never modified or deleted; ``--overwrite``
-replaces only what s2i itself wrote (a dataset of the same format, a run folder with its marker);
-a failure or an interrupt leaves nothing behind. :func:`check_output_path` enforces the first two
+replaces only what s2i itself wrote (a dataset of the same format, a run folder with its marker),
+and only while it holds nothing else (:func:`foreign_entries`); a failure or an interrupt leaves
+nothing behind. :func:`check_output_path` enforces the first two
 before any work, :func:`output_lock` keeps two s2i processes from writing one path, and
 :func:`commit` puts finished temporaries into place with SIGINT/SIGTERM deferred, rolling back
 what it had already moved when a later move fails.
@@ -54,6 +55,59 @@ def check_inputs_apart(out: Path, inputs: Sequence[Path | str]) -> None:
             )
 
 
+#: The list of what s2i wrote into a dataset folder, one relative path a line, kept at its top:
+#: ``--overwrite`` replaces such a folder only while it holds nothing else.
+MANIFEST = ".s2i-files"
+
+
+def _entries(folder: Path) -> list[str]:
+    """Every file and folder under ``folder`` (links not followed), as sorted relative POSIX paths."""
+    out = []
+    for root, dirs, files in os.walk(folder):
+        rel = Path(root).relative_to(folder)
+        out += [(rel / n).as_posix() for n in (*dirs, *files)]
+    return sorted(p for p in out if p != MANIFEST)
+
+
+def write_manifest(folder: Path) -> None:
+    """Record everything now under ``folder`` (what s2i wrote there) in its :data:`MANIFEST`."""
+    entries = _entries(Path(folder))
+    (Path(folder) / MANIFEST).write_text("".join(f"{e}\n" for e in entries))
+
+
+def foreign_entries(folder: Path, known: Callable[[str], bool] | None = None) -> list[str] | None:
+    """What lies in the s2i-written ``folder`` that s2i did not write, as sorted relative paths.
+
+    s2i's own are the entries its :data:`MANIFEST` lists, or, for a folder whose content s2i
+    always names the same way (a run folder), those ``known`` accepts. None: neither is given
+    (an older s2i wrote the folder without a manifest), so its own entries are not known.
+    """
+    folder = Path(folder)
+    if known is None:
+        try:
+            listed = set((folder / MANIFEST).read_text().splitlines())
+        except (OSError, UnicodeDecodeError):
+            return None
+        known = listed.__contains__
+    return [e for e in _entries(folder) if not known(e)]
+
+
+def foreign_refusal(folder: Path, known: Callable[[str], bool] | None = None) -> str | None:
+    """Why the s2i-written ``folder`` must not be replaced (in words, after its path), or None:
+    it holds entries s2i did not write, which replacing it would delete."""
+    extra = foreign_entries(folder, known)
+    if extra is None:
+        return (f"has no list of the files s2i wrote in it ({MANIFEST}; an older s2i wrote it), so s2i cannot "
+                "tell whether it holds files of yours; remove it yourself or choose another output path")
+    if not extra:
+        return None
+    # Name files, not the folders around them; a folder only where it is empty of files.
+    files = [e for e in extra if (folder / e).is_symlink() or not (folder / e).is_dir()] or extra
+    more = f" and {len(files) - 1} other entr{'y' if len(files) == 2 else 'ies'}" if len(files) > 1 else ""
+    return (f"holds {files[0]}{more} that s2i did not write, which replacing it would delete; move "
+            f"{'it' if not more else 'them'} out of {folder} or choose another output path")
+
+
 def check_output_path(
     out: Path | str,
     inputs: Sequence[Path | str] = (),
@@ -62,6 +116,7 @@ def check_output_path(
     directory: bool = False,
     owned: Callable[[Path], bool] | None = None,
     what: str = "an output",
+    refuse: Callable[[Path], str | None] | None = None,
 ) -> Path:
     """Validate ``out`` before any work is done; return it resolved.
 
@@ -71,6 +126,9 @@ def check_output_path(
         owned: ``owned(path)`` is True when what is at ``path`` was written by s2i and may be
             replaced with ``overwrite``; None accepts an existing file (never a folder).
         what: what ``owned`` accepts, in words, for the error message.
+        refuse: ``refuse(path)`` says why an existing ``path`` that ``owned`` accepts must still
+            not be replaced (it holds files s2i did not write, it belongs to another output), or
+            None; asked with or without ``overwrite``, since ``overwrite`` would not help.
 
     Raises:
         OutputError: ``out`` is, holds or lies inside one of ``inputs``; exists (without
@@ -86,6 +144,7 @@ def check_output_path(
     out = Path(raw).expanduser().resolve()
     check_inputs_apart(out, inputs)
     if out.exists() or out.is_symlink():
+        _check_refusal(out, directory, owned, refuse)
         if not overwrite:
             raise OutputError(f"output path {out} already exists; choose a new path or pass --overwrite")
         if out.is_dir() and not directory:
@@ -104,6 +163,17 @@ def check_output_path(
     if not os.access(parent, os.W_OK | os.X_OK):
         raise OutputError(f"output folder {parent} is not writable; choose another output path")
     return out
+
+
+def _check_refusal(out: Path, directory: bool, owned: Callable[[Path], bool] | None,
+                   refuse: Callable[[Path], str | None] | None) -> None:
+    """Raise OutputError with ``refuse``'s reason where the existing ``out`` is s2i's own output
+    (of the expected kind) that must still not be replaced."""
+    if refuse is None or out.is_symlink() or out.is_dir() != directory or (owned is not None and not owned(out)):
+        return
+    why = refuse(out)
+    if why:
+        raise OutputError(f"output path {out} {why}")
 
 
 def lock_path(out: Path) -> Path:
@@ -166,12 +236,13 @@ def claim_output(
     directory: bool = False,
     owned: Callable[[Path], bool] | None = None,
     what: str = "an output",
+    refuse: Callable[[Path], str | None] | None = None,
 ) -> Iterator[Path]:
     """:func:`check_output_path`, then hold :func:`output_lock` on the path while the body writes it.
 
     The check is repeated under the lock: another writer may have finished in between.
     """
-    kw = dict(directory=directory, owned=owned, what=what)
+    kw = dict(directory=directory, owned=owned, what=what, refuse=refuse)
     path = check_output_path(out, inputs, overwrite, **kw)
     with output_lock(path):
         yield check_output_path(out, inputs, overwrite, **kw)
@@ -235,19 +306,28 @@ def atomic_path(
     *,
     inputs: Sequence[Path | str] = (),
     owned: Callable[[Path], bool] | None = None,
+    refuse: Callable[[Path], str | None] | None = None,
 ) -> Iterator[Path]:
     """Yield a temporary path beside ``out``; on success rename it to ``out``, on failure remove it.
 
     With ``directory=True`` the temporary path is an (empty) folder, else a not-yet-existing file
     name. An existing ``out`` is replaced only once the new one is complete, and never when it is
-    a folder replaced by a file, holds one of ``inputs``, or (given ``owned``) fails ``owned(out)``.
+    a folder replaced by a file, holds one of ``inputs``, (given ``owned``) fails ``owned(out)``,
+    or (given ``refuse``) ``refuse(out)`` gives a reason; the last two are asked again just
+    before the replacement, since the body may take hours.
     """
     out = Path(out)
     check_inputs_apart(out, inputs)
-    if out.is_dir() and not out.is_symlink() and not directory:
-        raise OutputError(f"{out} is {describe(out)}; s2i never replaces a folder with a file, choose another path")
-    if owned is not None and (out.exists() or out.is_symlink()) and not owned(out):
-        raise OutputError(f"{out} is {describe(out)} that s2i did not write; choose another path")
+
+    def check() -> None:
+        if out.is_dir() and not out.is_symlink() and not directory:
+            raise OutputError(f"{out} is {describe(out)}; s2i never replaces a folder with a file, choose another path")
+        if owned is not None and (out.exists() or out.is_symlink()) and not owned(out):
+            raise OutputError(f"{out} is {describe(out)} that s2i did not write; choose another path")
+        if out.exists():
+            _check_refusal(out, directory, owned, refuse)
+
+    check()
     try:
         if directory:
             tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
@@ -260,6 +340,7 @@ def atomic_path(
         raise OutputError(f"cannot write in {out.parent}: {exc.strerror}; choose another output path") from exc
     try:
         yield tmp
+        check()
         commit([(tmp, out)])
     except BaseException:
         with deferred_signals():
