@@ -83,9 +83,28 @@ def is_run_dir(path: Path) -> bool:
     return isinstance(summary, dict) and {"counts", "config", "utilization"} <= set(summary)
 
 
+def run_dir_owner(path: Path) -> str | None:
+    """The output dataset that the s2i run folder ``path`` belongs to, as its marker (or an s2i
+    0.1 folder's summary.json) names it; None if it names none."""
+    for name in (RUN_MARKER, "summary.json"):
+        try:
+            owner = json.loads((Path(path) / name).read_text()).get("output")
+        except (OSError, ValueError, AttributeError):
+            continue
+        if isinstance(owner, str) and owner:
+            return owner
+    return None
+
+
 def run_dir_refusal(path: Path, out: Path) -> str | None:
     """Why the s2i run folder ``path`` must not be replaced by a run writing ``out`` (in words,
-    after its path), or None: it holds entries s2i did not write."""
+    after its path), or None: it belongs to another output (``x.h5`` and ``x.hdf5`` share the
+    folder ``x_s2i``), or it holds entries s2i did not write."""
+    owner = run_dir_owner(path)
+    if owner is not None and Path(owner).name != Path(out).name:
+        return (f"is the run folder of the output {owner} (its {RUN_MARKER} says so), not of {Path(out).name}; "
+                f"choose an -o with another name, or remove {path} yourself if {Path(owner).name} no longer "
+                "needs it")
     return foreign_refusal(path, _RUN_ENTRIES.__contains__)
 
 
@@ -221,6 +240,6 @@ def _dump_with_list(path: Path, head: dict, key: str, items: Path, n_items: int,
         f.write(",\n" + inner(tail) + "\n}" if tail else "\n}")
 
 
-__all__ = ["RUN_MARKER", "claim_dataset_output", "claim_run_dir", "run_dir_for", "is_run_dir",
+__all__ = ["RUN_MARKER", "claim_dataset_output", "claim_run_dir", "run_dir_for", "is_run_dir", "run_dir_owner",
            "run_dir_refusal", "training_state_path", "write_json",
            "demo_record", "RunRecords"]

@@ -129,3 +129,32 @@ def test_overwrite_never_deletes_a_file_put_into_the_run_folder(data, where):
     note.unlink()
     r = invoke("run", mixed, "--expert", expert, "-o", out, "--overwrite", *FAST_RUN)
     assert r.exit_code == 0, r.output
+
+
+def test_two_outputs_of_one_stem_never_share_a_run_folder(data):
+    pytest.importorskip("torch")
+    work, mixed, expert = data
+    assert invoke("run", mixed, "--expert", expert, "-o", work / "x.hdf5", *FAST_RUN).exit_code == 0
+    before = tree(work)
+    for overwrite in (["--overwrite"], []):
+        r = invoke("run", mixed, "--expert", expert, "-o", work / "x.h5", *overwrite, *FAST_RUN)
+        line = _refused(r, str(work / "x_s2i"), str(work / "x.hdf5"), "x.h5")
+        assert "another name" in line
+        assert tree(work) == before
+    # its own output may still replace it
+    r = invoke("run", mixed, "--expert", expert, "-o", work / "x.hdf5", "--overwrite", *FAST_RUN)
+    assert r.exit_code == 0, r.output
+
+
+def test_an_npz_and_a_zarr_output_of_one_stem_never_share_a_run_folder(tmp_path):
+    pytest.importorskip("torch")
+    pytest.importorskip("zarr")
+    eps = synthetic.synthetic_episodes(lengths=(40, 45, 38, 41))
+    npz = synthetic.write_npz(tmp_path / "in_npz", eps)
+    zarr = synthetic.write_zarr(tmp_path / "in_zarr", eps)
+    args = ["--expert", "episode_0", *FAST_RUN]
+    assert invoke("run", npz, "-o", tmp_path / "o.npz", *args).exit_code == 0
+    before = tree(tmp_path / "o_s2i")
+    _refused(invoke("run", zarr, "-o", tmp_path / "o.zarr", "--overwrite", *args), "o.npz", "o_s2i")
+    assert tree(tmp_path / "o_s2i") == before
+    assert not (tmp_path / "o.zarr").exists()
