@@ -176,7 +176,8 @@ class RobomimicReader(base.DatasetReader):
 
         # Key specs (slices, dimension names, fk(...)) work as in every other format; obs arrays
         # are read only when a spec asks for them.
-        source = DictSource({key: (lambda ds=ds, key=key: self._values(ds, where, f"obs/{key}")) for key, ds in obs.items()})
+        source = DictSource({key: (lambda ds=ds, key=key: self._values(ds, where, f"obs/{key}"))
+                             for key, ds in obs.items()})
         eef_pos, eef_quat, gripper, images = load_pose(source, self.keys, where)
         return Episode(
             name=name, actions=actions, eef_pos=eef_pos, eef_quat=eef_quat, gripper=gripper,
@@ -223,11 +224,12 @@ class RobomimicReader(base.DatasetReader):
         fill = f"{ds.fillvalue}"
         found = next((p for p in vds_source_candidates(self.path, name) if p.is_file() and h5py.is_hdf5(p)), None)
         if found is None:
+            back = "there" if Path(name).is_absolute() else f"beside {self.path.name}"
             raise DataError(
                 f"{where}: {key} is a virtual dataset whose source file {name!r} is missing (looked beside "
                 f"{self.path.name} and in the working folder), which HDF5 would read as its fill value {fill}; "
-                f"the file is incomplete: put {name} back {'there' if Path(name).is_absolute() else 'beside ' + self.path.name}, "
-                f"or store {key} as a plain dataset, or leave the demo out with --demos"
+                f"the file is incomplete: put {name} back {back}, or store {key} as a plain dataset, or leave "
+                "the demo out with --demos"
             )
         with h5py.File(found, "r") as f:
             present = isinstance(f.get(dset), h5py.Dataset)
