@@ -6,11 +6,18 @@ to a temporary sibling, adds s2i's datasets to each annotated demo (names in
 ``actions_original``), adds the ``mask/s2i_high`` / ``mask/s2i_low`` filter keys, and renames the
 copy into place. Everything else (attributes, ``env_args``, ``model_file``, other masks, every obs
 key, states) is preserved because it is never touched.
+
+What the writer writes into (``data``, ``mask``, each annotated demo group, its ``actions``) must
+be part of the copy: where one of them is a soft or external link (or ``actions`` a virtual
+dataset), the copy's link would lead the write into another file, an input. Such an object is
+first replaced in the copy by a copy of what the link points to, resolved through the source
+opened read-only (as the reader resolved it), see :func:`_own`.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
 from pathlib import Path
@@ -50,6 +57,22 @@ def _natural_key(name: str) -> list[object]:
     return [int(p) if p.isdigit() else p for p in re.split(r"(\d+)", name)]
 
 
+def vds_source_candidates(path: Path, name: str) -> list[Path]:
+    """Where HDF5 looks for source file ``name`` of a virtual dataset in the file ``path``, in
+    its order ("." is the file itself): an absolute name first, then the name (an absolute one's
+    last part) under each folder of ``HDF5_VDS_PREFIX`` (``${ORIGIN}`` = the file's folder),
+    beside the file, in the working folder, and beside the file with its links resolved."""
+    if name == ".":
+        return [Path(path)]
+    folder = Path(os.path.abspath(path)).parent
+    given = Path(name)
+    rel = Path(given.name) if given.is_absolute() else given
+    out = [given] if given.is_absolute() else []
+    for prefix in filter(None, os.environ.get("HDF5_VDS_PREFIX", "").split(":")):
+        out.append(Path(prefix.replace("${ORIGIN}", str(folder))) / rel)
+    return [*out, folder / rel, Path.cwd() / rel, Path(os.path.realpath(path)).parent / given]
+
+
 class RobomimicReader(base.DatasetReader):
     def __init__(self, path: Path, keys: KeyMap = KeyMap()) -> None:
         self.path = Path(path)
@@ -57,6 +80,7 @@ class RobomimicReader(base.DatasetReader):
         if not h5py.is_hdf5(self.path):
             raise FormatError(f"{self.path} is not an HDF5 file; give a robomimic .hdf5 dataset")
         self._visits = 0
+        self._sources_ok: set[tuple[str, str]] = set()  # virtual datasets' sources found present
         self._open()
         if "data" not in self._file:
             self._file.close()
@@ -131,7 +155,8 @@ class RobomimicReader(base.DatasetReader):
             ) from None
 
     def _load(self, demo: h5py.Group, name: str, where: str) -> Episode:
-        actions = float_actions(demo[base.ORIGINAL_ACTIONS if base.ORIGINAL_ACTIONS in demo else "actions"][()], where)
+        key = base.ORIGINAL_ACTIONS if base.ORIGINAL_ACTIONS in demo else "actions"
+        actions = float_actions(self._values(demo[key], where, key), where)
         obs = demo["obs"] if "obs" in demo else None
         if obs is None:
             raise DataError(f"{where} has no 'obs' group")
@@ -152,7 +177,8 @@ class RobomimicReader(base.DatasetReader):
 
         # Key specs (slices, dimension names, fk(...)) work as in every other format; obs arrays
         # are read only when a spec asks for them.
-        source = DictSource({key: (lambda ds=ds: ds[()]) for key, ds in obs.items()})
+        source = DictSource({key: (lambda ds=ds, key=key: self._values(ds, where, f"obs/{key}"))
+                             for key, ds in obs.items()})
         eef_pos, eef_quat, gripper, images = load_pose(source, self.keys, where)
         return Episode(
             name=name, actions=actions, eef_pos=eef_pos, eef_quat=eef_quat, gripper=gripper,
@@ -163,37 +189,115 @@ class RobomimicReader(base.DatasetReader):
         demo = self._demo(name)
         if base.BOUNDARIES not in demo:
             return None
-        b = demo[base.BOUNDARIES][()].astype(np.int64)
+        where = f"{self.path}: {name}"
+
+        def values(key: str) -> np.ndarray:
+            return self._values(demo[key], where, key)
+
+        b = values(base.BOUNDARIES).astype(np.int64)
         starts = b[:-1]
         return Annotation(
             boundaries=b,
-            quality=demo[base.QUALITY][()][starts].astype(np.int8),
-            score=base.loaded_score(demo[base.SCORE][()][starts]),
-            actions=demo["actions"][()] if base.ORIGINAL_ACTIONS in demo else None,
-            kept=demo[base.KEPT][()].astype(bool) if base.KEPT in demo else None,
+            quality=values(base.QUALITY)[starts].astype(np.int8),
+            score=base.loaded_score(values(base.SCORE)[starts]),
+            actions=values("actions") if base.ORIGINAL_ACTIONS in demo else None,
+            kept=values(base.KEPT).astype(bool) if base.KEPT in demo else None,
         )
+
+    def _values(self, ds: h5py.Dataset, where: str, key: str) -> np.ndarray:
+        """Every value of ``ds`` (``key`` of the demo at ``where``), refused where HDF5 would
+        return its fill value instead of data: chunks never written, a virtual dataset's source
+        that is missing (HDF5 reads neither as an error)."""
+        if ds.is_virtual:
+            for src in ds.virtual_sources():
+                self._check_source(src.file_name, src.dset_name, ds, where, key)
+        elif ds.size and ds.id.get_space_status() != h5py.h5d.SPACE_STATUS_ALLOCATED:
+            raise DataError(
+                f"{where}: {key} has parts that were never written, which HDF5 would read as its fill value "
+                f"{ds.fillvalue}; the file is incomplete (a recording that stopped early?): write {key} again "
+                "in full, or leave the demo out with --demos"
+            )
+        return ds[()]
+
+    def _check_source(self, name: str, dset: str, ds: h5py.Dataset, where: str, key: str) -> None:
+        if "%b" in name or (name, dset) in self._sources_ok:  # %b: a pattern over many files
+            return
+        fill = f"{ds.fillvalue}"
+        found = next((p for p in vds_source_candidates(self.path, name) if p.is_file() and h5py.is_hdf5(p)), None)
+        if found is None:
+            back = "there" if Path(name).is_absolute() else f"beside {self.path.name}"
+            raise DataError(
+                f"{where}: {key} is a virtual dataset whose source file {name!r} is missing (looked beside "
+                f"{self.path.name} and in the working folder), which HDF5 would read as its fill value {fill}; "
+                f"the file is incomplete: put {name} back {back}, or store {key} as a plain dataset, or leave "
+                "the demo out with --demos"
+            )
+        with h5py.File(found, "r") as f:
+            present = isinstance(f.get(dset), h5py.Dataset)
+        if not present:
+            raise DataError(
+                f"{where}: {key} is a virtual dataset whose source dataset {dset!r} is missing from {found}, "
+                f"which HDF5 would read as its fill value {fill}; the file is incomplete: restore {dset} in "
+                f"{found.name}, or store {key} as a plain dataset, or leave the demo out with --demos"
+            )
+        self._sources_ok.add((name, dset))
 
     def close(self) -> None:
         if self._file.id.valid:
             self._file.close()
 
 
+def _has(group: h5py.Group, name: str) -> bool:
+    """``group`` has a link ``name``. Only the link is looked at: ``name in group`` resolves it,
+    and resolving an external link in a writable file opens its target file writable."""
+    return group.id.links.exists(name.encode())
+
+
 def _replace(group: h5py.Group, name: str, data: np.ndarray) -> None:
-    if name in group:
-        del group[name]
+    if _has(group, name):
+        del group[name]  # removes the link only, never what it points to
     group.create_dataset(name, data=data)
 
 
+def _own(src: h5py.File, dst: h5py.File, path: str, where: str) -> None:
+    """Make object ``path`` of the writable copy ``dst``, about to be written into, part of ``dst``.
+
+    ``path``'s parent must be part of ``dst`` already. A soft or external link at ``path`` is
+    replaced by a copy of its object read through ``src`` (the source, opened read-only, so the
+    link resolves as the reader resolved it), with the links inside it expanded too, so the
+    output holds it whole; a virtual dataset by a plain one holding the values it reads.
+    """
+    parent, _, name = path.rpartition("/")
+    group = dst[parent or "/"]
+    if not _has(group, name):
+        return
+    if isinstance(group.get(name, getlink=True), h5py.HardLink):
+        obj = group[name]  # in the copy itself: safe to open
+        if not (isinstance(obj, h5py.Dataset) and obj.is_virtual):
+            return
+    obj = src.get(path)
+    if obj is None:
+        raise DataError(f"{where}: {path} is a link to a missing object or file; repair the file "
+                        "(an HDF5 external link to a missing file?) or leave the demo out with --demos")
+    del group[name]
+    if isinstance(obj, h5py.Dataset) and obj.is_virtual:
+        copy = group.create_dataset(name, data=obj[()], dtype=obj.dtype)
+        copy.attrs.update(dict(obj.attrs))
+    else:
+        src.copy(obj, group, name, expand_soft=True, expand_external=True)
+
+
 def write_annotation(demo: h5py.Group, ann: Annotation) -> None:
-    """Write one demo's annotation into an open, writable robomimic demo group."""
+    """Write one demo's annotation into an open, writable robomimic demo group (in which
+    ``actions`` and ``actions_original`` are datasets of the group's own file)."""
     t = demo["actions"].shape[0]
     if ann.length != t:
         raise DataError(f"annotation of {demo.name} covers {ann.length} steps, the demo has {t}")
     if ann.actions is not None:
-        if base.ORIGINAL_ACTIONS not in demo:
+        if not _has(demo, base.ORIGINAL_ACTIONS):
             demo.move("actions", base.ORIGINAL_ACTIONS)
         _replace(demo, "actions", ann.actions.astype(demo[base.ORIGINAL_ACTIONS].dtype))
-    elif base.ORIGINAL_ACTIONS in demo:  # input was relabeled by an earlier run: restore its originals
+    elif _has(demo, base.ORIGINAL_ACTIONS):  # input was relabeled by an earlier run: restore its originals
         del demo["actions"]
         demo.move(base.ORIGINAL_ACTIONS, "actions")
     _replace(demo, base.BOUNDARIES, ann.boundaries.astype(np.int64))
@@ -228,12 +332,19 @@ class RobomimicFormat(base.DatasetFormat):
 
     def write_into(self, source: RobomimicReader, tmp: Path, annotations: base.AnnotationStream, metadata: dict) -> None:
         shutil.copyfile(source.path, tmp)
+        src = small_metadata_cache(h5py.File(source.path, "r"))  # resolves links as the reader did
         f = small_metadata_cache(h5py.File(tmp, "r+"))
         try:
+            for group in ("data", "mask"):
+                _own(src, f, group, str(source.path))
             for i, (name, ann) in enumerate(annotations, 1):  # one demo in memory at a time
+                for path in (f"data/{name}", f"data/{name}/actions", f"data/{name}/{base.ORIGINAL_ACTIONS}"):
+                    _own(src, f, path, f"{source.path}: {name}")
                 write_annotation(f["data"][name], ann)
                 if i % REOPEN_EVERY == 0:  # bounds HDF5's per-visited-object memory, as in the reader
                     f.close()
+                    src.close()
+                    src = small_metadata_cache(h5py.File(source.path, "r"))
                     f = small_metadata_cache(h5py.File(tmp, "r+"))
             masks = f.require_group("mask")
             for key, names in annotations.masks().items():
@@ -242,6 +353,7 @@ class RobomimicFormat(base.DatasetFormat):
             f["data"].attrs["s2i"] = json.dumps(metadata)
         finally:
             f.close()
+            src.close()
 
 
 base.register(RobomimicFormat())
