@@ -1,6 +1,6 @@
 """What a run writes besides the dataset: the run folder, and the per-demo records streamed into it.
 
-The run folder ``<out stem>_s2i/`` holds ``summary.json``, ``demo_scores.csv``,
+The run folder ``<out stem>_s2i/`` holds ``summary.json``, ``config.toml``, ``demo_scores.csv``,
 ``representations.npz``, ``model.pt``, ``report/`` and the marker :data:`RUN_MARKER`. Per-demo
 records are appended to files as each demo is annotated (:class:`RunRecords`), so a run over a
 dataset larger than memory holds only running counts; ``summary.json`` and the representations
@@ -34,7 +34,7 @@ _LEGACY_RUN_ENTRIES = {"summary.json", "demo_scores.csv", "representations.npz",
 #: Everything s2i ever writes into a run folder (the report's page included, which ``s2i report``
 #: may add later; a run's partial files exist only in its staging folder). Anything else in one
 #: is the user's, and keeps ``--overwrite`` from replacing the folder.
-_RUN_ENTRIES = _LEGACY_RUN_ENTRIES | {RUN_MARKER, "report/index.html"}
+_RUN_ENTRIES = _LEGACY_RUN_ENTRIES | {RUN_MARKER, "config.toml", "report/index.html"}
 
 
 def claim_dataset_output(out: Path | str, fmt: DatasetFormat, inputs: Sequence[Path | str], overwrite: bool):
