@@ -9,7 +9,7 @@ name, and :class:`Tally` adds up what the commands report, episode by episode, i
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, replace
-from typing import TYPE_CHECKING, Iterable
+from typing import TYPE_CHECKING, Iterable, Sequence
 
 import numpy as np
 
@@ -18,6 +18,7 @@ from s2i.errors import ConfigError, DataError
 from s2i.formats import DatasetReader
 from s2i.optimization import OptimizationConfig, guess_action_type, optimize_episode
 from s2i.segmentation import SegmentationConfig, segment_episode, segments_of
+from s2i.selection.labels import NO_LABEL, Label, segment_labels
 
 if TYPE_CHECKING:  # torch is an optional dependency, imported only when selection runs
     from s2i.selection import SegmentSelector, SelectionConfig
@@ -67,12 +68,15 @@ def annotate_episode(
     selector: "SegmentSelector | None" = None,
     boundaries: np.ndarray | None = None,
     quality: np.ndarray | None = None,
+    labels: Sequence[Label] = (),
 ) -> tuple[Annotation, np.ndarray | None]:
     """Segment (III-B), judge (III-C) and optimize (III-D, Algorithm 1) one episode.
 
     Args:
         boundaries: reuse these (S+1,) offsets instead of segmenting.
         quality: (S,) labels to use instead of the selector's (e.g. from an earlier annotation).
+        labels: a person's labels of this episode (:mod:`s2i.selection.labels`): a segment they
+            mark keeps that label whatever the vote says (its score stays the vote's).
 
     Returns:
         The episode's annotation and the (S, D) representations of its segments (None without
@@ -88,6 +92,9 @@ def annotate_episode(
         ann = Annotation(boundaries=ann.boundaries, quality=selector.labels(score), score=score.astype(np.float32))
     elif quality is not None:
         ann = replace(ann, quality=np.asarray(quality, dtype=np.int8))
+    if labels:
+        user = segment_labels(boundaries, labels)
+        ann = replace(ann, quality=np.where(user != NO_LABEL, user, ann.quality).astype(np.int8))
     if config.optimize == "none":
         return ann, z
     if config.optimize == "low":
@@ -136,6 +143,8 @@ class EpisodeWork:
         only_low: ``optimize``: optimize the segments an earlier annotation marked low.
         model: ``run``: the saved segment model (:meth:`SegmentSelector.save`), which a worker
             loads once.
+        labels: ``run``: a person's labels (:class:`s2i.selection.labels.Label`), which override
+            the vote on the segments they mark.
     """
 
     path: str
@@ -148,6 +157,7 @@ class EpisodeWork:
     first: str = ""
     only_low: bool = False
     model: str | None = None
+    labels: tuple[Label, ...] = ()
 
     def __post_init__(self) -> None:
         if self.step not in STEPS:
@@ -179,7 +189,8 @@ def process_episode(
     if work.step == "segment":
         return EpisodeResult(name, annotate_episode(ep, work.config, work.action_type)[0])
     if work.step == "run":
-        ann, z = annotate_episode(ep, work.config, work.action_type, selector)
+        ann, z = annotate_episode(ep, work.config, work.action_type, selector,
+                                  labels=[lab for lab in work.labels if lab.demo == name])
         return EpisodeResult(name, ann, z)
     prior = reader.annotation(name)
     if work.only_low and prior is None:

@@ -2,7 +2,7 @@
 
 A file has up to four tables, each optional; a missing key keeps its default::
 
-    [run]           # s2i run's inputs: mixed, out, expert, expert_demos, format, demos, optimize
+    [run]           # s2i run's inputs: mixed, out, expert, expert_demos, labels, format, demos, optimize
     [keys]          # the dataset's key specs: eef_pos, eef_quat, gripper, images
     [segmentation]  # fields of SegmentationConfig
     [selection]     # fields of SelectionConfig
@@ -28,7 +28,7 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 #: Keys of the ``[run]`` table (``s2i run``'s inputs and the segments it optimizes).
-RUN_KEYS = ("mixed", "out", "expert", "expert_demos", "format", "demos", "optimize")
+RUN_KEYS = ("mixed", "out", "expert", "expert_demos", "labels", "format", "demos", "optimize")
 #: Keys of the ``[keys]`` table (:class:`s2i.episode.KeyMap`).
 KEY_KEYS = ("eef_pos", "eef_quat", "gripper", "images")
 #: The stage tables, in the order a file lists them.

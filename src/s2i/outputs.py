@@ -15,14 +15,15 @@ import shutil
 import textwrap
 import zipfile
 from pathlib import Path
-from typing import TYPE_CHECKING, Sequence
+from typing import TYPE_CHECKING, Mapping, Sequence
 
 import numpy as np
 
 from s2i.annotate import Tally
-from s2i.episode import HIGH, Annotation
+from s2i.episode import HIGH, LOW, Annotation
 from s2i.formats import DatasetFormat
 from s2i.io import claim_output, foreign_refusal
+from s2i.selection.labels import NO_LABEL, Label, segment_labels
 
 if TYPE_CHECKING:
     from s2i.selection import SegmentSelector
@@ -34,7 +35,7 @@ _LEGACY_RUN_ENTRIES = {"summary.json", "demo_scores.csv", "representations.npz",
 #: Everything s2i ever writes into a run folder (the report's page included, which ``s2i report``
 #: may add later; a run's partial files exist only in its staging folder). Anything else in one
 #: is the user's, and keeps ``--overwrite`` from replacing the folder.
-_RUN_ENTRIES = _LEGACY_RUN_ENTRIES | {RUN_MARKER, "config.toml", "report/index.html"}
+_RUN_ENTRIES = _LEGACY_RUN_ENTRIES | {RUN_MARKER, "config.toml", "labels.json", "queries.json", "report/index.html"}
 
 
 def claim_dataset_output(out: Path | str, fmt: DatasetFormat, inputs: Sequence[Path | str], overwrite: bool):
@@ -119,18 +120,54 @@ def write_json(path: Path, obj: object) -> None:
     path.write_text(json.dumps(obj, indent=1, allow_nan=True))
 
 
-def demo_record(name: str, ann: Annotation) -> dict:
-    """One demo's entry of ``summary.json``'s ``demos``: its scores and its segments."""
-    return {
-        "name": name,
-        "length": ann.length,
-        "demo_score": ann.demo_score(),
-        "mean_segment_score": _mean_score(ann),
-        "segments": [
-            {"start": int(s), "stop": int(e), "score": float(sc), "quality": int(q)}
-            for s, e, sc, q in zip(ann.boundaries[:-1], ann.boundaries[1:], ann.score, ann.quality)
-        ],
-    }
+def demo_record(name: str, ann: Annotation, user: np.ndarray | None = None) -> dict:
+    """One demo's entry of ``summary.json``'s ``demos``: its scores and its segments; with
+    ``user``, (S,) bool (segments a person labeled), each segment's ``source``: user or vote."""
+    segments = [
+        {"start": int(s), "stop": int(e), "score": float(sc), "quality": int(q)}
+        for s, e, sc, q in zip(ann.boundaries[:-1], ann.boundaries[1:], ann.score, ann.quality)
+    ]
+    if user is not None:
+        for seg, u in zip(segments, user):
+            seg["source"] = "user" if u else "vote"
+    return {"name": name, "length": ann.length, "demo_score": ann.demo_score(),
+            "mean_segment_score": _mean_score(ann), "segments": segments}
+
+
+class LabelTally:
+    """What a person's labels did in a run, counted demo by demo.
+
+    Args:
+        labels: the labels by demo.
+        delta_c: the vote's threshold, to tell the vote's own label from the final one.
+        previous: ``{(demo, start, stop): quality}`` of the run the labels were made on, to count
+            the votes on unlabeled segments that the labels changed (None: not known).
+    """
+
+    def __init__(self, labels: Mapping[str, Sequence[Label]], delta_c: float,
+                 previous: Mapping[tuple[str, int, int], int] | None = None) -> None:
+        self.labels, self.delta_c, self.previous = labels, delta_c, previous
+        self.entries = sum(len(v) for v in labels.values())
+        self.segments = self.corrected = self.compared = self.changed = 0
+
+    def add(self, name: str, ann: Annotation) -> np.ndarray:
+        """Count demo ``name``; return (S,) bool, the segments a person labeled."""
+        user = segment_labels(ann.boundaries, self.labels.get(name, ())) != NO_LABEL
+        vote = np.where(ann.score >= self.delta_c, HIGH, LOW)
+        self.segments += int(user.sum())
+        self.corrected += int((user & (vote != ann.quality)).sum())
+        if self.previous is not None:
+            for i in np.flatnonzero(~user):
+                before = self.previous.get((name, int(ann.boundaries[i]), int(ann.boundaries[i + 1])))
+                if before is not None:
+                    self.compared += 1
+                    self.changed += int(before != vote[i])
+        return user
+
+    def summary(self) -> dict:
+        return {"entries": self.entries, "labeled_segments": self.segments, "vote_overruled": self.corrected,
+                "unlabeled_compared_with_previous_run": self.compared if self.previous is not None else None,
+                "unlabeled_votes_changed": self.changed if self.previous is not None else None}
 
 
 def _mean_score(ann: Annotation) -> float:
@@ -148,9 +185,11 @@ class RunRecords:
         names: every demo that will be added (for the width of the stored demo names).
     """
 
-    def __init__(self, run_dir: Path, selector: "SegmentSelector", names: Sequence[str], optimize: str) -> None:
+    def __init__(self, run_dir: Path, selector: "SegmentSelector", names: Sequence[str], optimize: str,
+                 labels: LabelTally | None = None) -> None:
         self.dir = Path(run_dir)
         self.tally = Tally(optimize)
+        self.labels = labels
         self._demos = (self.dir / ".demos.part").open("w")
         self._n_demos = 0
         self._csv_file = (self.dir / "demo_scores.csv").open("w", newline="")
@@ -165,7 +204,8 @@ class RunRecords:
     def add(self, name: str, ann: Annotation, z: np.ndarray | None) -> None:
         """Record demo ``name``: its annotation and its (S, D) segment representations."""
         self.tally.add(ann)
-        text = json.dumps(demo_record(name, ann), indent=1, allow_nan=True)
+        user = self.labels.add(name, ann) if self.labels is not None else None
+        text = json.dumps(demo_record(name, ann, user), indent=1, allow_nan=True)
         self._demos.write((",\n" if self._n_demos else "") + textwrap.indent(text, "  ", lambda _: True))
         self._n_demos += 1
         self._csv.writerow([name, ann.length, ann.num_segments, int((ann.quality == HIGH).sum()),

@@ -10,6 +10,7 @@ into a staging folder and committed at the end, both outputs or neither.
 
 from __future__ import annotations
 
+import json
 import tempfile
 import time
 import warnings
@@ -30,10 +31,11 @@ from s2i.formats import DatasetReader, get_format, open_dataset
 from s2i.io import check_output_path, commit, deferred_signals, remove
 from s2i.optimization import OptimizationConfig
 from s2i.outputs import (  # noqa: F401  (re-exported: the run folder's helpers)
-    RUN_MARKER, RunRecords, claim_dataset_output, claim_run_dir, is_run_dir, run_dir_for, run_dir_refusal,
+    RUN_MARKER, LabelTally, RunRecords, claim_dataset_output, claim_run_dir, is_run_dir, run_dir_for, run_dir_refusal,
     training_state_path, write_json,
 )
 from s2i.segmentation import SegmentationConfig, segment_episode, segments_of
+from s2i.selection.labels import NO_LABEL, Label, check_labels, labels_json, read_labels, segment_labels
 
 if TYPE_CHECKING:  # torch is an optional dependency, imported only when selection runs
     from s2i.selection import SegmentSelector, SelectionConfig
@@ -67,9 +69,10 @@ def check_inputs(
 
 def fit_selector(
     segments: Sequence[Segment], config: "SelectionConfig", checkpoint: Path | None = None, progress: bool = False,
-    unlabeled: Iterable[Sequence[Segment]] | None = None,
+    unlabeled: Iterable[Sequence[Segment]] | None = None, labeled: Sequence[tuple[Segment, int]] = (),
 ) -> "SegmentSelector":
-    """The segment model fitted on the expert segments D*_s (section III-C).
+    """The segment model fitted on the expert segments D*_s (section III-C), and on the segments
+    a person labeled (``labeled``, see :meth:`SegmentSelector.fit`).
 
     With ``checkpoint``: loaded from it if it exists (its configuration must equal ``config``),
     else trained with resumable state beside it (:func:`training_state_path`) and saved there.
@@ -83,12 +86,52 @@ def fit_selector(
     # Resumable training only where the user asked for it (--checkpoint): its state sits beside
     # that path; otherwise nothing of training outlives the run.
     state = None if checkpoint is None else training_state_path(checkpoint)
-    selector = SegmentSelector(config).fit(segments, checkpoint=state, progress=progress, unlabeled=unlabeled)
+    selector = SegmentSelector(config).fit(segments, checkpoint=state, progress=progress, unlabeled=unlabeled,
+                                           labeled=labeled)
     if checkpoint is not None:
         selector.save(checkpoint)
         state.unlink(missing_ok=True)
         round_two_checkpoint(state).unlink(missing_ok=True)
     return selector
+
+
+def labeled_segments(reader: DatasetReader, labels: Sequence[Label], names: Sequence[str],
+                     config: SegmentationConfig, where: str) -> list[tuple[Segment, int]]:
+    """The segments (III-B) that a person's ``labels`` mark, with their label, read from the
+    labeled demos of ``names``; refuses a label of another demo or past its demo's end, and
+    warns about an entry that marks no segment (it holds no segment's majority of steps)."""
+    known = set(names)
+    for i, lab in enumerate(labels):
+        if lab.demo not in known:
+            raise DataError(f"{where}: labels[{i}] names demo {lab.demo!r}, which this run does not process "
+                            "(a demo of MIXED, inside --demos if given)")
+    out: list[tuple[Segment, int]] = []
+    for demo in dict.fromkeys(lab.demo for lab in labels):
+        ep = reader.load(demo)
+        mine = [lab for lab in labels if lab.demo == demo]
+        check_labels(mine, {demo: ep.length}, where)
+        b = segment_episode(ep, config)
+        marked = segment_labels(b, mine)
+        out += [(s, int(q)) for s, q in zip(segments_of(ep, b), marked) if q != NO_LABEL]
+        for lab in mine:
+            if (segment_labels(b, [lab]) == NO_LABEL).all():
+                warnings.warn(f"{where}: the label of steps [{lab.start}, {lab.end}) of {demo} holds more than half "
+                              "of no segment, so it marks none; widen it to cover the segment you mean", S2IWarning,
+                              stacklevel=3)
+    return out
+
+
+def previous_qualities(label_file: Path | None) -> dict[tuple[str, int, int], int] | None:
+    """``{(demo, start, stop): quality}`` of the run whose folder holds ``label_file``
+    (``RUN_DIR/labels.json`` beside its ``summary.json``), or None."""
+    summary = None if label_file is None else label_file.parent / "summary.json"
+    if summary is None or not summary.is_file():
+        return None
+    try:
+        demos = json.loads(summary.read_text()).get("demos", [])
+        return {(d["name"], int(s["start"]), int(s["stop"])): int(s["quality"]) for d in demos for s in d["segments"]}
+    except (ValueError, KeyError, TypeError, AttributeError):
+        return None  # not a run's summary: nothing to compare with
 
 
 class DemoSegments:
@@ -145,6 +188,8 @@ def run(
     overwrite: bool = False,
     report: bool = True,
     checkpoint: Path | None = None,
+    labels: Path | str | Sequence[Label] | None = None,
+    queries: int = 0,
     progress: bool = True,
     workers: int | None = 1,
     engine: str = "local",
@@ -173,6 +218,13 @@ def run(
             there as soon as training ends, and until then the per-epoch training state sits
             at :func:`training_state_path` (resumed from by a rerun). Without it nothing of
             training outlives the run. The model is always saved as ``<run dir>/model.pt`` too.
+        labels: a person's labels of some segments: a labels file (:mod:`s2i.selection.labels`)
+            or its entries. The segments they mark keep their label and are evidence for the
+            vote on the others. A labels file inside a run folder (``RUN_DIR/labels.json``)
+            also says which votes of that run they changed (the summary's ``labels``). The run
+            folder keeps them as ``labels.json``.
+        queries: write ``<run dir>/queries.json``: the this many segments whose labels the vote
+            needs most (:func:`s2i.review.queries.next_queries`), none of them labeled already.
         workers: processes over episode shards (:func:`s2i.engine.resolve_workers`; None = the
             machine's cores for large datasets); the output is the same for any count.
         engine: ``local`` (this machine) or ``ray`` (Ray tasks; ``ray_address`` joins a cluster,
@@ -200,10 +252,17 @@ def run(
     fmt = get_format(format, mixed)
     ckpt = Path(checkpoint).expanduser().resolve() if checkpoint is not None else None
     inputs: tuple[Path, ...] = (mixed, expert_path)
+    label_file = Path(labels).resolve() if isinstance(labels, (str, Path)) else None
+    if label_file is not None:
+        inputs += (label_file,)
+    user_labels = read_labels(label_file) if label_file is not None else list(labels or ())  # a bad file fails first
     if ckpt is not None:
         from s2i.selection.selector import round_two_checkpoint
 
         inputs += (ckpt, training_state_path(ckpt), round_two_checkpoint(training_state_path(ckpt)))
+    if ckpt is not None and labels:
+        raise ConfigError("give --checkpoint or --labels, not both: a saved segment model does not record the labels "
+                          "it was fitted with, so it cannot be reused for a fit with labels")
     if ckpt is not None and not ckpt.exists() and not ckpt.parent.is_dir():
         raise OutputError(f"checkpoint folder {ckpt.parent} does not exist; create it first")
     timings: dict[str, float] = {}
@@ -220,6 +279,7 @@ def run(
         eng = eng.resolved(len(names))
         # Validate every input before the minutes of training.
         action_type, width = check_inputs(reader, fmt.name, names, config.optimization, eng, progress)
+        labeled = labeled_segments(reader, user_labels, names, config.segmentation, str(label_file or "labels"))
 
         t0 = time.perf_counter()
         ex_reader = stack.enter_context(open_dataset(expert_path, None, keys)) if expert is not None else reader
@@ -236,18 +296,28 @@ def run(
             # The expert demos are references already; only the rest are candidates.
             own = set(ex_names) if expert_path == mixed else set()
             unlabeled = DemoSegments(reader, [n for n in names if n not in own], config.segmentation)
-        selector = fit_selector(ex_segments, config.selection, ckpt, progress, unlabeled)
+        selector = fit_selector(ex_segments, config.selection, ckpt, progress, unlabeled, labeled)
         del ex_segments, unlabeled
         timings["selection_fit"] = time.perf_counter() - t0
 
         staged_run.mkdir()
         model = selector.save(staged_run / "model.pt")  # also what the workers load: shared once
-        records = RunRecords(staged_run, selector, names, config.optimize)
+        label_tally = None
+        if user_labels:
+            by_demo: dict[str, list[Label]] = {}
+            for lab in user_labels:
+                by_demo.setdefault(lab.demo, []).append(lab)
+            label_tally = LabelTally(by_demo, config.selection.delta_c, previous_qualities(label_file))
+            (staged_run / "labels.json").write_text(labels_json(user_labels))
+        records = RunRecords(staged_run, selector, names, config.optimize, label_tally)
         stack.callback(records.close)
-        work = EpisodeWork(str(mixed), fmt.name, keys, "run", config, action_type, width, names[0], model=str(model))
+        work = EpisodeWork(str(mixed), fmt.name, keys, "run", config, action_type, width, names[0], model=str(model),
+                           labels=tuple(user_labels))
         stream = annotate(work, names, eng, reader, selector, records, timings, "segment, select, optimize",
                           progress)
         metadata = {"s2i_version": _version(), "config": config.to_dict(), "action_type": action_type}
+        if user_labels:  # the segments they mark are the summary's segments with source "user"
+            metadata["labels"] = [lab.to_dict() for lab in user_labels]
         t0 = time.perf_counter()
         fmt.write(reader, staged_out, stream, metadata)
         stream.close()  # the stream's cleanup records its time (a writer need not exhaust it)
@@ -255,10 +325,13 @@ def run(
         timings["write"] = time.perf_counter() - t0 - timings["segment_select_optimize"]
 
         summary = _summary(mixed, out, fmt.name, expert_path, ex_names, config, records.tally, timings, action_type)
+        if label_tally is not None:
+            summary["labels"] = {**label_tally.summary(), "file": None if label_file is None else str(label_file)}
         summary["self_training_references"] = selector.references_
         tail = {"keys": asdict(keys)}
         write_json(staged_run / RUN_MARKER, {"s2i_version": _version(), "output": str(out)})
         run_inputs = {"mixed": mixed, "out": out, "expert": expert_path if expert is not None else None,
+                      "labels": run_dir / "labels.json" if user_labels else None,
                       "expert_demos": list(ex_names), "format": fmt.name,
                       "demos": demos if isinstance(demos, str) or demos is None else list(demos), "optimize": config.optimize}
         # "" keeps a key that is off (None) off when the file is read back, where a missing one means the default.
@@ -267,6 +340,10 @@ def run(
             run_inputs, key_table, {"segmentation": config.segmentation, "selection": config.selection,
                                     "optimization": config.optimization}))
         records.finish(summary, tail)
+        if queries:
+            from s2i.review.queries import next_queries, write_queries
+
+            write_queries(staged_run, next_queries(staged_run, queries))
         if report:
             from s2i.report import write_report
 

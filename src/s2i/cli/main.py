@@ -13,7 +13,7 @@ from importlib.metadata import entry_points  # noqa: E402
 
 import typer  # noqa: E402
 
-from s2i.cli import common, core, report, run  # noqa: E402
+from s2i.cli import common, core, report, review, run  # noqa: E402
 from s2i.cli.common import handle_errors  # noqa: E402
 
 #: Entry point group through which other installed packages add command groups (the evaluation
@@ -31,6 +31,7 @@ app = typer.Typer(
 core.register(app)
 app.command(name="run")(handle_errors(run.run))
 report.register(app)
+review.register(app)
 for _plugin in sorted(entry_points(group=PLUGIN_GROUP), key=lambda e: e.name):
     # Listed after s2i's own commands, under a panel of their own.
     app.add_typer(_plugin.load(), name=_plugin.name, rich_help_panel="Evaluation harness")

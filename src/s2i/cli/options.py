@@ -23,7 +23,6 @@ from s2i.episode import KeyMap
 from s2i.errors import ConfigError
 from s2i.optimization import RELABEL_MODES, OptimizationConfig
 from s2i.segmentation import SegmentationConfig
-from s2i.selection.config import SelectionConfig
 
 
 @functools.lru_cache(maxsize=None)

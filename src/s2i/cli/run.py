@@ -30,6 +30,12 @@ def run(
         None, "--expert-demos",
         help="Expert demos by name (comma-separated) or filter key: inside --expert if given, else inside MIXED.",
     ),
+    labels: Optional[Path] = typer.Option(
+        None, "--labels", help="A labels file (JSON) of segments you judged, e.g. RUN_DIR/labels.json written by "
+        "`s2i review`: the segments it marks keep their label, and the vote learns from them."),
+    queries: int = typer.Option(
+        0, "--queries", help="Also write OUT_s2i/queries.json: the N segments whose labels the vote needs most "
+        "(`s2i review OUT_s2i` asks them).", min=0),
     config_file: Optional[Path] = o.ConfigFileOpt,
     format: Optional[str] = o.FormatOpt,
     eef_pos_key: Optional[str] = typer.Option(None, "--eef-pos-key", help=o.EefPosOpt.help, show_default="robot0_eef_pos"),
@@ -116,6 +122,8 @@ def run(
         mixed, out, expert=expert, expert_demos=expert_demos, config=config,
         format=format or inputs.get("format"), keys=keys, demos=demos or inputs.get("demos"),
         overwrite=overwrite, report=report, checkpoint=checkpoint, progress=not quiet,
+        labels=labels if labels is not None else (Path(inputs["labels"]) if "labels" in inputs else None),
+        queries=queries,
         workers=workers, engine=engine, ray_address=ray_address,
     )
     n = summary["counts"]
@@ -124,3 +132,12 @@ def run(
         f"({summary['high_share']:.0%} high), {n['optimized_segments']} optimized, "
         f"utilization {summary['utilization']:.0%}; run folder {run_dir_for(Path(summary['output']))}"
     )
+    if "labels" in summary:
+        lab = summary["labels"]
+        changed = lab["unlabeled_votes_changed"]
+        typer.echo(f"labels: {lab['entries']} entries marked {lab['labeled_segments']} segments "
+                   f"({lab['vote_overruled']} against the vote)"
+                   + ("" if changed is None else f"; {changed} of {lab['unlabeled_compared_with_previous_run']} other "
+                      "votes changed since the labeled run"))
+    if queries:
+        typer.echo(f"next: s2i review {run_dir_for(Path(summary['output']))}")

@@ -170,6 +170,11 @@ class SelectionConfig:
             a second model is fitted on both. It helped with one expert demo, not with three;
             tau 0.8 was chosen on the tuning family (docs/results.md, "Self-training with one
             expert demo").
+        label_views: viewpoint augmentations (those of the positives, which keep a path's
+            quality) of each segment a person labeled, added to the labeled set with its label
+            beside the segment itself (ours; ``SegmentSelector.fit``'s ``labeled``): about what
+            one expert segment gets of its demo's positive budget, so a label weighs like an
+            expert segment.
         seed: seeds augmentation, initialisation and batch order.
         train_threads: torch threads while the encoder trains (the caller's count is restored
             after). Fixed, not the machine's core count: CPU kernels split the batch sums of the
@@ -216,13 +221,14 @@ class SelectionConfig:
     mismatch_fraction: float = 0.25
     smoothness_weight: float = 1.0
     self_training: float | None = None
+    label_views: int = 100
     seed: int = 0
     train_threads: int = 2
 
     # Options whose default is not what s2i did before the option existed, with the value that
     # did: a record written before then (a model file, an annotated dataset) lacks the key and
     # was made with this value, not with today's default.
-    BEFORE_ADDED: ClassVar[Mapping[str, Any]] = {"smoothness_weight": 0.0}
+    BEFORE_ADDED: ClassVar[Mapping[str, Any]] = {"smoothness_weight": 0.0, "label_views": 100}
     # Options earlier versions had (positive augmentations whose measured effect was nil or
     # negative), with the value that switched them off: a record holding one at that value
     # reads as today's configuration; at any other value it describes a model this version
@@ -248,6 +254,8 @@ class SelectionConfig:
 
         for name in ("embedding_dim", "k", "epochs", "batch_size", "image_size", "max_compose", "train_threads"):
             positive_int(name)
+        if not isinstance(self.label_views, (int, np.integer)) or isinstance(self.label_views, bool) or self.label_views < 0:
+            raise ConfigError(f"label_views must be an integer >= 0, got {self.label_views!r}")
         # Both classes are needed: without positives (or negatives) the kNN vote can only say one label.
         for name in ("n_positive_per_demo", "n_negative_per_demo"):
             positive_int(name)

@@ -24,8 +24,9 @@ from s2i.episode import HIGH, LOW, Episode, Segment
 from s2i.errors import ConfigError, DataError
 from s2i.io.atomic import atomic_path
 from s2i.progress import ticker
-from s2i.selection.augment import Sample, augment
+from s2i.selection.augment import Sample, augment, positive_view
 from s2i.selection.config import SelectionConfig
+from s2i.selection.labels import NEGATIVE_KINDS
 from s2i.selection.model import SegmentEncoder
 from s2i.selection.render import RenderFrame, SegmentRenderer
 from s2i.selection.smoothness import RoughnessReference, adjust_scores
@@ -33,6 +34,7 @@ from s2i.selection.train import train_encoder
 from s2i.selection.vote import knn_vote
 
 MODEL_FORMAT = "s2i.selection/1"
+
 _EMBED_BATCH = 256
 
 
@@ -52,6 +54,36 @@ def _check_segments(segments: Sequence[Segment], config: SelectionConfig, what: 
                 "load the dataset with those camera keys, or set image_keys=() for state-based selection"
             )
     return segs
+
+
+def _check_labeled(labeled: Sequence[tuple[Segment, int]], config: SelectionConfig) -> list[tuple[Segment, int]]:
+    pairs = list(labeled)
+    bad = [q for _, q in pairs if q not in (HIGH, LOW)]
+    if bad:
+        raise DataError(f"labeled segments need the label HIGH ({HIGH}) or LOW ({LOW}), got {bad[0]!r}")
+    _check_segments([s for s, _ in pairs], config, "labeled segments")
+    return pairs
+
+
+def labeled_samples(paths: Sequence[np.ndarray], qualities: Sequence[int], first: int, config: SelectionConfig,
+                    frame: RenderFrame, rng: np.random.Generator) -> list[Sample]:
+    """Training samples of segments a person judged: each segment itself (kind ``user_high`` or
+    ``user_low``) and ``config.label_views`` viewpoint augmentations of it with its label (kind
+    ``user_high_view`` or ``user_low_view``).
+
+    Args:
+        paths: (L_i, D) path of each labeled segment.
+        qualities: its label, HIGH or LOW.
+        first: index of the first labeled segment among all segments rendered (experts first).
+    """
+    out: list[Sample] = []
+    for i, (p, q) in enumerate(zip(paths, qualities)):
+        high = q == HIGH
+        out.append(Sample(np.asarray(p, dtype=np.float64), first + i, first + i, high, "user_high" if high else "user_low"))
+        kind = "user_high_view" if high else "user_low_view"
+        out += [Sample(positive_view(p, rng, config, frame), first + i, first + i, high, kind)
+                for _ in range(config.label_views)]
+    return out
 
 
 def segment_path(segment: Segment) -> np.ndarray:
@@ -137,7 +169,8 @@ class SegmentSelector:
     # -- fitting -----------------------------------------------------------------------------
 
     def fit(self, expert_segments: Sequence[Segment], checkpoint: str | Path | None = None,
-            progress: bool = False, unlabeled: Iterable[Sequence[Segment]] | None = None) -> "SegmentSelector":
+            progress: bool = False, unlabeled: Iterable[Sequence[Segment]] | None = None,
+            labeled: Sequence[tuple[Segment, int]] = ()) -> "SegmentSelector":
         """Train on the expert segments D*_s (section III-C).
 
         Args:
@@ -148,6 +181,11 @@ class SegmentSelector:
             unlabeled: with ``config.self_training``: the segments of the data to be judged, one
                 demo's segments at a time (streamed; only the chosen ones are kept), see
                 :meth:`_self_train`. Needed then, ignored otherwise.
+            labeled: segments a person judged, with their label (HIGH or LOW;
+                :mod:`s2i.selection.labels`). Each joins the labeled set with its label, a high one
+                as a reference beside the experts', a low one as a real negative, together with
+                ``config.label_views`` views of it (the positives' viewpoint augmentation, which
+                keeps a path's quality) under the same label: in training and in the vote.
 
         Returns:
             self.
@@ -165,8 +203,12 @@ class SegmentSelector:
         demo_ids: dict[int, int] = {}
         demo_of = np.array([demo_ids.setdefault(id(s.episode), len(demo_ids)) for s in segs])
         samples = augment(paths, demo_of, cfg, self.frame_, np.random.default_rng(cfg.seed))
+        user = [_window_copy(context_window(s, cfg.context_length)) for s, _ in _check_labeled(labeled, cfg)]
+        # Their own generator: the experts' augmentations are those of a fit without labels.
+        samples += labeled_samples([segment_path(s) for s in user], [q for _, q in labeled], len(segs), cfg,
+                                   self.frame_, np.random.default_rng([cfg.seed, 1]))
         t1 = time.perf_counter()
-        stages = self._learn(samples, segs, renderer, checkpoint=checkpoint, progress=progress)
+        stages = self._learn(samples, segs + user, renderer, checkpoint=checkpoint, progress=progress)
         self.roughness_ = RoughnessReference.fit(segs)
         self.timings_ = {"augment_s": t1 - t0, **stages}
         self.references_ = 0
@@ -301,7 +343,7 @@ class SegmentSelector:
         """
         z = self.embed(segments)
         t0 = time.perf_counter()
-        positive = self.labeled_kinds_ != "negative"
+        positive = ~np.isin(self.labeled_kinds_, NEGATIVE_KINDS)
         s = knn_vote(z, self.labeled_embeddings_, positive, k=self.config.k)
         w = self.config.smoothness_weight
         if w > 0:
