@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from s2i.errors import ConfigError
+from s2i.removed import without_removed
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -86,21 +87,6 @@ def read_config(path: Path | str) -> dict[str, dict[str, Any]]:
     return out
 
 
-def without_removed(cls: Any, data: Mapping[str, Any], what: str) -> dict[str, Any]:
-    """``data`` (a config's recorded fields) without the options ``cls.REMOVED`` lists, where they
-    hold the value that switched them off; any other unknown option is an error."""
-    known = {f.name for f in dataclasses.fields(cls)}
-    removed = getattr(cls, "REMOVED", {})
-    active = sorted(k for k in set(data) - known if k in removed and data[k] != removed[k])
-    if active:
-        raise ConfigError(f"{what} options {active} were set in a file written by an earlier s2i version, which "
-                          "this version no longer has; refit with this version")
-    unknown = sorted(set(data) - known - set(removed))
-    if unknown:
-        raise ConfigError(f"unknown {what} options {unknown}; the file was written by another s2i version")
-    return {k: v for k, v in data.items() if k in known}
-
-
 def stage_config(cls: type, file_values: Mapping[str, Any] | None, cli_values: Mapping[str, Any], what: str) -> Any:
     """``cls`` from its defaults, then a file's table, then the options given on the command line
     (None = not given)."""
@@ -135,4 +121,4 @@ def config_text(run: Mapping[str, Any], keys: Mapping[str, Any], stages: Mapping
     return head + tomli_w.dumps(doc)
 
 
-__all__ = ["KEY_KEYS", "RUN_KEYS", "STAGES", "config_text", "read_config", "stage_config", "without_removed"]
+__all__ = ["KEY_KEYS", "RUN_KEYS", "STAGES", "config_text", "read_config", "stage_config"]

@@ -34,5 +34,21 @@ def query(
     out_console.print(table)
 
 
+def review(
+    run_dir: Path = typer.Argument(..., metavar="RUN_DIR", help="Run folder written by `s2i run` (<OUT stem>_s2i/)."),
+    port: int = typer.Option(0, "--port", help="Port on 127.0.0.1 (0: a free one, printed).", min=0, max=65535),
+    no_browser: bool = typer.Option(False, "--no-browser", help="Do not open a browser; just print the address."),
+) -> None:
+    """Serve a local page (127.0.0.1 only) that asks you about the run's queued segments, one at a time.
+
+    Keys h (high), l (low), s (skip), u (undo). Each answer is saved to RUN_DIR/labels.json at
+    once; when the queue is empty the page shows the command that refits with your labels.
+    """
+    from s2i.review.app import serve
+
+    serve(run_dir, port, open_browser=not no_browser, echo=typer.echo)
+
+
 def register(app: typer.Typer) -> None:
     app.command()(handle_errors(query))
+    app.command()(handle_errors(review))

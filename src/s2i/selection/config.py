@@ -15,7 +15,7 @@ from typing import Any, ClassVar, Mapping
 
 import numpy as np
 
-from s2i.configfile import without_removed
+from s2i.removed import without_removed
 from s2i.errors import ConfigError
 
 BACKBONES = ("small", "resnet18", "resnet50")
