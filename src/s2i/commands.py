@@ -18,9 +18,7 @@ from s2i.annotate import EpisodeWork, RunConfig, Tally, action_type_of
 from s2i.engine import Engine
 from s2i.episode import Episode, KeyMap, float_actions
 from s2i.errors import ConfigError, DataError
-from s2i.formats import get_format, open_dataset
-from s2i.formats.lerobot import LeRobotReader
-from s2i.formats.lerobot_keys import propose_key_specs
+from s2i.formats import DatasetReader, get_format, open_dataset
 from s2i.outputs import claim_dataset_output
 from s2i.pipeline import annotate
 
@@ -100,21 +98,23 @@ def _tallied(stream, tally: Tally):
 def inspect_dataset(data: Path | str, format: str | None = None, keys: KeyMap = KeyMap()) -> dict:
     """Describe a dataset: demos, lengths, keys, masks, action range and type guess.
 
-    For a LeRobot dataset whose pose ``keys`` do not find (the defaults are robomimic's names),
-    the description is made from the actions alone, and the key specs guessed from the feature
-    names are proposed (``proposed_keys``, ``proposed_options``). Each demo is read once (the
-    first twice); only running statistics are kept.
+    For a dataset whose pose ``keys`` do not find (the defaults are robomimic's names) and
+    whose format guesses key specs from its feature names (LeRobot,
+    :meth:`~s2i.formats.DatasetReader.propose_keys`), the description is made from the actions
+    alone, and the guessed specs are proposed (``proposed_keys``, ``proposed_options``). Each
+    demo is read once (the first twice); only running statistics are kept.
     """
     with open_dataset(data, format, keys) as r:
         pose_error, proposed, proposed_error, first = None, {}, None, None
         try:
             first = r.load(r.names[0])
         except DataError as exc:
-            if not isinstance(r, LeRobotReader):
+            specs = r.propose_keys()
+            if specs is None:
                 raise
             # Describe from the actions, and try the specs the feature names suggest.
             pose_error = str(exc)
-            proposed, first, proposed_error = _proposed_keys(r, keys)
+            proposed, first, proposed_error = _proposed_keys(r, specs, format, keys)
         n = steps = annotated = 0
         shortest, longest = None, 0
         lo = hi = None
@@ -143,6 +143,7 @@ def inspect_dataset(data: Path | str, format: str | None = None, keys: KeyMap = 
             guess += "" if pose_error is None else " (with the proposed keys)"
         else:
             guess = "unknown (no end-effector position)"
+        own = r.describe()
         info = {
             "path": str(data),
             "format": get_format(format, data).name,
@@ -153,12 +154,11 @@ def inspect_dataset(data: Path | str, format: str | None = None, keys: KeyMap = 
             "action_min": np.round(lo, 3).tolist(),
             "action_max": np.round(hi, 3).tolist(),
             "action_type_guess": guess,
-            "obs_keys": getattr(r, "obs_keys", lambda: [])(),
+            "obs_keys": own.pop("obs_keys", []),
             "masks": {k: len(v) for k, v in r.masks.items()},
             "s2i_annotated_demos": annotated,
         }
-        if isinstance(r, LeRobotReader):
-            info["features"] = {k: _feature_summary(f) for k, f in r.features.items()}
+        info.update(own)
         if pose_error is not None:
             info["pose_keys_error"] = pose_error
             info["proposed_keys"] = proposed
@@ -168,19 +168,19 @@ def inspect_dataset(data: Path | str, format: str | None = None, keys: KeyMap = 
     return info
 
 
-def _proposed_keys(r: LeRobotReader, keys: KeyMap) -> tuple[dict[str, str], Episode | None, str | None]:
-    """Key specs guessed from a LeRobot dataset's feature names, tried on its first episode.
+def _proposed_keys(r: DatasetReader, specs: dict[str, str], format: str | None,
+                   keys: KeyMap) -> tuple[dict[str, str], Episode | None, str | None]:
+    """Key specs guessed from a dataset's feature names (``r.propose_keys()``), tried on its first episode.
 
     Returns the proposed specs (``eef_pos``/``eef_quat``/``gripper``), the first episode loaded
     with them (None when no position was found or it does not load) and why it did not load.
     """
-    specs = propose_key_specs(r.features)
     if "eef_pos" not in specs:
         return specs, None, "no end-effector position among the feature names; name one with --eef-pos-key"
     trial = KeyMap(eef_pos=specs["eef_pos"], eef_quat=specs.get("eef_quat", keys.eef_quat) or None,
                    gripper=specs.get("gripper", keys.gripper) or None)
     try:
-        with open_dataset(r.path, "lerobot", trial) as guessed:
+        with open_dataset(r.path, get_format(format, r.path).name, trial) as guessed:
             return specs, guessed.load(guessed.names[0]), None
     except (DataError, ConfigError) as exc:
         return specs, None, str(exc)
@@ -190,12 +190,6 @@ def _as_options(specs: dict[str, str]) -> str:
     """``--eef-pos-key 'observation.state[x,y,z]' ...`` for the proposed specs."""
     flags = {"eef_pos": "--eef-pos-key", "eef_quat": "--eef-quat-key", "gripper": "--gripper-key"}
     return " ".join(f"{flags[k]} {shlex.quote(v)}" for k, v in specs.items())
-
-
-def _feature_summary(feature: dict) -> str:
-    """``float32 (9,)`` for one LeRobot feature."""
-    shape = tuple(feature.get("shape") or ())
-    return f"{feature.get('dtype', '?')} {shape}"
 
 
 __all__ = ["inspect_dataset", "segment_dataset", "optimize_dataset"]

@@ -70,6 +70,27 @@ class DatasetReader(abc.ABC):
         """s2i's annotation of ``name`` if the dataset is an earlier s2i output, else None."""
         return None
 
+    def original_actions(self, name: str) -> np.ndarray:
+        """(T, Da) actions of ``name`` as the input holds them (before any relabeling by s2i).
+
+        The default loads the episode; a format that can read its actions without the pose
+        overrides it, so a dataset whose pose keys do not match is still described by them.
+        """
+        return self.load(name).actions
+
+    def describe(self) -> dict[str, object]:
+        """What ``s2i inspect`` reports of this dataset beyond episodes, lengths, actions and masks
+        (JSON-serialisable): ``obs_keys``, the observation keys of an episode ([] where the format
+        names none), and any entries of the format's own (LeRobot: ``features``)."""
+        return {"obs_keys": []}
+
+    def propose_keys(self) -> dict[str, str] | None:
+        """Pose key specs (``eef_pos``, ``eef_quat``, ``gripper``) guessed from the dataset's own
+        feature names, for when the given ``keys`` do not find the pose; None where the format
+        cannot guess them (an episode that does not load is then an error). Where it returns
+        specs, :meth:`original_actions` reads the actions without the pose."""
+        return None
+
     def episodes(self, names: Sequence[str] | None = None) -> Iterator[Episode]:
         """Stream episodes one at a time, so large datasets never sit in memory whole."""
         for name in self.names if names is None else names:

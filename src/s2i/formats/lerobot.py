@@ -45,6 +45,7 @@ from s2i.episode import Annotation, Episode, KeyMap, float_actions
 from s2i.errors import DataError, FormatError, MissingDependencyError
 from s2i.formats import base, columns
 from s2i.formats.keys import DictSource, load_pose
+from s2i.formats.lerobot_keys import dim_names, propose_key_specs
 from s2i.formats.video import decode_frames
 from s2i.io import release_freed_memory
 
@@ -83,14 +84,6 @@ def column_to_numpy(col, shape: Sequence[int]) -> np.ndarray:
     return values.reshape((t, *shape))
 
 
-def dim_names(feature: Mapping) -> list[str] | None:
-    """Column names of a feature: ``names`` as a list, or the one list of a ``{"motors": [...]}`` dict."""
-    names = feature.get("names")
-    if isinstance(names, dict) and len(names) == 1:
-        names = next(iter(names.values()))
-    return [str(n) for n in names] if isinstance(names, list) else None
-
-
 def _decode_images(col) -> np.ndarray:
     """(T,) struct<bytes, path> image column -> (T, H, W, 3) uint8 (PNG/JPEG through Pillow)."""
     from PIL import Image
@@ -112,6 +105,12 @@ def _episode_rows(f: Path) -> list[dict]:
     with pq.ParquetFile(f) as pf:
         cols = [c for c in pf.schema_arrow.names if not c.startswith("stats/")]
         return [row for g in range(pf.num_row_groups) for row in pf.read_row_group(g, columns=cols).to_pylist()]
+
+
+def _feature_summary(feature: Mapping) -> str:
+    """``float32 (9,)`` for one LeRobot feature."""
+    shape = tuple(feature.get("shape") or ())
+    return f"{feature.get('dtype', '?')} {shape}"
 
 
 def _check_info(info: object, info_path: Path) -> None:
@@ -263,6 +262,13 @@ class LeRobotReader(base.DatasetReader):
     @property
     def video_keys(self) -> list[str]:
         return [k for k, f in self.features.items() if f.get("dtype") == "video"]
+
+    def describe(self) -> dict[str, object]:
+        """No ``obs_keys`` (LeRobot names its features instead): ``features``, each as ``"dtype (shape)"``."""
+        return {"obs_keys": [], "features": {k: _feature_summary(f) for k, f in self.features.items()}}
+
+    def propose_keys(self) -> dict[str, str] | None:
+        return propose_key_specs(self.features)
 
     # -- data -------------------------------------------------------------------------------
     def data_file(self, name: str) -> Path:

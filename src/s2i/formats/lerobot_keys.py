@@ -25,7 +25,6 @@ from __future__ import annotations
 import re
 from typing import Mapping
 
-from s2i.formats.lerobot import dim_names
 
 _SEP = r"[._\-\s]"
 # Words in the common part of a column group that mean the group is not the end-effector position.
@@ -116,6 +115,14 @@ def _gripper(cands) -> str | None:
     return None
 
 
+def dim_names(feature: Mapping) -> list[str] | None:
+    """Column names of a feature: ``names`` as a list, or the one list of a ``{"motors": [...]}`` dict."""
+    names = feature.get("names")
+    if isinstance(names, dict) and len(names) == 1:
+        names = next(iter(names.values()))
+    return [str(n) for n in names] if isinstance(names, list) else None
+
+
 def propose_key_specs(features: Mapping[str, Mapping]) -> dict[str, str]:
     """Key specs guessed from a LeRobot ``features`` dict (``meta/info.json``), by the module's rules.
 
@@ -130,4 +137,4 @@ def propose_key_specs(features: Mapping[str, Mapping]) -> dict[str, str]:
     return {k: v for k, v in found.items() if v is not None}
 
 
-__all__ = ["propose_key_specs"]
+__all__ = ["dim_names", "propose_key_specs"]

@@ -122,6 +122,9 @@ class RobomimicReader(base.DatasetReader):
         demo = self._data[name or self._names[0]]
         return sorted(demo["obs"].keys()) if "obs" in demo else []
 
+    def describe(self) -> dict[str, object]:
+        return {"obs_keys": self.obs_keys()}
+
     def _open(self) -> None:
         self._file = small_metadata_cache(h5py.File(self.path, "r"))
         self._data = self._file.get("data")
