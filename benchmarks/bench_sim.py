@@ -33,7 +33,7 @@ import h5py
 import numpy as np
 
 from s2i_eval.sim import load_ground_truth
-from s2i_eval.sim.generate import _runner, generate_dataset
+from s2i_eval.sim.generate import episode_runner, generate_dataset
 from s2i_eval.sim.hdf5 import ground_truth_path
 from s2i_eval.sim.operators import LEVELS
 from s2i_eval.sim.rollout import ROLE_EXPERT, ROLE_MIXED, demo_seed
@@ -50,7 +50,7 @@ def _path_length(eef: np.ndarray) -> float:
 def _expert_episode(job: tuple[str, int, int, int, int]) -> dict:
     """Bare expert from the start state of (task, seed, id, attempt, role): success, length, path."""
     task, seed, demo_id, attempt, role = job
-    rec = _runner(task, False).run(demo_seed(task, seed, demo_id, attempt, role), None)
+    rec = episode_runner(task, False).run(demo_seed(task, seed, demo_id, attempt, role), None)
     return {"success": rec.success, "length": rec.length, "path_m": _path_length(rec.obs["robot0_eef_pos"])}
 
 

@@ -58,7 +58,8 @@ WRITE_VERSION = "v3.0"
 DEFAULT_CHUNK_SIZE = 1000
 
 
-def _pa():
+def import_pyarrow():
+    """``(pyarrow, pyarrow.parquet)``, or a MissingDependencyError that says how to install them."""
     try:
         import pyarrow as pa
         import pyarrow.parquet as pq
@@ -73,7 +74,7 @@ def _pa():
 
 def column_to_numpy(col, shape: Sequence[int]) -> np.ndarray:
     """A pyarrow (chunked) column of T rows -> (T, *shape) array; shape (1,) gives (T,)."""
-    pa, _ = _pa()
+    pa, _ = import_pyarrow()
     arr = col.combine_chunks() if isinstance(col, pa.ChunkedArray) else col
     t = len(arr)
     while pa.types.is_list(arr.type) or pa.types.is_fixed_size_list(arr.type) or pa.types.is_large_list(arr.type):
@@ -101,7 +102,7 @@ def _episode_rows(f: Path) -> list[dict]:
     """The rows of one ``meta/episodes`` parquet file without its ``stats/*`` columns, read row group by
     row group (a whole-file read of LeRobot's recorder layout, row groups of 10 episodes, holds much
     more; docs/log/scale.md, "2026-12-17, LeRobot: the footer of LeRobot's recorder layout")."""
-    _, pq = _pa()
+    _, pq = import_pyarrow()
     with pq.ParquetFile(f) as pf:
         cols = [c for c in pf.schema_arrow.names if not c.startswith("stats/")]
         return [row for g in range(pf.num_row_groups) for row in pf.read_row_group(g, columns=cols).to_pylist()]
@@ -209,7 +210,7 @@ class LeRobotReader(base.DatasetReader):
                             row = json.loads(line)
                             yield int(row["episode_index"]), row.get("stats", {})
             return
-        pa, _ = _pa()
+        pa, _ = import_pyarrow()
         with tempfile.TemporaryDirectory(prefix="s2i-lerobot-stats-") as tmp:
             copies = [self._copy_stats(f, Path(tmp) / f"{i}.arrow") for i, f in enumerate(self._episodes_files())]
             release_freed_memory()  # the parsed footers
@@ -230,7 +231,7 @@ class LeRobotReader(base.DatasetReader):
     def _copy_stats(self, f: Path, dest: Path) -> Path:
         """Copy ``episode_index`` and the ``stats/*`` columns of the parquet file ``f`` to the Arrow
         IPC file ``dest``, one row group at a time."""
-        pa, pq = _pa()
+        pa, pq = import_pyarrow()
         with pq.ParquetFile(f) as pf:
             cols = ["episode_index", *(c for c in pf.schema_arrow.names if c.startswith("stats/"))]
             schema = pa.schema([pf.schema_arrow.field(c) for c in cols])
@@ -286,7 +287,7 @@ class LeRobotReader(base.DatasetReader):
 
     def _parquet(self, path: Path):
         """An open ParquetFile; a few stay open, since consecutive episodes share a v3.0 file."""
-        _, pq = _pa()
+        _, pq = import_pyarrow()
         if path in self._open_files:
             self._open_files.move_to_end(path)
             return self._open_files[path]
@@ -395,4 +396,4 @@ class LeRobotReader(base.DatasetReader):
 
 
 __all__ = ["LeRobotReader", "ACTION", "ACTION_ORIGINAL", "EP_DEMO_QUALITY", "EP_RELABELED",
-           "column_to_numpy", "dim_names"]
+           "column_to_numpy", "dim_names", "import_pyarrow"]

@@ -36,7 +36,7 @@ from s2i.errors import DataError
 from s2i.formats import base, columns
 from s2i.formats.lerobot import (
     ACTION, ACTION_ORIGINAL, DEFAULT_CHUNK_SIZE, EP_DEMO_QUALITY, EP_RELABELED, WRITE_VERSION, LeRobotReader,
-    _pa, column_to_numpy,
+    column_to_numpy, import_pyarrow,
 )
 
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
@@ -184,7 +184,7 @@ class _EpisodeFiles:
     def _flush(self) -> None:
         if not self._batch:
             return
-        pa, pq = _pa()
+        pa, pq = import_pyarrow()
         keys = list(dict.fromkeys(k for row in self._batch for k in row))
         tbl = pa.table({k: [row.get(k) for row in self._batch] for k in keys})
         if self._schema is None:
@@ -252,7 +252,7 @@ def output_features(source: LeRobotReader) -> dict[str, dict]:
 
 def _like(values: np.ndarray, typ):
     """A pyarrow array of ``typ`` (a scalar type, or a list / fixed-size list of one) from (T, ...) values."""
-    pa, _ = _pa()
+    pa, _ = import_pyarrow()
     v = np.asarray(values)
     if pa.types.is_fixed_size_list(typ) or pa.types.is_list(typ) or pa.types.is_large_list(typ):
         t = v.shape[0]
@@ -321,13 +321,13 @@ class _DataFiles:
 
     def _flush(self) -> None:
         if self.pending:
-            pa, _ = _pa()
+            pa, _ = import_pyarrow()
             tbl = pa.concat_tables(self.pending)
             self.writer.write_table(tbl, row_group_size=max(1, tbl.num_rows))
             self.pending, self.pending_rows, self.pending_bytes = [], 0, 0
 
     def write(self, tbl) -> tuple[int, int]:
-        _, pq = _pa()
+        _, pq = import_pyarrow()
         if self.writer is not None and self.size and self.size + tbl.nbytes > self.limit:
             self._flush()
             self.writer.close()
@@ -367,7 +367,7 @@ def _annotated_table(source: LeRobotReader, name: str, ann: Annotation | None):
         the table, the per-episode stats of the features whose values this run sets, and
         whether ``action`` differs from what the source stores.
     """
-    pa, _ = _pa()
+    pa, _ = import_pyarrow()
     tbl = source.table(name)
     t = tbl.num_rows
     action_type = tbl.schema.field(ACTION).type
@@ -389,7 +389,8 @@ def _annotated_table(source: LeRobotReader, name: str, ann: Annotation | None):
     return tbl, stats, changed
 
 
-def _schema(tbl, features: Mapping[str, dict]):
+def parquet_schema(tbl, features: Mapping[str, dict]):
+    """``tbl``'s schema with the ``huggingface`` metadata (the features) that LeRobot's loader reads."""
     hf = {k: j for k, f in features.items() if (j := hf_feature(f)) is not None}
     return tbl.schema.with_metadata({b"huggingface": json.dumps({"info": {"features": hf}}).encode()})
 
@@ -401,13 +402,13 @@ def _copy_video(src: Path, dst: Path) -> None:
     shutil.copyfile(src, dst)  # a copy, never a link: editing the output must not touch the input
 
 
-def _tasks_parquet(source: LeRobotReader, out: Path) -> None:
+def write_tasks_parquet(source: LeRobotReader, out: Path) -> None:
     """meta/tasks.parquet: copied from v3.0; built from tasks.jsonl for v2.x (pandas-indexed by task)."""
     dst = out / "meta" / "tasks.parquet"
     if source.version == WRITE_VERSION:
         shutil.copyfile(source.path / "meta" / "tasks.parquet", dst)
         return
-    pa, pq = _pa()
+    pa, pq = import_pyarrow()
     f = source.path / "meta" / "tasks.jsonl"
     rows = [json.loads(line) for line in f.read_text().splitlines() if line.strip()] if f.is_file() else []
     rows.sort(key=lambda r: int(r["task_index"]))
@@ -490,7 +491,7 @@ def write_dataset(source: LeRobotReader, tmp: Path, annotations: base.Annotation
             if changed:
                 changed_features.add(ACTION)
             if schema is None:
-                schema = _schema(tbl, feats)
+                schema = parquet_schema(tbl, feats)
             tbl = tbl.select(schema.names).cast(schema)
             chunk, file = files.write(tbl)
             t = tbl.num_rows
@@ -544,7 +545,7 @@ def write_dataset(source: LeRobotReader, tmp: Path, annotations: base.Annotation
     (tmp / "meta" / "stats.json").write_text(json.dumps(global_stats, indent=4))
     info["total_frames"], info["total_episodes"] = frame, rows.n
     (tmp / "meta" / "info.json").write_text(json.dumps(info, indent=4))
-    _tasks_parquet(source, tmp)
+    write_tasks_parquet(source, tmp)
     _copy_extras(source, tmp)
     # Always present: it marks the dataset as s2i's own, which --overwrite may replace.
     (tmp / "meta" / "s2i.json").write_text(json.dumps(metadata, indent=2))
@@ -553,4 +554,4 @@ def write_dataset(source: LeRobotReader, tmp: Path, annotations: base.Annotation
 base.register(LeRobotFormat())
 
 __all__ = ["LeRobotFormat", "write_dataset", "feature_stats", "aggregate_stats", "hf_feature", "output_features",
-           "SCALAR_FEATURES"]
+           "SCALAR_FEATURES", "parquet_schema", "write_tasks_parquet"]

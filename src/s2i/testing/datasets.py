@@ -185,7 +185,7 @@ def write_lerobot(path: Path, episodes: Sequence[Arrays], version: str = "v3.0",
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from s2i.formats.lerobot_write import _schema, aggregate_stats, feature_stats
+    from s2i.formats.lerobot_write import aggregate_stats, feature_stats, parquet_schema
     from s2i.formats.video import encode_frames
 
     path = Path(path)
@@ -217,7 +217,7 @@ def write_lerobot(path: Path, episodes: Sequence[Arrays], version: str = "v3.0",
         else:
             f = path / f"data/chunk-000/episode_{i:06d}.parquet"
             f.parent.mkdir(parents=True, exist_ok=True)
-            pq.write_table(tbl.replace_schema_metadata(_schema(tbl, feats).metadata), f)
+            pq.write_table(tbl.replace_schema_metadata(parquet_schema(tbl, feats).metadata), f)
             if video:
                 v = path / f"videos/chunk-000/observation.images.agentview/episode_{i:06d}.mp4"
                 v.parent.mkdir(parents=True, exist_ok=True)
@@ -234,7 +234,7 @@ def write_lerobot(path: Path, episodes: Sequence[Arrays], version: str = "v3.0",
             tbl = pa.concat_tables(tbls)
             out = path / f"data/chunk-{c:03d}/file-{f:03d}.parquet"
             out.parent.mkdir(parents=True, exist_ok=True)
-            pq.write_table(tbl.replace_schema_metadata(_schema(tbl, feats).metadata), out, row_group_size=row_group_rows)
+            pq.write_table(tbl.replace_schema_metadata(parquet_schema(tbl, feats).metadata), out, row_group_size=row_group_rows)
             if video:
                 frames = np.concatenate([episodes[i][CAMERA] for i in range(f * episodes_per_file,
                                                                               min(len(episodes), (f + 1) * episodes_per_file))])
@@ -268,11 +268,11 @@ def _write_tasks_v3(path: Path) -> None:
     """meta/tasks.parquet via the writer's v2 -> v3 conversion (one task)."""
     from types import SimpleNamespace
 
-    from s2i.formats.lerobot_write import _tasks_parquet
+    from s2i.formats.lerobot_write import write_tasks_parquet
 
     tmp = path / "meta" / "tasks.jsonl"
     tmp.write_text(json.dumps({"task_index": 0, "task": "pick the cube"}) + "\n")
-    _tasks_parquet(SimpleNamespace(version="v2.1", path=path), path)  # reads meta/tasks.jsonl
+    write_tasks_parquet(SimpleNamespace(version="v2.1", path=path), path)  # reads meta/tasks.jsonl
     tmp.unlink()
 
 

@@ -29,7 +29,7 @@ from typing import Iterator, Mapping
 import h5py
 import numpy as np
 
-from s2i_eval.bench.policies import OBS_KEYS, _torch, checkpoints_of, random_batches, sampling_weights
+from s2i_eval.bench.policies import OBS_KEYS, checkpoints_of, import_torch, random_batches, sampling_weights
 from s2i.errors import ConfigError, DataError, MissingDependencyError
 
 
@@ -151,7 +151,7 @@ def load_windows(path: Path, cfg: DiffusionConfig) -> tuple[np.ndarray, np.ndarr
 
 def build_unet(action_dim: int, cond_dim: int, cfg: DiffusionConfig):
     """A ConditionalUnet1D as in Chi et al.: ``net(x (B, H, Da), t (B,), cond (B, C)) -> (B, H, Da)``."""
-    torch = _torch()
+    torch = import_torch()
     nn = torch.nn
 
     def conv_block(i: int, o: int) -> nn.Module:
@@ -266,7 +266,7 @@ class DiffusionRolloutPolicy:
 
     def sample(self) -> np.ndarray:
         """(horizon, 7) absolute actions planned from the current observation history."""
-        torch = _torch()
+        torch = import_torch()
         cond = torch.as_tensor(np.concatenate(self._obs), dtype=torch.float32)[None]
         x = torch.randn(1, self.cfg.horizon, len(self.act_norm.center))
         self.scheduler.set_timesteps(self.cfg.inference_steps)
@@ -295,7 +295,7 @@ class DiffusionTrainer:
     def train(self, dataset: Path, seed: int) -> Iterator[tuple[int, DiffusionRolloutPolicy]]:
         import copy
 
-        torch = _torch()
+        torch = import_torch()
         d = _diffusers()
         from diffusers.training_utils import EMAModel
 

@@ -46,7 +46,8 @@ class Trainer(Protocol):
     def train(self, dataset: Path, seed: int) -> Iterator[tuple[int, Policy]]: ...
 
 
-def _torch():
+def import_torch():
+    """The ``torch`` module, or a MissingDependencyError that says how to install it."""
     try:
         import torch
     except ImportError as exc:  # pragma: no cover - torch is in the bench extra
@@ -88,7 +89,7 @@ def random_batches(dataset, batch_size: int, iterations: int, seed: int, weights
         skip: leave out the first ``skip`` batches (a resumed run): the window indices are drawn
             as for the whole run, so batch ``skip + 1`` is the one an unstopped run would see.
     """
-    torch = _torch()
+    torch = import_torch()
     from torch.utils.data import DataLoader, RandomSampler, WeightedRandomSampler
 
     gen = torch.Generator().manual_seed(int(seed))
@@ -238,7 +239,7 @@ class RobomimicPolicy:
         self._rollout.start_episode()
 
     def act(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
-        torch = _torch()
+        torch = import_torch()
         with torch.no_grad():
             return np.asarray(self._rollout(dict(obs)), dtype=np.float64)
 
@@ -264,7 +265,7 @@ class BCRNNTrainer:
         (see the module docstring). A saved state of another dataset, seed or configuration is an error."""
         from s2i.io import atomic_path
 
-        torch = _torch()
+        torch = import_torch()
         import robomimic.utils.obs_utils as ObsUtils
         from robomimic.algo import algo_factory
         from robomimic.utils.dataset import SequenceDataset
@@ -332,7 +333,7 @@ class BCRNNTrainer:
 
 def _load_train_state(state: Path, key: dict) -> dict | None:
     """The saved training state in ``state``, or None; refuses one saved for another run."""
-    torch = _torch()
+    torch = import_torch()
     path = state / TRAIN_STATE
     if not path.exists():
         return None

@@ -55,7 +55,8 @@ def task_spec(task: str) -> TaskSpec:
     return TASKS[task]
 
 
-def _import_robosuite() -> Any:
+def import_robosuite() -> Any:
+    """The ``robosuite`` module, imported quietly with a headless GL backend."""
     # robosuite picks its GL backend when imported; EGL (Mesa) works headless on a CPU-only
     # machine. Only offscreen rendering (--images) uses it.
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -74,7 +75,7 @@ def _import_robosuite() -> Any:
 
 def controller_config() -> dict:
     """robosuite 1.5's BASIC composite controller for the Panda: OSC_POSE delta actions, 7-D."""
-    robosuite = _import_robosuite()
+    robosuite = import_robosuite()
     return robosuite.load_composite_controller_config(controller="BASIC", robot="Panda")
 
 
@@ -105,7 +106,7 @@ def env_kwargs(task: str, images: bool = False) -> dict:
 def make_env(task: str, images: bool = False, kwargs: Mapping[str, Any] | None = None) -> Any:
     """A robosuite environment for ``task`` built from :func:`env_kwargs` (or the given ``kwargs``)."""
     spec = task_spec(task)
-    robosuite = _import_robosuite()
+    robosuite = import_robosuite()
     kw = dict(kwargs) if kwargs is not None else env_kwargs(task, images)
     with contextlib.redirect_stdout(io.StringIO()):
         env = robosuite.make(spec.env_name, **kw)

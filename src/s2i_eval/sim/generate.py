@@ -134,7 +134,8 @@ class GenerationSummary:
 _RUNNERS: dict[tuple[str, bool], EpisodeRunner] = {}
 
 
-def _runner(task: str, images: bool) -> EpisodeRunner:
+def episode_runner(task: str, images: bool) -> EpisodeRunner:
+    """The process's one :class:`EpisodeRunner` of ``task`` (built on first use: an env is slow to make)."""
     key = (task, images)
     if key not in _RUNNERS:
         _RUNNERS[key] = EpisodeRunner(task, images=images)
@@ -145,7 +146,7 @@ def record_demo(job: DemoJob) -> DemoResult:
     """Record tries of ``job`` until one succeeds (runs in a worker process or in-process)."""
     from s2i_eval.sim.cameras import camera_intrinsics
 
-    runner = _runner(job.task, job.images)
+    runner = episode_runner(job.task, job.images)
     for attempt in range(job.max_attempts):
         rec = runner.run(demo_seed(job.task, job.seed, job.demo_id, attempt, job.role), job.profile)
         if rec.success:
@@ -252,7 +253,7 @@ def expert_output_path(out: Path) -> Path:
 
 def env_args(task: str, images: bool) -> dict[str, Any]:
     """robomimic's ``env_args``: ``type`` 1 is robomimic's EnvType.ROBOSUITE_TYPE."""
-    robosuite = E._import_robosuite()
+    robosuite = E.import_robosuite()
     return {
         "env_name": E.task_spec(task).env_name,
         "type": 1,
