@@ -12,6 +12,9 @@ be part of the copy: where one of them is a soft or external link (or ``actions`
 dataset), the copy's link would lead the write into another file, an input. Such an object is
 first replaced in the copy by a copy of what the link points to, resolved through the source
 opened read-only (as the reader resolved it), see :func:`_own`.
+
+:func:`write_pieces` writes a different kind of dataset: a new file whose demos are pieces of the
+source's demos (chosen steps, with actions of their own), as a policy benchmark trains on.
 """
 
 from __future__ import annotations
@@ -20,7 +23,9 @@ import json
 import os
 import re
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Iterable, Mapping
 import h5py
 import numpy as np
 
@@ -28,6 +33,7 @@ from s2i.episode import HIGH, Annotation, Episode, KeyMap, float_actions
 from s2i.errors import DataError, FormatError
 from s2i.formats import base, columns
 from s2i.formats.keys import DictSource, load_pose
+from s2i.io import atomic_path
 
 
 #: Bytes of HDF5 metadata cache per open file. HDF5's adaptive default grows to 32 MiB per file
@@ -124,6 +130,29 @@ class RobomimicReader(base.DatasetReader):
 
     def describe(self) -> dict[str, object]:
         return {"obs_keys": self.obs_keys()}
+
+    @property
+    def s2i_metadata(self) -> dict:
+        """The run record an s2i writer stored (``data.attrs["s2i"]``, e.g. ``config``,
+        ``action_type``); {} for a file s2i did not write."""
+        return json.loads(self._data.attrs.get("s2i", "{}"))
+
+    def length(self, name: str) -> int:
+        """Steps of demo ``name`` (its ``actions``' length), without reading them."""
+        demo = self._demo(name)
+        if "actions" not in demo:
+            raise DataError(f"{self.path}: {name} has no 'actions' dataset")
+        return int(demo["actions"].shape[0])
+
+    def values(self, name: str, key: str) -> np.ndarray:
+        """Every value of dataset ``key`` of demo ``name`` as stored (e.g. ``"actions"``,
+        ``"obs/object"``, ``"states"``): no relabeling undone, no pose keys applied; refused where
+        HDF5 would read fill values instead of data (as :meth:`load` refuses them)."""
+        demo = self._demo(name)
+        ds = demo.get(key)
+        if not isinstance(ds, h5py.Dataset):
+            raise DataError(f"{self.path}: {name} has no dataset {key!r}")
+        return self._values(ds, f"{self.path}: {name}", key)
 
     def _open(self) -> None:
         self._file = small_metadata_cache(h5py.File(self.path, "r"))
@@ -308,6 +337,74 @@ def write_annotation(demo: h5py.Group, ann: Annotation) -> None:
         _replace(demo, key, values)
 
 
+@dataclass(frozen=True)
+class Piece:
+    """One demo of a dataset written by :func:`write_pieces`: steps ``indices`` of source demo
+    ``source``, with these actions.
+
+    Attributes:
+        source: source demo name.
+        indices: (n,) increasing int64 step indices into the source demo.
+        actions: (n, Da) actions of the new demo (relabeled or the source's).
+        weights: (n,) per-step sampling weights (written as ``s2i_weight``), or None.
+    """
+
+    source: str
+    indices: np.ndarray
+    actions: np.ndarray
+    weights: np.ndarray | None = None
+
+
+def _low_dim(group: h5py.Group) -> list[str]:
+    """Keys of a demo's obs group worth copying: per-step low-dim arrays (no images)."""
+    return [k for k, ds in group.items() if isinstance(ds, h5py.Dataset) and ds.ndim <= 2]
+
+
+def write_pieces(source: Path, out: Path, pieces: Iterable[Piece],
+                 attrs: Mapping[str, object] | None = None) -> tuple[int, int]:
+    """Write ``pieces`` as ``demo_0 .. demo_{n-1}`` of a new robomimic file at ``out`` (atomically).
+
+    Per-step datasets (``obs/*`` and ``next_obs/*`` of at most two dimensions, ``states``,
+    ``rewards``, ``dones``) are indexed from the source demo; ``actions`` are the piece's, in the
+    source's dtype. Each demo keeps its source demo's attributes, with ``num_samples`` and
+    ``source_demo`` (where it came from) set; pieces with weights also get a per-step float32
+    ``s2i_weight`` (all or none of them must have weights). ``data``'s attributes are the source's
+    (``env_args`` among them) with ``total`` and then ``attrs`` set. Returns ``(demos, steps)``.
+    """
+    pieces = list(pieces)
+    if not pieces:
+        raise DataError(f"no pieces of {source} to write; a dataset needs at least one demo")
+    if len({p.weights is None for p in pieces}) > 1:
+        raise DataError("some pieces carry sampling weights and some do not; weight every piece or none")
+    with h5py.File(source, "r") as src, atomic_path(Path(out)) as tmp, h5py.File(tmp, "w") as dst:
+        sdata, data = src["data"], dst.create_group("data")
+        for k, v in sdata.attrs.items():
+            data.attrs[k] = v
+        total = 0
+        for i, p in enumerate(pieces):
+            s, g = sdata[p.source], data.create_group(f"demo_{i}")
+            idx = np.asarray(p.indices, dtype=np.int64)
+            for k, v in s.attrs.items():
+                g.attrs[k] = v
+            g.attrs["num_samples"] = len(idx)
+            g.attrs["source_demo"] = p.source
+            g.create_dataset("actions", data=np.asarray(p.actions, dtype=s["actions"].dtype))
+            if p.weights is not None:
+                g.create_dataset(base.WEIGHT, data=np.asarray(p.weights, dtype=np.float32))
+            for key in ("states", "rewards", "dones"):
+                if key in s:
+                    g.create_dataset(key, data=s[key][()][idx])
+            for grp in ("obs", "next_obs"):
+                if grp in s:
+                    for key in _low_dim(s[grp]):
+                        g.create_dataset(f"{grp}/{key}", data=s[grp][key][()][idx])
+            total += len(idx)
+        data.attrs["total"] = total
+        for k, v in (attrs or {}).items():
+            data.attrs[k] = v
+    return len(pieces), total
+
+
 class RobomimicFormat(base.DatasetFormat):
     name = "robomimic"
     description = "robomimic HDF5 (data/demo_i, mask/)"
@@ -361,4 +458,4 @@ class RobomimicFormat(base.DatasetFormat):
 
 base.register(RobomimicFormat())
 
-__all__ = ["RobomimicFormat", "RobomimicReader", "write_annotation", "HIGH"]
+__all__ = ["Piece", "RobomimicFormat", "RobomimicReader", "write_annotation", "write_pieces", "HIGH"]

@@ -74,33 +74,15 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Iterable, Mapping
 
-import h5py
 import numpy as np
 
 from s2i_eval.bench.policies import training_digest
 from s2i.episode import HIGH, LOW, Annotation, Episode
 from s2i.errors import ConfigError, DataError
-from s2i.formats.robomimic import RobomimicReader
-from s2i.io import atomic_path
+from s2i.formats import robomimic
+from s2i.formats.robomimic import Piece, RobomimicReader
 from s2i.optimization import OptimizationConfig, guess_action_type, optimize_episode
 from s2i_eval.sim.hdf5 import LOW_FRACTION, ground_truth_path, load_ground_truth, segment_ground_truth
-
-
-@dataclass(frozen=True)
-class Piece:
-    """One output demo: steps ``indices`` of source demo ``source`` with these actions.
-
-    Attributes:
-        source: source demo name.
-        indices: (n,) increasing int64 step indices into the source demo.
-        actions: (n, Da) actions to train on (relabeled or original).
-        weights: (n,) per-step sampling weights (``s2i_weight``), or None.
-    """
-
-    source: str
-    indices: np.ndarray
-    actions: np.ndarray
-    weights: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -228,19 +210,21 @@ def _awe(ctx: TransformContext) -> list[Piece]:
     return out
 
 
-def _pair_features(path: Path, names: list[str] | None = None) -> tuple[list[str], list[np.ndarray]]:
-    """Per demo (T, D) features: the policy's low-dim observations concatenated with the action."""
+def _pair_features(reader: RobomimicReader, names: list[str] | None = None) -> tuple[list[str], list[np.ndarray]]:
+    """Per demo (T, D) features: the policy's low-dim observations concatenated with the action as stored.
+
+    ``names`` defaults to every demo in HDF5's order of names (demo_1, demo_10, demo_2...), the
+    order the expert's demos have always been stacked in as PUBC's positive set.
+    """
     from s2i_eval.bench.policies import OBS_KEYS
 
-    with h5py.File(path, "r") as f:
-        names = names if names is not None else list(f["data"])
-        feats = []
-        for n in names:
-            g = f["data"][n]
-            missing = [k for k in OBS_KEYS if f"obs/{k}" not in g]
-            if missing:
-                raise DataError(f"{path}: {n} lacks obs keys {', '.join(missing)} that PUBC classifies on")
-            feats.append(np.concatenate([g[f"obs/{k}"][()] for k in OBS_KEYS] + [g["actions"][()]], axis=1))
+    names = names if names is not None else sorted(reader.names)
+    feats = []
+    for n in names:
+        missing = [k for k in OBS_KEYS if k not in reader.obs_keys(n)]
+        if missing:
+            raise DataError(f"{reader.path}: {n} lacks obs keys {', '.join(missing)} that PUBC classifies on")
+        feats.append(np.concatenate([reader.values(n, f"obs/{k}") for k in OBS_KEYS] + [reader.values(n, "actions")], axis=1))
     return names, feats
 
 
@@ -249,9 +233,10 @@ def _pubc(ctx: TransformContext) -> list[Piece]:
 
     if ctx.expert is None:
         raise ConfigError("PUBC needs the expert demos D* as its seed positive set (pass expert=...)")
-    _, ex = _pair_features(ctx.expert)
+    with RobomimicReader(ctx.expert) as expert:
+        _, ex = _pair_features(expert)
     names = list(ctx.reader.names)
-    _, mixed = _pair_features(ctx.reader.path, names)
+    _, mixed = _pair_features(ctx.reader, names)
     env = ctx.reader.env_args.get("env_name", "")
     # the paper's appendix: fitting degree 8 for Lift, 10 for Can and Square
     keep, _ = pubc_select(np.concatenate(ex), mixed, PUBCConfig(fit_degree=8 if env == "Lift" else 10))
@@ -270,8 +255,7 @@ def _demo_filter(score: str) -> Callable[[TransformContext], list[Piece]]:
         else:
             from s2i_eval.bench.policies import OBS_KEYS
 
-            with h5py.File(ctx.reader.path, "r") as f:
-                states = [np.concatenate([f["data"][n][f"obs/{k}"][()] for k in OBS_KEYS], axis=1) for n in names]
+            states = [np.concatenate([ctx.reader.values(n, f"obs/{k}") for k in OBS_KEYS], axis=1) for n in names]
             scores = curation.deminf_scores(states, [ctx.reader.load(n).actions for n in names])
         keep = curation.keep_best(scores, ctx.keep_fraction)
         return [whole(ctx.reader.load(n)) for n, k in zip(names, keep) if k]
@@ -394,52 +378,18 @@ def method_spec(name: str) -> MethodSpec:
 # Writing
 
 
-def _low_dim(group: h5py.Group) -> list[str]:
-    """Keys of a demo's obs group worth copying: per-step low-dim arrays (no images)."""
-    return [k for k, ds in group.items() if isinstance(ds, h5py.Dataset) and ds.ndim <= 2]
-
-
 def write_pieces(source: Path, out: Path, pieces: Iterable[Piece], metadata: Mapping[str, object]) -> tuple[int, int]:
-    """Write ``pieces`` as ``demo_0 .. demo_{n-1}`` of a new robomimic file at ``out`` (atomically).
-
-    Per-step datasets (``obs/*``, ``next_obs/*``, ``states``, ``rewards``, ``dones``) are indexed
-    from the source demo; ``actions`` are the piece's. Each demo's ``source_demo`` attribute names
-    where it came from. Pieces with weights also get a per-step ``s2i_weight`` (all or none of
-    them must have weights). Returns ``(demos, steps)`` written.
+    """Write a method's ``pieces`` of ``source`` as a new robomimic file at ``out``
+    (:func:`s2i.formats.robomimic.write_pieces`), with the method's record ``metadata`` in
+    ``data.attrs["s2i_bench"]`` (``sample_weights`` true: the pieces must carry weights).
+    Returns ``(demos, steps)`` written.
     """
     pieces = list(pieces)
     if not pieces:
         raise DataError(f"the method kept no steps of {source}; nothing to train on")
-    if len({p.weights is None for p in pieces}) > 1:
-        raise DataError("some pieces carry sampling weights and some do not; weight every piece or none")
-    if metadata.get("sample_weights") and pieces[0].weights is None:
+    if metadata.get("sample_weights") and all(p.weights is None for p in pieces):
         raise DataError("the method asks for weighted sampling but its pieces carry no s2i_weight")
-    with h5py.File(source, "r") as src, atomic_path(Path(out)) as tmp, h5py.File(tmp, "w") as dst:
-        sdata, data = src["data"], dst.create_group("data")
-        for k, v in sdata.attrs.items():
-            data.attrs[k] = v
-        total = 0
-        for i, p in enumerate(pieces):
-            s, g = sdata[p.source], data.create_group(f"demo_{i}")
-            idx = np.asarray(p.indices, dtype=np.int64)
-            for k, v in s.attrs.items():
-                g.attrs[k] = v
-            g.attrs["num_samples"] = len(idx)
-            g.attrs["source_demo"] = p.source
-            g.create_dataset("actions", data=np.asarray(p.actions, dtype=s["actions"].dtype))
-            if p.weights is not None:
-                g.create_dataset("s2i_weight", data=np.asarray(p.weights, dtype=np.float32))
-            for key in ("states", "rewards", "dones"):
-                if key in s:
-                    g.create_dataset(key, data=s[key][()][idx])
-            for grp in ("obs", "next_obs"):
-                if grp in s:
-                    for key in _low_dim(s[grp]):
-                        g.create_dataset(f"{grp}/{key}", data=s[grp][key][()][idx])
-            total += len(idx)
-        data.attrs["total"] = total
-        data.attrs["s2i_bench"] = json.dumps(metadata, default=str)
-    return len(pieces), total
+    return robomimic.write_pieces(source, out, pieces, {"s2i_bench": json.dumps(metadata, default=str)})
 
 
 def annotations_of(annotated: Path) -> tuple[dict[str, Annotation], OptimizationConfig, str]:
@@ -451,8 +401,7 @@ def annotations_of(annotated: Path) -> tuple[dict[str, Annotation], Optimization
             if a is None:
                 raise DataError(f"{annotated}: demo {n} has no S2I annotation; is it an `s2i run` output?")
             anns[n] = a
-        with h5py.File(annotated, "r") as f:
-            meta = json.loads(f["data"].attrs.get("s2i", "{}"))
+        meta = r.s2i_metadata
     opt = meta.get("config", {}).get("optimization", {})
     fields = {**OptimizationConfig.BEFORE_ADDED,
               **{k: tuple(v) if isinstance(v, list) else v for k, v in opt.items() if k in OptimizationConfig.__dataclass_fields__}}
@@ -499,8 +448,8 @@ def s2i_run_config(seed: int, action_type: str):
 def check_annotation(annotated: Path, config: Mapping[str, object]) -> None:
     """Refuse to reuse an S2I annotation made with other settings than ``config`` (a
     ``RunConfig.to_dict()``): a changed default of s2i must not leave a grid on the old labels."""
-    with h5py.File(annotated, "r") as f:
-        made = json.loads(f["data"].attrs.get("s2i", "{}")).get("config")
+    with RobomimicReader(annotated) as r:
+        made = r.s2i_metadata.get("config")
     from s2i.pipeline import RunConfig
     from s2i.selection import SelectionConfig
 
@@ -548,9 +497,8 @@ def apply_method(
         anns, opt, ann_kind = annotations_of(Path(annotated))
         if kind == "auto":
             kind = ann_kind
-    with h5py.File(mixed, "r") as f:
-        steps_in = int(sum(f["data"][n]["actions"].shape[0] for n in f["data"]))
     with RobomimicReader(Path(mixed)) as reader:
+        steps_in = sum(reader.length(n) for n in reader.names)
         if anns is not None and set(anns) != set(reader.names):
             raise DataError(f"{annotated} annotates other demos than {mixed} holds; was it made from this dataset?")
         ctx = TransformContext(reader, anns, expert=Path(expert) if expert else None, optimization=opt, action_type=kind,
