@@ -132,6 +132,12 @@ class RobomimicReader(base.DatasetReader):
         return {"obs_keys": self.obs_keys()}
 
     @property
+    def attrs(self) -> dict:
+        """The attributes of ``data`` (``env_args``, ``total``, and what writers added: ``s2i``,
+        :func:`write_pieces`' ``attrs``), as stored."""
+        return dict(self._data.attrs)
+
+    @property
     def s2i_metadata(self) -> dict:
         """The run record an s2i writer stored (``data.attrs["s2i"]``, e.g. ``config``,
         ``action_type``); {} for a file s2i did not write."""
@@ -143,6 +149,10 @@ class RobomimicReader(base.DatasetReader):
         if "actions" not in demo:
             raise DataError(f"{self.path}: {name} has no 'actions' dataset")
         return int(demo["actions"].shape[0])
+
+    def has(self, name: str, key: str) -> bool:
+        """Demo ``name`` holds a dataset ``key`` (e.g. ``"s2i_weight"``, ``"obs/object"``)."""
+        return isinstance(self._demo(name).get(key), h5py.Dataset)
 
     def values(self, name: str, key: str) -> np.ndarray:
         """Every value of dataset ``key`` of demo ``name`` as stored (e.g. ``"actions"``,

@@ -26,11 +26,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator, Mapping
 
-import h5py
 import numpy as np
 
 from s2i_eval.bench.policies import OBS_KEYS, checkpoints_of, import_torch, random_batches, sampling_weights
 from s2i.errors import ConfigError, DataError, MissingDependencyError
+from s2i.formats.robomimic import RobomimicReader
 
 
 @dataclass(frozen=True)
@@ -127,17 +127,15 @@ def load_windows(path: Path, cfg: DiffusionConfig) -> tuple[np.ndarray, np.ndarr
     """
     obs, act, obs_idx, act_idx = [], [], [], []
     offset = 0
-    with h5py.File(path, "r") as f:
-        if "data" not in f or not len(f["data"]):
-            raise DataError(f"{path}: no demos under 'data'; the method produced an empty dataset")
-        for name in f["data"]:
-            g = f["data"][name]
-            missing = [k for k in cfg.obs_keys if f"obs/{k}" not in g]
+    with RobomimicReader(path) as r:
+        for name in sorted(r.names):  # HDF5's order of names, the order sampling_weights gives too
+            missing = [k for k in cfg.obs_keys if k not in r.obs_keys(name)]
             if missing:
                 raise DataError(f"{path}: {name} lacks obs keys {', '.join(missing)} the state-based policy needs")
-            T = g["actions"].shape[0]
-            obs.append(np.concatenate([g[f"obs/{k}"][()].reshape(T, -1) for k in cfg.obs_keys], axis=1))
-            act.append(encode_actions(g["actions"][()]))
+            actions = r.values(name, "actions")
+            T = actions.shape[0]
+            obs.append(np.concatenate([r.values(name, f"obs/{k}").reshape(T, -1) for k in cfg.obs_keys], axis=1))
+            act.append(encode_actions(actions))
             start = np.arange(T)[:, None] - (cfg.obs_steps - 1)
             obs_idx.append(offset + np.clip(start + np.arange(cfg.obs_steps), 0, T - 1))
             act_idx.append(offset + np.clip(start + np.arange(cfg.horizon), 0, T - 1))

@@ -23,10 +23,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator, Mapping, Protocol
 
-import h5py
 import numpy as np
 
 from s2i.errors import ConfigError, DataError, MissingDependencyError
+from s2i.formats.base import WEIGHT
+from s2i.formats.robomimic import RobomimicReader
 
 #: robomimic's low-dim observation keys for the state-based benchmark (paper, section IV-A).
 OBS_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object")
@@ -66,17 +67,16 @@ def checkpoints_of(iterations: int, every: int) -> list[int]:
 
 def dataset_shapes(path: Path, obs_keys: tuple[str, ...]) -> tuple[dict[str, tuple[int, ...]], int]:
     """Observation shapes ``{key: (D,)}`` and the action dimension of a robomimic dataset."""
-    with h5py.File(path, "r") as f:
-        if "data" not in f or not len(f["data"]):
-            raise DataError(f"{path}: no demos under 'data'; the method produced an empty dataset")
-        demo = f["data"][next(iter(f["data"]))]
-        missing = [k for k in obs_keys if f"obs/{k}" not in demo]
+    with RobomimicReader(path) as r:
+        name = sorted(r.names)[0]  # the first in HDF5's order of names; every demo has the same shapes
+        has = r.obs_keys(name)
+        missing = [k for k in obs_keys if k not in has]
         if missing:
             raise DataError(
-                f"{path}: obs keys {', '.join(missing)} missing (has {', '.join(demo['obs'])}); "
+                f"{path}: obs keys {', '.join(missing)} missing (has {', '.join(has)}); "
                 "the state-based benchmark needs robomimic's low-dim keys"
             )
-        return {k: tuple(demo[f"obs/{k}"].shape[1:]) for k in obs_keys}, int(demo["actions"].shape[1])
+        return {k: tuple(r.values(name, f"obs/{k}").shape[1:]) for k in obs_keys}, int(r.values(name, "actions").shape[1])
 
 
 def random_batches(dataset, batch_size: int, iterations: int, seed: int, weights: np.ndarray | None = None,
@@ -114,13 +114,11 @@ def training_digest(path: Path) -> str:
     import hashlib
 
     h = hashlib.sha256()
-    with h5py.File(path, "r") as f:
-        data = f["data"]
-        for name in sorted(data, key=lambda n: int(n.split("_")[-1])):
-            g = data[name]
-            keys = ["actions", *(f"obs/{k}" for k in sorted(g["obs"])), *(["s2i_weight"] if "s2i_weight" in g else [])]
+    with RobomimicReader(path) as r:
+        for name in sorted(r.names, key=lambda n: int(n.split("_")[-1])):
+            keys = ["actions", *(f"obs/{k}" for k in r.obs_keys(name)), *([WEIGHT] if r.has(name, WEIGHT) else [])]
             for k in keys:
-                a = g[k][()]
+                a = r.values(name, k)
                 a = np.ascontiguousarray(a.astype(np.float32) if a.dtype.kind == "f" else a)
                 h.update(f"{name}/{k}:{a.dtype.str}:{a.shape}".encode())
                 h.update(a.tobytes())
@@ -153,22 +151,22 @@ def sampling_weights(path: Path, demos: list[str] | None = None) -> np.ndarray |
     starting there, padded at the demo's end), so a window's weight is its first step's.
 
     Args:
-        demos: the demo order of the trainer's windows (default: the file's order).
+        demos: the demo order of the trainer's windows (default: the file's order, HDF5's order of names).
 
     Returns:
         (sum of demo lengths,) float64 weights in that order, or None.
     """
     import json
 
-    with h5py.File(path, "r") as f:
-        meta = json.loads(f["data"].attrs.get("s2i_bench", "{}"))
+    with RobomimicReader(path) as r:
+        meta = json.loads(r.attrs.get("s2i_bench", "{}"))
         if not meta.get("sample_weights"):
             return None
-        demos = list(f["data"]) if demos is None else list(demos)
-        missing = [d for d in demos if "s2i_weight" not in f["data"][d]]
+        demos = sorted(r.names) if demos is None else list(demos)  # sorted: HDF5's order of names
+        missing = [d for d in demos if not r.has(d, WEIGHT)]
         if missing:
             raise DataError(f"{path}: asks for weighted sampling but demos {', '.join(missing[:3])} have no s2i_weight; rewrite it with `s2i bench`")
-        w = np.concatenate([f["data"][d]["s2i_weight"][()].astype(np.float64) for d in demos])
+        w = np.concatenate([r.values(d, WEIGHT).astype(np.float64) for d in demos])
     if not np.isfinite(w).all() or (w < 0).any() or not w.sum() > 0:
         raise DataError(f"{path}: s2i_weight must be finite, >= 0 and not all 0 (min {w.min():.3g}, sum {w.sum():.3g})")
     return w
