@@ -11,7 +11,7 @@ from __future__ import annotations
 import abc
 import json
 from pathlib import Path
-from typing import Iterable, Iterator, Mapping, Sequence, Union
+from typing import Iterable, Iterator, Mapping, Sequence, TypeVar, Union
 
 import numpy as np
 
@@ -44,6 +44,9 @@ def loaded_score(score: np.ndarray) -> np.ndarray:
     """Inverse of :func:`stored_score`: :data:`NOT_SCORED` back to NaN (older outputs hold NaN already)."""
     score = np.asarray(score, np.float32)
     return np.where(score == np.float32(NOT_SCORED), np.float32(np.nan), score)
+
+
+_Reader = TypeVar("_Reader", bound="DatasetReader")
 
 
 class DatasetReader(abc.ABC):
@@ -118,7 +121,7 @@ class DatasetReader(abc.ABC):
     def close(self) -> None:
         pass
 
-    def __enter__(self) -> "DatasetReader":
+    def __enter__(self: _Reader) -> _Reader:  # ``with RobomimicReader(...) as r``: r is a RobomimicReader
         return self
 
     def __exit__(self, *exc: object) -> None:

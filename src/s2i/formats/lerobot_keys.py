@@ -25,7 +25,6 @@ from __future__ import annotations
 import re
 from typing import Mapping
 
-
 _SEP = r"[._\-\s]"
 # Words in the common part of a column group that mean the group is not the end-effector position.
 _NOT_POSITION = re.compile(r"vel|acc|force|torque|effort|rot|ori|ang|euler|axis|quat|target|goal|obj|cube|"

@@ -68,7 +68,7 @@ def checkpoints_of(iterations: int, every: int) -> list[int]:
 def dataset_shapes(path: Path, obs_keys: tuple[str, ...]) -> tuple[dict[str, tuple[int, ...]], int]:
     """Observation shapes ``{key: (D,)}`` and the action dimension of a robomimic dataset."""
     with RobomimicReader(path) as r:
-        name = sorted(r.names)[0]  # the first in HDF5's order of names; every demo has the same shapes
+        name = min(r.names)  # the first in HDF5's order of names; every demo has the same shapes
         has = r.obs_keys(name)
         missing = [k for k in obs_keys if k not in has]
         if missing:
