@@ -11,7 +11,7 @@ from __future__ import annotations
 import abc
 import json
 from pathlib import Path
-from typing import Iterable, Iterator, Mapping, Sequence, Union
+from typing import Iterable, Iterator, Mapping, Sequence, TypeVar, Union
 
 import numpy as np
 
@@ -46,6 +46,9 @@ def loaded_score(score: np.ndarray) -> np.ndarray:
     return np.where(score == np.float32(NOT_SCORED), np.float32(np.nan), score)
 
 
+_Reader = TypeVar("_Reader", bound="DatasetReader")
+
+
 class DatasetReader(abc.ABC):
     """An open dataset. Use as a context manager; it never writes to its source."""
 
@@ -68,6 +71,27 @@ class DatasetReader(abc.ABC):
 
     def annotation(self, name: str) -> Annotation | None:
         """s2i's annotation of ``name`` if the dataset is an earlier s2i output, else None."""
+        return None
+
+    def original_actions(self, name: str) -> np.ndarray:
+        """(T, Da) actions of ``name`` as the input holds them (before any relabeling by s2i).
+
+        The default loads the episode; a format that can read its actions without the pose
+        overrides it, so a dataset whose pose keys do not match is still described by them.
+        """
+        return self.load(name).actions
+
+    def describe(self) -> dict[str, object]:
+        """What ``s2i inspect`` reports of this dataset beyond episodes, lengths, actions and masks
+        (JSON-serialisable): ``obs_keys``, the observation keys of an episode ([] where the format
+        names none), and any entries of the format's own (LeRobot: ``features``)."""
+        return {"obs_keys": []}
+
+    def propose_keys(self) -> dict[str, str] | None:
+        """Pose key specs (``eef_pos``, ``eef_quat``, ``gripper``) guessed from the dataset's own
+        feature names, for when the given ``keys`` do not find the pose; None where the format
+        cannot guess them (an episode that does not load is then an error). Where it returns
+        specs, :meth:`original_actions` reads the actions without the pose."""
         return None
 
     def episodes(self, names: Sequence[str] | None = None) -> Iterator[Episode]:
@@ -97,7 +121,7 @@ class DatasetReader(abc.ABC):
     def close(self) -> None:
         pass
 
-    def __enter__(self) -> "DatasetReader":
+    def __enter__(self: _Reader) -> _Reader:  # ``with RobomimicReader(...) as r``: r is a RobomimicReader
         return self
 
     def __exit__(self, *exc: object) -> None:

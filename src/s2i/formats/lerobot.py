@@ -45,6 +45,7 @@ from s2i.episode import Annotation, Episode, KeyMap, float_actions
 from s2i.errors import DataError, FormatError, MissingDependencyError
 from s2i.formats import base, columns
 from s2i.formats.keys import DictSource, load_pose
+from s2i.formats.lerobot_keys import dim_names, propose_key_specs
 from s2i.formats.video import decode_frames
 from s2i.io import release_freed_memory
 
@@ -57,7 +58,8 @@ WRITE_VERSION = "v3.0"
 DEFAULT_CHUNK_SIZE = 1000
 
 
-def _pa():
+def import_pyarrow():
+    """``(pyarrow, pyarrow.parquet)``, or a MissingDependencyError that says how to install them."""
     try:
         import pyarrow as pa
         import pyarrow.parquet as pq
@@ -72,7 +74,7 @@ def _pa():
 
 def column_to_numpy(col, shape: Sequence[int]) -> np.ndarray:
     """A pyarrow (chunked) column of T rows -> (T, *shape) array; shape (1,) gives (T,)."""
-    pa, _ = _pa()
+    pa, _ = import_pyarrow()
     arr = col.combine_chunks() if isinstance(col, pa.ChunkedArray) else col
     t = len(arr)
     while pa.types.is_list(arr.type) or pa.types.is_fixed_size_list(arr.type) or pa.types.is_large_list(arr.type):
@@ -81,14 +83,6 @@ def column_to_numpy(col, shape: Sequence[int]) -> np.ndarray:
     if tuple(shape) in ((1,), ()):
         return values.reshape(t)
     return values.reshape((t, *shape))
-
-
-def dim_names(feature: Mapping) -> list[str] | None:
-    """Column names of a feature: ``names`` as a list, or the one list of a ``{"motors": [...]}`` dict."""
-    names = feature.get("names")
-    if isinstance(names, dict) and len(names) == 1:
-        names = next(iter(names.values()))
-    return [str(n) for n in names] if isinstance(names, list) else None
 
 
 def _decode_images(col) -> np.ndarray:
@@ -108,10 +102,16 @@ def _episode_rows(f: Path) -> list[dict]:
     """The rows of one ``meta/episodes`` parquet file without its ``stats/*`` columns, read row group by
     row group (a whole-file read of LeRobot's recorder layout, row groups of 10 episodes, holds much
     more; docs/log/scale.md, "2026-12-17, LeRobot: the footer of LeRobot's recorder layout")."""
-    _, pq = _pa()
+    _, pq = import_pyarrow()
     with pq.ParquetFile(f) as pf:
         cols = [c for c in pf.schema_arrow.names if not c.startswith("stats/")]
         return [row for g in range(pf.num_row_groups) for row in pf.read_row_group(g, columns=cols).to_pylist()]
+
+
+def _feature_summary(feature: Mapping) -> str:
+    """``float32 (9,)`` for one LeRobot feature."""
+    shape = tuple(feature.get("shape") or ())
+    return f"{feature.get('dtype', '?')} {shape}"
 
 
 def _check_info(info: object, info_path: Path) -> None:
@@ -210,7 +210,7 @@ class LeRobotReader(base.DatasetReader):
                             row = json.loads(line)
                             yield int(row["episode_index"]), row.get("stats", {})
             return
-        pa, _ = _pa()
+        pa, _ = import_pyarrow()
         with tempfile.TemporaryDirectory(prefix="s2i-lerobot-stats-") as tmp:
             copies = [self._copy_stats(f, Path(tmp) / f"{i}.arrow") for i, f in enumerate(self._episodes_files())]
             release_freed_memory()  # the parsed footers
@@ -231,7 +231,7 @@ class LeRobotReader(base.DatasetReader):
     def _copy_stats(self, f: Path, dest: Path) -> Path:
         """Copy ``episode_index`` and the ``stats/*`` columns of the parquet file ``f`` to the Arrow
         IPC file ``dest``, one row group at a time."""
-        pa, pq = _pa()
+        pa, pq = import_pyarrow()
         with pq.ParquetFile(f) as pf:
             cols = ["episode_index", *(c for c in pf.schema_arrow.names if c.startswith("stats/"))]
             schema = pa.schema([pf.schema_arrow.field(c) for c in cols])
@@ -264,6 +264,13 @@ class LeRobotReader(base.DatasetReader):
     def video_keys(self) -> list[str]:
         return [k for k, f in self.features.items() if f.get("dtype") == "video"]
 
+    def describe(self) -> dict[str, object]:
+        """No ``obs_keys`` (LeRobot names its features instead): ``features``, each as ``"dtype (shape)"``."""
+        return {"obs_keys": [], "features": {k: _feature_summary(f) for k, f in self.features.items()}}
+
+    def propose_keys(self) -> dict[str, str] | None:
+        return propose_key_specs(self.features)
+
     # -- data -------------------------------------------------------------------------------
     def data_file(self, name: str) -> Path:
         ep = self.meta(name)
@@ -280,7 +287,7 @@ class LeRobotReader(base.DatasetReader):
 
     def _parquet(self, path: Path):
         """An open ParquetFile; a few stay open, since consecutive episodes share a v3.0 file."""
-        _, pq = _pa()
+        _, pq = import_pyarrow()
         if path in self._open_files:
             self._open_files.move_to_end(path)
             return self._open_files[path]
@@ -389,4 +396,4 @@ class LeRobotReader(base.DatasetReader):
 
 
 __all__ = ["LeRobotReader", "ACTION", "ACTION_ORIGINAL", "EP_DEMO_QUALITY", "EP_RELABELED",
-           "column_to_numpy", "dim_names"]
+           "column_to_numpy", "dim_names", "import_pyarrow"]
