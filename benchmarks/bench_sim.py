@@ -32,11 +32,11 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from s2i_eval.sim import load_ground_truth
+from s2i_eval.sim import LEVELS, load_ground_truth
+from s2i_eval.sim.family_a import FAMILY_A
 from s2i_eval.sim.generate import _runner, generate_dataset
 from s2i_eval.sim.hdf5 import ground_truth_path
-from s2i_eval.sim.operators import LEVELS
-from s2i_eval.sim.rollout import ROLE_EXPERT, ROLE_MIXED, demo_seed
+from s2i_eval.sim.rollout import ROLE_EXPERT, ROLE_MIXED
 from s2i_eval.sim.subsets import POOL_SIZE, pool_assignment
 
 RESULTS = Path(__file__).parent / "results"
@@ -50,7 +50,7 @@ def _path_length(eef: np.ndarray) -> float:
 def _expert_episode(job: tuple[str, int, int, int, int]) -> dict:
     """Bare expert from the start state of (task, seed, id, attempt, role): success, length, path."""
     task, seed, demo_id, attempt, role = job
-    rec = _runner(task, False).run(demo_seed(task, seed, demo_id, attempt, role), None)
+    rec = _runner(FAMILY_A, task, False).run(FAMILY_A.seed(task, seed, demo_id, attempt, role), None).record
     return {"success": rec.success, "length": rec.length, "path_m": _path_length(rec.obs["robot0_eef_pos"])}
 
 

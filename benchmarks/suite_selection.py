@@ -22,7 +22,7 @@ from typing import Sequence
 import numpy as np
 
 from s2i_eval.selection import load_segments, low_quality_metrics
-from s2i_eval.sim.operators import LEVELS
+from s2i_eval.sim import LEVELS
 
 
 def camera_calibration(path: Path, keys: Sequence[str]) -> dict:

@@ -55,7 +55,7 @@ from s2i.errors import ConfigError, S2IError
 from s2i.io import atomic_path
 from s2i_eval.sim import load_ground_truth
 from s2i_eval.sim.hdf5 import ground_truth_path
-from s2i_eval.sim.operators import LEVELS
+from s2i_eval.sim import LEVELS
 from s2i_eval.sim.subsets import POOL_SIZE, pool_assignment
 
 RESULTS = Path(__file__).resolve().parents[2] / "benchmarks" / "results" / "operator_calibration.json"
@@ -167,7 +167,7 @@ def prepare_task(task: str, per_level: int, seed: int, workers: int, out: Path) 
     else:
         print(f"{time.strftime('%H:%M:%S')} {task}: generating {3 * per_level} v2 demos ({per_level} per level)", flush=True)
         s = generate_dataset(task, seed=seed, out=mixed, demo_ids=balanced_ids(task, per_level), workers=workers,
-                             overwrite=True, operators="v2")
+                             overwrite=True)
         meta = {"config": config, "generation_s": round(s.seconds, 1), "steps": s.steps,
                 "steps_per_s": round(s.steps_per_s, 1), "levels": demo_stats(mixed)}
         with atomic_path(meta_path) as tmp:

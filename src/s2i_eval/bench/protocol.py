@@ -98,8 +98,6 @@ class Profile:
             absolute actions: every method then runs on the absolute-action copy of the data).
         policy_options: further fields of the policy's config (:class:`BCRNNConfig` or
             :class:`~s2i_eval.bench.diffusion.DiffusionConfig`), e.g. a CPU-sized U-Net.
-        operators: the simulated operator model of the generated data (``v1`` or ``v2``); part of
-            the fingerprint, so one results folder never mixes the two.
     """
 
     name: str
@@ -117,7 +115,6 @@ class Profile:
     workers: int = 2
     policy: str = "bc_rnn"
     policy_options: dict = field(default_factory=dict)
-    operators: str = "v2"
     early_episodes: int | None = None
     description: str = ""
 
@@ -140,8 +137,6 @@ class Profile:
             raise ConfigError(f"early_episodes must be between 0 and episodes ({self.episodes}), got {self.early_episodes}")
         if not self.learning_rate > 0:
             raise ConfigError(f"learning_rate must be > 0, got {self.learning_rate}")
-        if self.operators not in ("v1", "v2"):
-            raise ConfigError(f"operators must be v1 or v2, got {self.operators!r}")
         if self.policy not in POLICIES:
             raise ConfigError(f"unknown policy {self.policy!r}; available: {', '.join(POLICIES)}")
         self.trainer()  # validates policy_options
@@ -196,8 +191,8 @@ class Profile:
         # The rollout horizons and the start states rolled out at each checkpoint change a cell's records too.
         fields["horizons"] = {name: s.horizon for name, s in SETTINGS.items()}
         fields["episodes_at"] = [self.episodes_at(it) for it in self.checkpoints]
-        if self.operators != "v2":  # the field came after v2 profiles' first cells
-            fields["operators"] = self.operators
+        # The simulated data are family A's (operator model v2) in every profile: the operator model
+        # was never a key of a v2 profile's fingerprint (v1's profiles added it).
         blob = json.dumps(fields, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
@@ -320,11 +315,10 @@ def prepare_setting(
             generate_dataset(
                 None, subset=setting, seed=profile.data_seed, out=mixed, expert_demos=profile.expert_demos,
                 expert_out=expert, workers=min(2, profile.workers), overwrite=True, progress=progress,
-                operators=profile.operators,
             )
         from s2i_eval.sim.generate import check_reference_set
 
-        check_reference_set(expert, profile.operators, f"{setting}: {d}")
+        check_reference_set(expert, f"{setting}: {d}")
     else:
         mixed, expert = Path(source.mixed), Path(source.expert)
         for p in (mixed, expert):

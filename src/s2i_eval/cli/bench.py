@@ -44,9 +44,6 @@ def run(
         None, "--early-episodes", help="Start states at the checkpoints before the last N (0: not evaluated)."
     ),
     workers: Optional[int] = typer.Option(None, "--workers", "-j", help="Worker processes (one core each)."),
-    operators: Optional[str] = typer.Option(
-        None, "--operators", help="Operator model of the simulated data: v2 (default) or v1 (the data of results before 2026-12-15)."
-    ),
     dataset: Optional[List[str]] = typer.Option(
         None, "--dataset", help="Use your own data for a setting: SETTING=MIXED.hdf5:EXPERT.hdf5 (repeatable)."
     ),
@@ -68,7 +65,6 @@ def run(
         last_n=last_n,
         early_episodes=early_episodes,
         workers=workers,
-        operators=operators,
     )
     sources = dict(protocol.parse_source(s) for s in dataset or [])
     est = cost.estimate_seconds(prof)

@@ -11,10 +11,10 @@ from rich.console import Console
 from rich.table import Table
 
 from s2i.cli.common import handle_errors
-from s2i.errors import ConfigError, DataError
+from s2i.errors import DataError
 
 app = typer.Typer(
-    help="Simulated mixed-quality demonstrations: scripted experts + an MH-like operator model in robosuite 1.5.",
+    help="Simulated mixed-quality demonstrations: scripted experts + MH-like operator families in robosuite 1.5.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -38,53 +38,32 @@ def generate(
     workers: int = typer.Option(2, "--workers", "-j", help="Worker processes."),
     max_attempts: int = typer.Option(20, "--max-attempts", help="Tries per demo before giving up (failed tries are discarded)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing outputs."),
-    operators: str = typer.Option(
-        "v2", "--operators", help="Operator model: v2 (operators move themselves and own their recoveries) or v1 "
-        "(perturbations of the closed-loop expert's commands, the model before v2)."
-    ),
     expert_source: Optional[str] = typer.Option(
-        None, "--expert-source", help="Who records the --expert-demos: operators (v2's default: the better operators, "
-        "mistakes off, habits kept), all_levels (the operators of every level in turn, mistakes off, habits kept) "
-        "or scripted (the bare scripted expert; v1's only choice)."
+        None, "--expert-source", help="Who records family a's --expert-demos: operators (default: the better "
+        "operators, mistakes off, habits kept), all_levels (the operators of every level in turn, mistakes off, "
+        "habits kept) or scripted (the bare scripted expert)."
     ),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     family: str = typer.Option(
         "a", "--family",
-        help="Perturbation family: a (default, the --operators model), b (s2i_eval.sim.family_b) or c (s2i_eval.sim.family_c): "
-        "b and c are separately written families used only to test selection; they need --task, --num-demos "
-        "defaults to 30 = 10 per level, no --subset, no --images, --operators does not apply.",
+        help="Operator family: a (default; s2i_eval.sim.family_a), b (s2i_eval.sim.family_b) or c "
+        "(s2i_eval.sim.family_c): b and c are separately written families used only to test selection; they need "
+        "--task, --num-demos defaults to 30 = 10 per level, no --subset, no --images, no --expert-source.",
     ),
 ) -> None:
-    """Generate an MH-like dataset: 6 operators (2 per level) perturbing a scripted expert, successes only."""
-    if family not in ("a", "b", "c"):
-        raise ConfigError(f"--family must be a, b or c, got {family!r}")
-    if family in ("b", "c"):
-        if subset is not None or images or expert_source is not None:
-            who = "the best operators' habits" if family == "b" else "a skilled operator's habits, no mistakes"
-            raise ConfigError(f"--family {family} has no --subset, --images or --expert-source (its experts have "
-                              f"{who}); give --task and --num-demos")
-        if family == "b":
-            from s2i_eval.sim.family_b import generate_family_b as generate_family
-        else:
-            from s2i_eval.sim.family_c import generate_family_c as generate_family
+    """Generate an MH-like dataset: 6 operators (2 per level) of one family perturbing a scripted expert, successes only."""
+    from s2i_eval.sim.generate import generate_dataset
 
-        summary = generate_family(
-            task, num_demos, seed, out, expert_demos=expert_demos, expert_out=expert_out, workers=workers,
-            max_attempts=max_attempts, overwrite=overwrite, progress=not quiet,
-        )
-    else:
-        from s2i_eval.sim.generate import generate_dataset
-
-        summary = generate_dataset(
-            task, num_demos, seed, out, subset=subset, expert_demos=expert_demos, expert_out=expert_out,
-            images=images, workers=workers, max_attempts=max_attempts, overwrite=overwrite, progress=not quiet,
-            operators=operators, expert_source=expert_source,
-        )
+    summary = generate_dataset(
+        task, num_demos, seed, out, family=family, subset=subset, expert_demos=expert_demos, expert_out=expert_out,
+        images=images, workers=workers, max_attempts=max_attempts, overwrite=overwrite, progress=not quiet,
+        expert_source=expert_source,
+    )
     if json_out:
         out_console.print_json(json.dumps(summary.as_dict()))
         return
-    table = Table(title=f"{summary.task} (operators {summary.operator_model}): {len(summary.demo_names)} demos in {summary.seconds:.0f} s ({summary.steps_per_s:.0f} steps/s)")
+    table = Table(title=f"{summary.task} (family {family}): {len(summary.demo_names)} demos in {summary.seconds:.0f} s ({summary.steps_per_s:.0f} steps/s)")
     for col in ("level", "demos", "discarded", "mean length", "perturbed steps"):
         table.add_column(col, justify="right" if col != "level" else "left")
     for level, s in summary.levels.items():

@@ -1,5 +1,9 @@
-"""Mixed-quality demonstrations in simulation (robosuite 1.5): scripted experts, an MH-like
-operator model, robomimic HDF5 output with per-step ground truth, replay checks.
+"""Mixed-quality demonstrations in simulation (robosuite 1.5): scripted experts, MH-like
+operator families (A, the default; B and C, held out to test selection), robomimic HDF5 output
+with per-step ground truth, replay checks.
+
+``KINDS`` are family A's mistake kinds; each family's are its :attr:`Family.kinds`
+(:data:`s2i_eval.sim.generate.FAMILIES`). ``LEVELS`` are every family's.
 
 Ground-truth helpers import without robosuite; generation and replay import it lazily.
 """
@@ -16,11 +20,13 @@ from s2i_eval.sim.hdf5 import (
     load_ground_truth,
     segment_ground_truth,
 )
-from s2i_eval.sim.operators import KINDS, LEVELS
+from s2i_eval.sim.families import EXPERT_LEVEL, LEVELS
+from s2i_eval.sim.family_a import KINDS
 from s2i_eval.sim.subsets import SUBSETS, pool_assignment
 
 _LAZY = {
     "generate_dataset": "s2i_eval.sim.generate",
+    "FAMILIES": "s2i_eval.sim.generate",
     "GenerationSummary": "s2i_eval.sim.generate",
     "replay_dataset": "s2i_eval.sim.replay",
     "replay_demo": "s2i_eval.sim.replay",
@@ -37,6 +43,6 @@ def __getattr__(name: str) -> Any:
 
 
 __all__ = [
-    "KINDS", "LEVELS", "LOW_FRACTION", "SUBSETS", "DemoTruth", "GroundTruth", "ground_truth_path",
+    "EXPERT_LEVEL", "KINDS", "LEVELS", "LOW_FRACTION", "SUBSETS", "DemoTruth", "GroundTruth", "ground_truth_path",
     "load_ground_truth", "pool_assignment", "segment_ground_truth", *_LAZY,
 ]

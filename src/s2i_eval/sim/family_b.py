@@ -1,7 +1,7 @@
 """Perturbation family B: a second, independently written model of human teleoperation, for *testing* selection.
 
 Written from a description of how people teleoperate a robot arm (robomimic's multi-human
-datasets, teleoperation studies), not from :mod:`s2i_eval.sim.operators`; it is used only to measure
+datasets, teleoperation studies), not from family A's (:mod:`s2i_eval.sim.family_a`); it is used only to measure
 segment selection (section III-C) on data it was never tuned on, never to tune it.
 
 Two things are kept apart:
@@ -24,23 +24,22 @@ Levels (``better``/``okay``/``worse``, 2 operators each) differ in how many mist
 (Poisson 0.3 / 1.5 / 3, at least 0 / 1 / 2: the best operators rarely err) and how large and long they are (0.7 / 1.0 / 1.3x).
 Each operator has its own favourite mistakes (Dirichlet weights) and pace.
 
-Output: the same files as ``s2i sim generate`` (:mod:`s2i_eval.sim.hdf5`): ``OUT.hdf5``,
+Output (``s2i sim generate --family b``): the files of every family (:mod:`s2i_eval.sim.hdf5`): ``OUT.hdf5``,
 ``OUT.gt.hdf5`` (flags of the mistake steps), ``OUT_expert.hdf5`` (this family's experts).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
+from functools import partial
 
 import numpy as np
 
 from s2i_eval.sim import env as E
-from s2i_eval.sim.families import Family, FamilyJob, FamilyRun, FamilyRunner, generate_family, record_family_demo
-from s2i_eval.sim.rollout import EpisodeRecord
+from s2i_eval.sim.families import EXPERT_LEVEL, LEVELS, Family, start_habit_model, step_habit_model, tagged_file_attrs
 
 FAMILY = "b"
-LEVELS_B = ("better", "okay", "worse")
+LEVELS_B = LEVELS
 KINDS_B = ("none", "pause", "crawl", "tremor", "overshoot", "drift", "wander", "reapproach", "misalign", "early_close")
 #: Phases (expert phase names) in which each mistake may start. Phases not in a task are ignored.
 KIND_PHASES: dict[str, tuple[str, ...]] = {
@@ -69,8 +68,6 @@ SPEED_RANGE = (0.8, 1.2)
 NOISE_TAU_S, PACE_TAU_S = 0.5, 2.0
 MAX_TAIL = 40
 PROTECTED = frozenset({"grasp", "release"})
-ROLE_MIXED_B, ROLE_EXPERT_B = 0, 1
-EXPERT_LEVEL = "expert"
 
 
 @dataclass(frozen=True)
@@ -277,14 +274,16 @@ class OperatorModelB:
         return np.clip(out, -1.0, 1.0), h, kind, acted
 
 
-# --- runner and generation: the plumbing shared with family C (s2i_eval.sim.families) ----------------
+# --- the family (runner: s2i_eval.sim.rollout, generation: s2i_eval.sim.generate) ---------------------
 
-FAMILY_SPEC_B = Family(FAMILY, 0xB, LEVELS_B, KINDS_B, OperatorModelB, make_operators_b, expert_operator,
-                       ROLE_MIXED_B, ROLE_EXPERT_B, EXPERT_LEVEL)
 
-#: One episode plus the habit-only actions and where a mistake acted.
-RunB = FamilyRun
-JobB = FamilyJob
+def _expert_of(operators: object, demo_id: int, source: str | None) -> OperatorB:
+    return expert_operator()
+
+
+FAMILY_SPEC_B = Family(FAMILY, "family-b", 0xB, KINDS_B, make_operators_b, _expert_of,
+                       partial(start_habit_model, OperatorModelB), step_habit_model, tagged_file_attrs,
+                       expert_note="the best operators' habits")
 
 
 def family_b_seed(task: str, seed: int, demo_id: int, attempt: int, role: int) -> np.random.SeedSequence:
@@ -292,30 +291,6 @@ def family_b_seed(task: str, seed: int, demo_id: int, attempt: int, role: int) -
     return FAMILY_SPEC_B.seed(task, seed, demo_id, attempt, role)
 
 
-class RunnerB(FamilyRunner):
-    """Owns one environment and expert of a task (one per worker process)."""
-
-    def __init__(self, task: str) -> None:
-        super().__init__(FAMILY_SPEC_B, task)
-
-
-def record_demo_b(job: FamilyJob) -> tuple[FamilyJob, EpisodeRecord, int]:
-    """Tries of ``job`` until one succeeds (successes only, as MH kept): (job, record, tries)."""
-    return record_family_demo(job)
-
-
 def level_of(demo_id: int) -> tuple[str, int]:
     """Level and operator index (within the level) of demo ``demo_id``: levels cycle, operators alternate."""
     return FAMILY_SPEC_B.level_of(demo_id)
-
-
-def generate_family_b(task: str | None, num_demos: int | None = None, seed: int = 0, out: Path | str = "sim_b.hdf5", *,
-                      expert_demos: int = 0, expert_out: Path | str | None = None, workers: int = 2,
-                      max_attempts: int = 20, overwrite: bool = False, progress: bool = False):
-    """Write a family-B dataset (demo_1..demo_N, levels cycling better/okay/worse; default 10 per level).
-
-    Returns a :class:`s2i_eval.sim.generate.GenerationSummary` (the CLI prints it like family A's).
-    """
-    return generate_family(FAMILY_SPEC_B, task, num_demos, seed, out, expert_demos=expert_demos,
-                           expert_out=expert_out, workers=workers, max_attempts=max_attempts, overwrite=overwrite,
-                           progress=progress)

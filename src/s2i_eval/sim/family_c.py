@@ -3,10 +3,11 @@ TEST segment selection (never to tune it).
 
 It was written from a description of how people teleoperate an arm with a SpaceMouse or a phone /
 VR controller at 20 Hz (robomimic's multi-human datasets, teleoperation user studies), without the
-default family (:mod:`s2i_eval.sim.operators`, :mod:`s2i_eval.sim.operators_v2`), family B's operator model
+default family (:mod:`s2i_eval.sim.family_a`), family B's operator model
 or the selector in view. Every demo is the closed-loop scripted expert (:mod:`s2i_eval.sim.experts`)
 whose command passes, one step at a time, through an operator: first the operator's *habits*, then
-(sometimes) a *mistake*. The runner and the files are family B's (:mod:`s2i_eval.sim.families`).
+(sometimes) a *mistake*. The runner and the files are every family's (:mod:`s2i_eval.sim.rollout`,
+:mod:`s2i_eval.sim.generate`).
 
 **Habits** (every operator, the family's own experts too; never flagged): how people differ
 without erring.
@@ -53,20 +54,18 @@ Random streams: every seed mixes in :data:`SEED_TAG` (0xC), apart from families 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
+from functools import partial
 
 import numpy as np
 
 from s2i.errors import ConfigError
 from s2i_eval.sim import env as E
-from s2i_eval.sim.families import Family, FamilyRunner, generate_family
+from s2i_eval.sim.families import EXPERT_LEVEL, LEVELS, Family, start_habit_model, step_habit_model, tagged_file_attrs
 
 FAMILY = "c"
 SEED_TAG = 0xC
 OPERATOR_STREAM = 0xC0C  # the operators' draw, apart from the demos' (task, seed, tag, role, id, try)
-ROLE_MIXED_C, ROLE_EXPERT_C = 0, 1
-LEVELS_C = ("better", "okay", "worse")
-EXPERT_LEVEL = "expert"
+LEVELS_C = LEVELS
 KINDS_C = ("none", "freeze", "wrong_way", "short_stop", "bump", "hunting", "twist", "fumble")
 MISTAKE_KINDS = KINDS_C[1:]
 DT = 1.0 / E.CONTROL_FREQ_HZ
@@ -463,10 +462,16 @@ class OperatorModelC:
         return out, h, kind, acted
 
 
-# --- runner and generation (the plumbing shared with family B, s2i_eval.sim.families) ---------------
+# --- the family (runner: s2i_eval.sim.rollout, generation: s2i_eval.sim.generate) ---------------------
 
-FAMILY_SPEC_C = Family(FAMILY, SEED_TAG, LEVELS_C, KINDS_C, OperatorModelC, make_operators_c, expert_operator,
-                       ROLE_MIXED_C, ROLE_EXPERT_C, EXPERT_LEVEL)
+
+def _expert_of(operators: object, demo_id: int, source: str | None) -> OperatorC:
+    return expert_operator()
+
+
+FAMILY_SPEC_C = Family(FAMILY, "family-c", SEED_TAG, KINDS_C, make_operators_c, _expert_of,
+                       partial(start_habit_model, OperatorModelC), step_habit_model, tagged_file_attrs,
+                       expert_note="a skilled operator's habits, no mistakes")
 
 
 def family_c_seed(task: str, seed: int, demo_id: int, attempt: int, role: int) -> np.random.SeedSequence:
@@ -474,27 +479,6 @@ def family_c_seed(task: str, seed: int, demo_id: int, attempt: int, role: int) -
     return FAMILY_SPEC_C.seed(E.task_spec(task).key, _check_seed(seed), demo_id, attempt, role)
 
 
-class RunnerC(FamilyRunner):
-    """Owns one environment and expert of a task (one per worker process)."""
-
-    def __init__(self, task: str) -> None:
-        super().__init__(FAMILY_SPEC_C, task)
-
-
 def level_of(demo_id: int) -> tuple[str, int]:
     """Level and operator index (within the level) of demo ``demo_id``: levels cycle, operators alternate."""
     return FAMILY_SPEC_C.level_of(demo_id)
-
-
-def generate_family_c(task: str | None, num_demos: int | None = None, seed: int = 0, out: Path | str = "sim_c.hdf5",
-                      *, expert_demos: int = 0, expert_out: Path | str | None = None, workers: int = 2,
-                      max_attempts: int = 20, overwrite: bool = False, progress: bool = False):
-    """Write a family-C dataset (demo_1..demo_N, levels cycling better/okay/worse; default 10 per level).
-
-    Also ``OUT.gt.hdf5`` (flags and kinds per step; attrs ``family="c"``, kinds, operators) and, with
-    ``expert_demos``, ``OUT_expert.hdf5``. Returns a :class:`s2i_eval.sim.generate.GenerationSummary`.
-    """
-    _check_seed(seed)
-    return generate_family(FAMILY_SPEC_C, task, num_demos, seed, out, expert_demos=expert_demos,
-                           expert_out=expert_out, workers=workers, max_attempts=max_attempts, overwrite=overwrite,
-                           progress=progress)

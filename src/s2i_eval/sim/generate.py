@@ -1,15 +1,16 @@
-"""Generate mixed-quality (MH-like) datasets in parallel: the library entry point of ``s2i sim generate``.
+"""Generate mixed-quality (MH-like) datasets in parallel, for any operator family: the library
+entry point of ``s2i sim generate``.
 
 Each demo ID is one job: a worker process records tries of it (``attempt`` 0, 1, ...) until one
 succeeds, as MH kept only successful demos; failed tries are counted per level as discards. Jobs
-are independent and deterministic in (task, seed, ID), so the worker count and the order of
-completion never change the data.
+are independent and deterministic in (family, task, seed, ID), so the worker count never changes
+the data. The families (:data:`FAMILIES`; :mod:`s2i_eval.sim.families`) differ in their operators
+and in how demo IDs map to levels; the runner, the pool and the writer are the same.
 """
 
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import json
 import time
 from dataclasses import asdict, dataclass, field
@@ -23,30 +24,26 @@ from s2i.errors import ConfigError, S2IError
 from s2i.io import atomic_path, check_output_path
 from s2i.progress import ticker
 from s2i_eval.sim import env as E
+from s2i_eval.sim.families import EXPERT_LEVEL, LEVELS, OPERATORS_PER_LEVEL, Family, FileInfo
+from s2i_eval.sim.family_a import FAMILY_A
+from s2i_eval.sim.family_b import FAMILY_SPEC_B
+from s2i_eval.sim.family_c import FAMILY_SPEC_C
 from s2i_eval.sim.hdf5 import LOW_FRACTION, MHWriter, ground_truth_path
-from s2i_eval.sim import operators as operators_v1
-from s2i_eval.sim import operators_v2
-from s2i_eval.sim.operators import LEVELS, OperatorProfile
-from s2i_eval.sim.operators_v2 import OperatorProfileV2
 from s2i_eval.sim.pool import job_pool
-from s2i_eval.sim.rollout import HOLD_STEPS, ROLE_EXPERT, ROLE_MIXED, EpisodeRecord, EpisodeRunner, demo_seed
+from s2i_eval.sim.rollout import HOLD_STEPS, ROLE_EXPERT, ROLE_MIXED, EpisodeRecord, EpisodeRunner
 from s2i_eval.sim.subsets import pool_assignment, subset_rule
 
-EXPERT_LEVEL = "expert"
-#: Who records the expert reference set (``--expert-source``); see :func:`_expert_profile`.
-EXPERT_SOURCES = ("operators", "all_levels", "scripted")
-#: Operator models (``--operators``): v1 perturbs a closed-loop expert's commands (it recovers);
-#: v2 operators move themselves and own their recoveries (:mod:`s2i_eval.sim.operators_v2`).
-OPERATOR_MODELS = {"v1": operators_v1, "v2": operators_v2}
-DEFAULT_OPERATORS = "v2"
+#: ``--family``: A is the default; B and C are held out, to test selection only.
+FAMILIES: dict[str, Family] = {f.name: f for f in (FAMILY_A, FAMILY_SPEC_B, FAMILY_SPEC_C)}
+DEFAULT_FAMILY = FAMILY_A.name
 
 
-def operator_profiles(task: str, seed: int, model: str) -> list[OperatorProfile] | list[OperatorProfileV2]:
-    """The dataset's 6 operators under ``model``; each model has its own seed stream."""
-    if model not in OPERATOR_MODELS:
-        raise ConfigError(f"unknown operator model {model!r}; choose one of {', '.join(OPERATOR_MODELS)}")
-    key = [E.TASK_CODES[task], int(seed), 6] + ([] if model == "v1" else [int(model[1:])])
-    return OPERATOR_MODELS[model].make_operators(np.random.SeedSequence(key))
+def get_family(name: str) -> Family:
+    """The family named ``name`` (``a``, ``b``, ``c``)."""
+    if name not in FAMILIES:
+        names = list(FAMILIES)
+        raise ConfigError(f"--family must be {', '.join(names[:-1])} or {names[-1]}, got {name!r}")
+    return FAMILIES[name]
 
 
 class GenerationError(S2IError):
@@ -55,16 +52,17 @@ class GenerationError(S2IError):
 
 @dataclass(frozen=True)
 class DemoJob:
-    """One demo to record: ``profile`` None means the bare expert (reference set)."""
+    """One demo to record: ``profile`` is the family's operator (None in family A: the bare scripted expert)."""
 
     task: str
     seed: int
     demo_id: int
     role: int
     level: str
-    profile: OperatorProfile | OperatorProfileV2 | None
+    profile: Any
     images: bool
     max_attempts: int
+    family: Family = FAMILY_A
 
 
 @dataclass
@@ -113,7 +111,7 @@ class GenerationSummary:
     expert_path: Path | None = None
     expert_ground_truth: Path | None = None
     expert_names: list[str] = field(default_factory=list)
-    operator_model: str = DEFAULT_OPERATORS
+    operator_model: str = FAMILY_A.label
 
     @property
     def steps_per_s(self) -> float:
@@ -131,13 +129,13 @@ class GenerationSummary:
 
 # --- workers ------------------------------------------------------------------------------------
 
-_RUNNERS: dict[tuple[str, bool], EpisodeRunner] = {}
+_RUNNERS: dict[tuple[str, str, bool], EpisodeRunner] = {}
 
 
-def _runner(task: str, images: bool) -> EpisodeRunner:
-    key = (task, images)
+def _runner(family: Family, task: str, images: bool) -> EpisodeRunner:
+    key = (family.name, task, images)
     if key not in _RUNNERS:
-        _RUNNERS[key] = EpisodeRunner(task, images=images)
+        _RUNNERS[key] = EpisodeRunner(family, task, images=images)
     return _RUNNERS[key]
 
 
@@ -145,9 +143,10 @@ def record_demo(job: DemoJob) -> DemoResult:
     """Record tries of ``job`` until one succeeds (runs in a worker process or in-process)."""
     from s2i_eval.sim.cameras import camera_intrinsics
 
-    runner = _runner(job.task, job.images)
+    fam = job.family
+    runner = _runner(fam, job.task, job.images)
     for attempt in range(job.max_attempts):
-        rec = runner.run(demo_seed(job.task, job.seed, job.demo_id, attempt, job.role), job.profile)
+        rec = runner.run(fam.seed(job.task, job.seed, job.demo_id, attempt, job.role), job.profile).record
         if rec.success:
             cams = {}
             if job.images:
@@ -159,7 +158,7 @@ def record_demo(job: DemoJob) -> DemoResult:
             return DemoResult(f"demo_{job.demo_id}", job, rec, attempt + 1, cams)
     who = job.profile.name if job.profile else "the bare expert"
     raise GenerationError(
-        f"{job.task} demo_{job.demo_id} ({who}) failed {job.max_attempts} tries in a row; "
+        f"{job.task} family-{fam.name} demo_{job.demo_id} ({who}) failed {job.max_attempts} tries in a row; "
         "raise --max-attempts or report the seed and ID"
     )
 
@@ -195,13 +194,8 @@ def resolve_demo_ids(
     return task, np.arange(1, num_demos + 1)
 
 
-def default_expert_source(operators: str) -> str:
-    """Who records the reference set unless told: v2's ``better`` operators; v1 has only the script."""
-    return "scripted" if operators == "v1" else "operators"
-
-
-def check_reference_set(path: Path, operators: str, what: str) -> None:
-    """Refuse a reference set that this generator would not write for ``operators`` today.
+def check_reference_set(path: Path, what: str) -> None:
+    """Refuse a reference set that this generator would not write today (family A, its default expert source).
 
     Args:
         what: how to name the folder in the message (``"lift-10: DIR"``), which the user removes
@@ -212,36 +206,13 @@ def check_reference_set(path: Path, operators: str, what: str) -> None:
     with h5py.File(path, "r") as f:
         attrs = json.loads(f["data"].attrs.get("s2i_generator", "{}"))
     model, source = attrs.get("operator_model", "v1"), attrs.get("expert_source", "scripted")
-    want = default_expert_source(operators)
-    if (model, source) != (operators, want):
+    want = (FAMILY_A.label, FAMILY_A.expert_sources[0])
+    if (model, source) != want:
         raise ConfigError(
-            f"{what} was generated with operators {model} and expert demos by {source}, but operators {operators} "
-            f"now get expert demos by {want}; remove it to regenerate it (cells trained on the old data are refused "
-            "by their data digest)"
+            f"{what} was generated with operators {model} and expert demos by {source}, but the generator now "
+            f"writes operators {want[0]} with expert demos by {want[1]}; remove it to regenerate it (cells trained "
+            "on the old data are refused by their data digest)"
         )
-
-
-def _expert_profile(profiles: Sequence[Any], demo_id: int, source: str = "operators") -> OperatorProfileV2:
-    """The operator recording expert demo ``demo_id``, its mistakes off: a ``better`` operator
-    (``source="operators"``), or (``"all_levels"``) the operators of every level in turn: demos 1, 2,
-    3 by the first ``better``, ``okay`` and ``worse`` operator, 4, 5, 6 by the second ones.
-
-    Why not the bare scripted expert: the paper's expert demos D* are human demos of the same
-    task (robomimic MH in simulation), so they share the operators' style (pace, speed profile,
-    path curvature, tremor). Three demos of a noiseless, constant-speed script show none of it,
-    and a selector trained on them reads every operator's habits as mistakes (docs/log/selection.md,
-    "2026-12-16, Segment selection on v2 data" and "2026-12-16, Expert demos by the better
-    operators"). ``all_levels`` shows the selector every level's habits
-    without a mistake: it measures how much of the selector's false alarms is D*'s single style.
-    """
-    if source == "all_levels":
-        by_level = [[p for p in profiles if p.level == lv] for lv in LEVELS]
-        i = demo_id - 1
-        chosen = by_level[i % len(LEVELS)][(i // len(LEVELS)) % len(by_level[0])]
-    else:
-        better = [p for p in profiles if p.level == LEVELS[0]]
-        chosen = better[(demo_id - 1) % len(better)]
-    return dataclasses.replace(chosen, p_phase=0.0, p_regrasp=0.0)
 
 
 def expert_output_path(out: Path) -> Path:
@@ -269,6 +240,7 @@ class _Output:
     gt_attrs: dict[str, Any]
     gen_attrs: dict[str, Any]
     masks: bool
+    demo_attrs: dict[str, Any] = field(default_factory=dict)
     stats: dict[str, LevelStats] = field(default_factory=dict)
     names: list[str] = field(default_factory=list)
     steps: int = 0
@@ -279,8 +251,9 @@ def _write(outputs: list[_Output], jobs: list[tuple[int, DemoJob]], workers: int
     task, images = jobs[0][1].task, jobs[0][1].images
     args = env_args(task, images)
     dest = {(j.role, j.demo_id): k for k, j in jobs}
-    rendered = any(images for _, images in _RUNNERS)  # a GL context must not be forked
-    with job_pool(record_demo, workers, len(jobs), ordered=False, rendered=rendered) as run, \
+    rendered = any(images for _, _, images in _RUNNERS)  # a GL context must not be forked
+    # in job order: the same file every run
+    with job_pool(record_demo, workers, len(jobs), ordered=True, rendered=rendered) as run, \
             contextlib.ExitStack() as stack:
         writers = []
         for o in outputs:
@@ -288,7 +261,9 @@ def _write(outputs: list[_Output], jobs: list[tuple[int, DemoJob]], workers: int
             gt_tmp = stack.enter_context(atomic_path(ground_truth_path(o.path)))
             writers.append(MHWriter(tmp, gt_tmp, args, o.gt_attrs))
         try:
-            with ticker(len(jobs), f"{task} demos", progress, remaining=True) as advance:
+            fam = jobs[0][1].family
+            label = f"{task} demos" if fam is FAMILY_A else f"{task} family-{fam.name} demos"
+            with ticker(len(jobs), label, progress, remaining=True) as advance:
                 cameras_done = [False] * len(outputs)
                 for res in run([j for _, j in jobs]):
                     job, rec = res.job, res.record
@@ -298,6 +273,7 @@ def _write(outputs: list[_Output], jobs: list[tuple[int, DemoJob]], workers: int
                         "operator_id": job.profile.operator_id if job.profile else -1,
                         "operator_name": job.profile.name if job.profile else EXPERT_LEVEL,
                         "demo_id": job.demo_id, "attempts": res.attempts, "regressions": rec.regressions,
+                        **o.demo_attrs,
                     })
                     if res.cameras and not cameras_done[k]:
                         w.add_cameras(res.cameras)
@@ -325,8 +301,9 @@ def generate_dataset(
     task: str | None,
     num_demos: int | None = None,
     seed: int = 0,
-    out: Path | str = "sim.hdf5",
+    out: Path | str | None = None,
     *,
+    family: str = DEFAULT_FAMILY,
     subset: str | None = None,
     demo_ids: Sequence[int] | None = None,
     expert_demos: int = 0,
@@ -336,49 +313,56 @@ def generate_dataset(
     max_attempts: int = 20,
     overwrite: bool = False,
     progress: bool = False,
-    operators: str = DEFAULT_OPERATORS,
     expert_source: str | None = None,
 ) -> GenerationSummary:
     """Generate an MH-like dataset (and optionally an expert reference set); see :mod:`s2i_eval.sim.hdf5`.
 
     Args:
         task: ``lift``, ``can`` or ``square`` (implied by ``subset``).
-        num_demos: demos ``demo_1 .. demo_N``; levels/operators come from the MH-like pool.
+        num_demos: demos ``demo_1 .. demo_N``; family A takes levels/operators from the MH-like
+            pool, families B and C cycle the levels (default 30 = 10 per level).
         seed: dataset seed; with (task, ID) it fixes each demo.
-        out: the dataset path; its ground truth goes to ``OUT.gt.hdf5``.
-        subset: one of the paper's subsets (``lift-10``, ``can-30``, ...): only its IDs are made.
+        out: the dataset path (default ``sim.hdf5``, ``sim_b.hdf5``, ...); its ground truth goes
+            to ``OUT.gt.hdf5``.
+        family: the operator family, ``a`` (default) or the held-out test families ``b`` and ``c``.
+        subset: one of the paper's subsets (``lift-10``, ``can-30``, ...): only its IDs are made (family A).
         demo_ids: explicit demo IDs instead of ``num_demos``/``subset``.
         expert_demos: number of pure expert demos for the reference set (the paper uses 3); their
             start states come from a separate seed stream, disjoint from the mixed set's.
         expert_out: the reference set's path (default ``OUT_expert.hdf5``).
-        images: also render ``agentview_image`` and ``robot0_eye_in_hand_image`` (slow on a CPU).
+        images: also render ``agentview_image`` and ``robot0_eye_in_hand_image`` (slow on a CPU; family A).
         workers: processes (each holds its own simulator).
         max_attempts: tries per demo before giving up.
         overwrite: replace existing outputs.
         progress: show a progress bar on stderr.
-        operators: operator model, ``v2`` (default: operators own their motion and recoveries) or
-            ``v1`` (perturbations of the expert's commands; its output is unchanged by v2).
-        expert_source: who records the reference set: ``operators`` (v2's default: the two
+        expert_source: who records family A's reference set: ``operators`` (default: the two
             ``better`` operators, alternately, with their habits and without mistakes),
             ``all_levels`` (the operators of all three levels in turn, habits kept, mistakes off)
-            or ``scripted`` (the bare scripted expert; v1's default and only choice).
+            or ``scripted`` (the bare scripted expert). Families B and C have their own experts.
     """
+    fam = get_family(family)
+    if not fam.pool:
+        if subset is not None or images or expert_source is not None:
+            raise ConfigError(f"--family {fam.name} has no --subset, --images or --expert-source (its experts have "
+                              f"{fam.expert_note}); give --task and --num-demos")
+        if task is None:
+            raise ConfigError(f"--family {fam.name} needs --task (lift, can, square); it has no --subset")
+        if num_demos is None and demo_ids is None:
+            num_demos = 10 * len(fam.levels)
     task, ids = resolve_demo_ids(task, num_demos, subset, demo_ids)
-    if operators not in OPERATOR_MODELS:
-        raise ConfigError(f"--operators must be one of {', '.join(OPERATOR_MODELS)}, got {operators!r}")
+    task = E.task_spec(task).key
     if workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}")
     if expert_demos < 0:
         raise ConfigError(f"--expert-demos must be >= 0, got {expert_demos}")
     if max_attempts < 1:
         raise ConfigError(f"--max-attempts must be >= 1, got {max_attempts}")
-    expert_source = expert_source or default_expert_source(operators)
-    if expert_source not in EXPERT_SOURCES:
-        raise ConfigError(f"--expert-source must be one of {', '.join(EXPERT_SOURCES)}, got {expert_source!r}")
-    if expert_source != "scripted" and operators == "v1":
-        raise ConfigError(f"--expert-source {expert_source} needs --operators v2 (v1 operators have no habits "
-                          "apart from their mistakes); use --expert-source scripted")
-    out = check_output_path(Path(out), overwrite=overwrite)
+    if fam.expert_sources:
+        expert_source = expert_source or fam.expert_sources[0]
+        if expert_source not in fam.expert_sources:
+            raise ConfigError(f"--expert-source must be one of {', '.join(fam.expert_sources)}, got {expert_source!r}")
+    out = Path(out if out is not None else ("sim.hdf5" if fam.pool else f"sim_{fam.name}.hdf5"))
+    out = check_output_path(out, overwrite=overwrite)
     check_output_path(ground_truth_path(out), overwrite=overwrite)
     exp_path: Path | None = None
     if expert_demos:
@@ -387,43 +371,31 @@ def generate_dataset(
             raise ConfigError("--expert-out must differ from the dataset path")
         check_output_path(ground_truth_path(exp_path), overwrite=overwrite)
 
-    model = operators
-    profiles = operator_profiles(task, int(seed), model)
-    levels, op_ids = pool_assignment(task, ids)
-    jobs = [
-        DemoJob(task, int(seed), int(i), ROLE_MIXED, LEVELS[lv], profiles[op], images, max_attempts)
-        for i, lv, op in zip(ids, levels, op_ids)
-    ]
-    common = {
-        "task": task, "seed": int(seed), "kinds": list(OPERATOR_MODELS[model].KINDS), "levels": list(LEVELS),
-        "hold_steps": HOLD_STEPS, "low_fraction": LOW_FRACTION, "s2i_version": s2i.__version__,
-    }
-    if model != "v1":  # v1 files stay exactly as they were before v2 existed (no attribute means v1)
-        common["operator_model"] = model
-    t0 = time.perf_counter()
+    ops = fam.make_operators(task, int(seed))
+    if fam.pool:
+        levels, op_ids = pool_assignment(task, ids)
+        assigned = [(LEVELS[lv], ops[op]) for lv, op in zip(levels, op_ids)]
+    else:
+        by_id = [fam.level_of(int(i)) for i in ids]
+        assigned = [(lv, ops[OPERATORS_PER_LEVEL * fam.levels.index(lv) + k]) for lv, k in by_id]
+    expert_ops = [fam.expert_operator(ops, i, expert_source) for i in range(1, expert_demos + 1)]
+    jobs = [(0, DemoJob(task, int(seed), int(i), ROLE_MIXED, lv, op, images, max_attempts, fam))
+            for i, (lv, op) in zip(ids, assigned)]
+    jobs += [(1, DemoJob(task, int(seed), i, ROLE_EXPERT, fam.expert_level, op, images, max_attempts, fam))
+             for i, op in enumerate(expert_ops, start=1)]
     from s2i_eval.sim.experts import EXPERTS
 
-    phases = list(EXPERTS[task].phases)
-    gt_attrs = {**common, "phases": phases, "operators": [asdict(o) for o in profiles]}
-    gen_attrs = {"task": task, "seed": int(seed), "subset": subset, "num_demos": len(ids), "images": images,
-                 "hold_steps": HOLD_STEPS, "s2i_version": s2i.__version__, "role": "mixed"}
-    if model != "v1":
-        gen_attrs["operator_model"] = model
-    outputs = [_Output(out, gt_attrs, gen_attrs, masks=True)]
-    all_jobs = [(0, j) for j in jobs]
+    t0 = time.perf_counter()
+    info = FileInfo(fam, task, int(seed), subset, len(ids), expert_demos, images, list(EXPERTS[task].phases), ops,
+                    expert_ops, expert_source, HOLD_STEPS, LOW_FRACTION, s2i.__version__)
+    gt_mixed, gt_expert, gen_mixed, gen_expert, demo_attrs = fam.file_attrs(info)
+    outputs = [_Output(out, gt_mixed, gen_mixed, masks=True, demo_attrs=demo_attrs)]
     if exp_path is not None:
-        exp_attrs = {**gen_attrs, "num_demos": expert_demos, "subset": None, "role": "expert"}
-        if model != "v1":
-            exp_attrs["expert_source"] = expert_source
-        outputs.append(_Output(exp_path, {**gt_attrs, "operators": []}, exp_attrs, masks=False))
-        all_jobs += [(1, DemoJob(task, int(seed), i, ROLE_EXPERT, EXPERT_LEVEL,
-                                 _expert_profile(profiles, i, expert_source) if expert_source != "scripted" else None,
-                                 images, max_attempts))
-                     for i in range(1, expert_demos + 1)]
-    _write(outputs, all_jobs, workers, progress)
+        outputs.append(_Output(exp_path, gt_expert, gen_expert, masks=False, demo_attrs=demo_attrs))
+    _write(outputs, jobs, workers, progress)
     mixed = outputs[0]
     summary = GenerationSummary(task, int(seed), out, ground_truth_path(out), mixed.names, dict(mixed.stats),
-                                time.perf_counter() - t0, sum(o.steps for o in outputs), operator_model=model)
+                                time.perf_counter() - t0, sum(o.steps for o in outputs), operator_model=fam.label)
     if exp_path is not None:
         summary.levels[EXPERT_LEVEL] = outputs[1].stats[EXPERT_LEVEL]
         summary.expert_path, summary.expert_ground_truth = exp_path, ground_truth_path(exp_path)

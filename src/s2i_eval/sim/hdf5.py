@@ -45,7 +45,8 @@ import h5py
 import numpy as np
 
 from s2i.errors import ConfigError, DataError
-from s2i_eval.sim.operators import KINDS, LEVELS
+from s2i_eval.sim.families import LEVELS
+from s2i_eval.sim.family_a import KINDS
 from s2i_eval.sim.rollout import EpisodeRecord
 
 #: A segment is low quality when more than this share of its steps is flagged.

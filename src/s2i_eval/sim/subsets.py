@@ -29,7 +29,7 @@ import numpy as np
 
 from s2i.errors import ConfigError
 from s2i_eval.sim.env import TASK_CODES, task_spec
-from s2i_eval.sim.operators import LEVELS, OPERATORS_PER_LEVEL
+from s2i_eval.sim.families import LEVELS, OPERATORS_PER_LEVEL
 
 POOL_SIZE = 300
 

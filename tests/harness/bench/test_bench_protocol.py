@@ -45,10 +45,10 @@ def test_cells_are_seed_major_and_fingerprint_ignores_the_grid() -> None:
     assert [c.seed for c in cells[: len(p.settings) * len(p.methods)]] == [p.seeds[0]] * (len(p.settings) * len(p.methods))
     assert get_profile("quick", seeds=(5,), workers=1).fingerprint() == p.fingerprint()
     assert get_profile("quick", episodes=7).fingerprint() != p.fingerprint()
-    # v1 and v2 operators generate different data: their cells must never be mixed in one folder
-    assert get_profile("quick", operators="v1").fingerprint() != p.fingerprint()
-    with pytest.raises(ConfigError, match="operators"):
-        get_profile("quick", operators="v3")
+    # the operator model is not a field any more (only family A's data): a v2 profile's fingerprint never named it
+    assert p.fingerprint() == "58beb4ecdecd"
+    with pytest.raises(TypeError, match="operators"):
+        get_profile("quick", operators="v1")
 
 
 def _fake_runner(calls: list[Cell]):
@@ -335,14 +335,13 @@ def test_cell_workers_end_with_a_killed_benchmark(tmp_path: Path) -> None:
     pytest.fail("the worker outlived its killed parent")
 
 
-@pytest.mark.parametrize(("attrs", "operators", "ok"), [
-    ({"operator_model": "v2", "expert_source": "operators"}, "v2", True),
-    ({"operator_model": "v2"}, "v2", False),  # written before v2's experts were its better operators
-    ({}, "v1", True),  # v1 files carry neither attribute
-    ({}, "v2", False),
-    ({"operator_model": "v2", "expert_source": "operators"}, "v1", False),
+@pytest.mark.parametrize(("attrs", "ok"), [
+    ({"operator_model": "v2", "expert_source": "operators"}, True),
+    ({"operator_model": "v2"}, False),  # written before v2's experts were its better operators
+    ({}, False),  # v1 files carry neither attribute
+    ({"operator_model": "v2", "expert_source": "scripted"}, False),
 ])
-def test_a_reused_data_folder_must_match_the_generator(tmp_path: Path, attrs: dict, operators: str, ok: bool) -> None:
+def test_a_reused_data_folder_must_match_the_generator(tmp_path: Path, attrs: dict, ok: bool) -> None:
     import h5py
 
     from s2i_eval.sim.generate import check_reference_set
@@ -351,10 +350,10 @@ def test_a_reused_data_folder_must_match_the_generator(tmp_path: Path, attrs: di
     with h5py.File(expert, "w") as f:
         f.create_group("data").attrs["s2i_generator"] = json.dumps({"task": "lift", **attrs})
     if ok:
-        check_reference_set(expert, operators, "lift-10")
+        check_reference_set(expert, "lift-10")
     else:
         with pytest.raises(ConfigError, match="remove"):
-            check_reference_set(expert, operators, "lift-10")
+            check_reference_set(expert, "lift-10")
 
 
 def test_a_stopped_cell_resumes_with_the_checkpoints_its_trainer_saved(tmp_path: Path) -> None:

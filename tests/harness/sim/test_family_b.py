@@ -101,7 +101,9 @@ def test_operators_reproduce_and_differ_by_seed() -> None:
 @pytest.mark.slow
 def test_sim_runs_reproduce_and_flags_match_mistakes() -> None:
     pytest.importorskip("robosuite")
-    runner = B.RunnerB("lift")
+    from s2i_eval.sim.rollout import EpisodeRunner
+
+    runner = EpisodeRunner(B.FAMILY_SPEC_B, "lift")
     op = B.make_operators_b("lift", 0)[5]  # a worse operator
     r1 = runner.run(B.family_b_seed("lift", 0, 3, 0, 0), op)
     r2 = runner.run(B.family_b_seed("lift", 0, 3, 0, 0), op)
@@ -121,10 +123,10 @@ def test_sim_runs_reproduce_and_flags_match_mistakes() -> None:
 @pytest.mark.slow
 def test_generate_family_b_files(tmp_path: Path) -> None:
     pytest.importorskip("robosuite")
-    from s2i_eval.sim import load_ground_truth
+    from s2i_eval.sim import generate_dataset, load_ground_truth
 
     out = tmp_path / "b.hdf5"
-    s = B.generate_family_b("lift", 3, seed=2, out=out, expert_demos=1, workers=1)
+    s = generate_dataset("lift", 3, seed=2, out=out, family="b", expert_demos=1, workers=1)
     assert s.demo_names == ["demo_1", "demo_2", "demo_3"] and s.expert_names == ["demo_1"]
     gt = load_ground_truth(tmp_path / "b.gt.hdf5")
     assert gt.attrs["family"] == "b" and list(gt.kinds) == list(B.KINDS_B)

@@ -213,14 +213,18 @@ def test_validation_errors() -> None:
         C.OperatorModelC(replace(op, kind_weights=(1.0,)), np.random.default_rng(0), PHASES, 10)
     with pytest.raises(ConfigError, match="pace=0.0 \\(allowed"):
         C.OperatorModelC(replace(op, pace=0.0), np.random.default_rng(0), PHASES, 10)
+    from s2i_eval.sim.generate import generate_dataset
+
     with pytest.raises(ConfigError, match="needs --task"):
-        C.generate_family_c(None, 3)
+        generate_dataset(None, 3, family="c")
 
 
 @pytest.mark.slow
 def test_sim_runs_reproduce_and_flags_match_mistakes() -> None:
     pytest.importorskip("robosuite")
-    runner = C.RunnerC("lift")
+    from s2i_eval.sim.rollout import EpisodeRunner
+
+    runner = EpisodeRunner(C.FAMILY_SPEC_C, "lift")
     op = C.make_operators_c("lift", 0)[5]  # a worse operator
     r1 = runner.run(C.family_c_seed("lift", 0, 3, 0, 0), op)
     r2 = runner.run(C.family_c_seed("lift", 0, 3, 0, 0), op)
@@ -264,7 +268,9 @@ def test_generate_family_c_files(tmp_path: Path) -> None:
     egt = load_ground_truth(tmp_path / "c_expert.gt.hdf5")
     assert not egt["demo_1"].flags.any() and egt.attrs["operators"][0]["name"] == "C-expert"
     # the same inputs give the same data through the library entry point
-    s = C.generate_family_c("lift", 3, seed=2, out=tmp_path / "again.hdf5", workers=1)
+    from s2i_eval.sim import generate_dataset
+
+    s = generate_dataset("lift", 3, seed=2, out=tmp_path / "again.hdf5", family="c", workers=1)
     assert s.operator_model == "family-c"
     with h5py.File(out, "r") as a, h5py.File(tmp_path / "again.hdf5", "r") as b:
         for name in ("demo_1", "demo_3"):

@@ -102,10 +102,10 @@ def test_replay_matches(lift_data: Path) -> None:
 
 
 def test_demo_is_deterministic_in_task_seed_id() -> None:
+    from s2i_eval.sim.family_a import operator_profiles
     from s2i_eval.sim.generate import DemoJob, record_demo
-    from s2i_eval.sim.operators import make_operators
 
-    op = make_operators(np.random.SeedSequence(0))[5]
+    op = operator_profiles("lift", 0)[5]
     job = DemoJob("lift", 0, 7, 0, "worse", op, False, 5)
     a, b = record_demo(job), record_demo(job)
     assert np.array_equal(a.record.actions, b.record.actions) and np.array_equal(a.record.flags, b.record.flags)

@@ -1,13 +1,14 @@
-"""Operator model v2: the operator, not the expert, owns its motion and its recoveries.
+"""Operator family A (the default; operator model "v2", as its files record it): the operator,
+not the expert, owns its motion and its recoveries.
 
-Why a second model: in v1 (:mod:`s2i_eval.sim.operators`) a mistake perturbs the commanded
-action of a closed-loop expert, which then steers back from wherever the robot ended
-up. That is noise injection with expert recovery (DART), which makes behaviour cloning *more*
-robust: BC-RNN trained on v1's ``worse`` demos did at least as well as on its ``better`` ones.
-Human operators of low skill differ (Mandlekar et al. 2021, "What Matters in Learning from
-Offline Human Demonstrations", robomimic's MH study: policies trained on their data are worse,
-most on the harder tasks): their recoveries are themselves slow and overshooting, they pause
-mid-motion, they regrasp, and each has a consistent personal way of moving.
+Why this model: the first one (v1, removed; its results stay in docs/log with the commit that
+made them) perturbed the commanded action of a closed-loop expert, which then steered back from
+wherever the robot ended up. That is noise injection with expert recovery (DART), which makes
+behaviour cloning *more* robust: BC-RNN trained on v1's ``worse`` demos did at least as well as
+on its ``better`` ones. Human operators of low skill differ (Mandlekar et al. 2021, "What Matters
+in Learning from Offline Human Demonstrations", robomimic's MH study: policies trained on their
+data are worse, most on the harder tasks): their recoveries are themselves slow and overshooting,
+they pause mid-motion, they regrasp, and each has a consistent personal way of moving.
 
 Here each operator drives the arm itself in every free-space phase (approach, lift, transport,
 retreat, ...): it reads the expert's *target* when the phase starts and moves there open-loop
@@ -37,15 +38,19 @@ curvature of the path, a small tremor.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Callable, Sequence
+import dataclasses
+from dataclasses import asdict, dataclass
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from s2i_eval.sim.operators import GRASP_PHASE, LEVELS, OPERATORS_PER_LEVEL, StepContext, smooth_noise
+from s2i_eval.sim import env as E
+from s2i_eval.sim.families import LEVELS, OPERATORS_PER_LEVEL, Family, FileInfo
 
 KINDS: tuple[str, ...] = ("none", "pause", "overshoot", "correction", "regrasp")
 KIND_CODE = {k: i for i, k in enumerate(KINDS)}
+#: The phase in which a regrasp can happen (every expert has one).
+GRASP_PHASE = "descend"
 #: Kinds a phase can be given (regrasps are drawn separately, at the grasp).
 PHASE_KINDS: tuple[str, ...] = ("pause", "overshoot", "correction")
 
@@ -88,7 +93,7 @@ class OperatorProfileV2:
     """One simulated teleoperator of model v2: habits drawn once, the same in all its demos.
 
     Attributes:
-        operator_id, name, level: as in v1 (ids 0..5, ordered better, okay, worse).
+        operator_id, name, level: ids 0..5, ordered better, okay, worse; names ``<level>_<j>``.
         speed: peak speed of its own moves (action units; 1.0 ~ 1 cm/step).
         shape: blend of its speed profile, 0 = constant speed, 1 = minimum jerk (:func:`time_scaling`).
         tremor: std of the hand tremor (action units; unflagged).
@@ -155,6 +160,34 @@ def make_operators(seed: np.random.SeedSequence) -> list[OperatorProfileV2]:
                 p_regrasp=u("p_regrasp", h), max_regrasps=int(h["max_regrasps"]),
             ))
     return ops
+
+
+def smooth_noise(rng: np.random.Generator, n: int, dim: int, corr_steps: float) -> np.ndarray:
+    """(n, dim) zero-mean, unit-std noise correlated over ~``corr_steps`` steps (Hann-filtered white)."""
+    half = max(1, int(round(corr_steps)))
+    w = np.hanning(2 * half + 3)[1:-1]
+    w /= np.sqrt(np.sum(w**2))  # unit output variance for unit-variance white input
+    white = rng.standard_normal((n + len(w) - 1, dim))
+    return np.stack([np.convolve(white[:, d], w, mode="valid") for d in range(dim)], axis=1)
+
+
+@dataclass
+class StepContext:
+    """What the operator may look at: the expert's command and the arm's state this step.
+
+    Attributes:
+        action: (7,) the expert's action.
+        target: (3,) the expert's current target.
+        eef_pos: (3,) grip-site position.
+        phase: the expert's phase name.
+        miss_offset: callable returning a (3,) offset that makes a grasp miss (expert-specific).
+    """
+
+    action: np.ndarray
+    target: np.ndarray
+    eef_pos: np.ndarray
+    phase: str
+    miss_offset: Callable[[np.random.Generator], np.ndarray]
 
 
 def time_scaling(n: int, shape: float = 1.0) -> np.ndarray:
@@ -350,8 +383,8 @@ class OperatorModelV2:
     """One v2 operator teleoperating one episode (build a new one per episode; it holds the rng).
 
     Args:
-        profile: the operator's habits (``None`` is not accepted: the bare expert uses v1's
-            pass-through model).
+        profile: the operator's habits (``None`` is not accepted: the bare expert is
+            :class:`ScriptedOperator`).
         rng: the episode's generator for every random choice of this operator.
         phases, protected, delicate: the expert's phase names and phase classes.
         max_steps: episode step limit (length of the pre-drawn tremor).
@@ -450,3 +483,83 @@ class OperatorModelV2:
         out[:6] = np.clip(out[:6], -1.0, 1.0)
         out[6] = np.clip(out[6], -1.0, 1.0)
         return out, kind
+
+
+class ScriptedOperator:
+    """The bare scripted expert (``--expert-source scripted``): its commands, clipped to [-1, 1]."""
+
+    def command(self, expert_action: np.ndarray, ctx: StepContext) -> tuple[np.ndarray, int]:
+        a = np.asarray(expert_action, dtype=float).copy()
+        a[:3] += 0.0  # no tremor (as before: -0.0 becomes 0.0)
+        a[:6] = np.clip(a[:6], -1.0, 1.0)
+        return a, 0
+
+
+# --- the family ---------------------------------------------------------------------------------
+
+#: Who records the expert reference set (``--expert-source``), the default first; see :func:`expert_profile`.
+EXPERT_SOURCES = ("operators", "all_levels", "scripted")
+#: The operator model these files name (``operator_model``); the operators' seed stream is its number.
+MODEL = "v2"
+
+
+def operator_profiles(task: str, seed: int) -> list[OperatorProfileV2]:
+    """The dataset's 6 operators, fixed by (task, seed)."""
+    return make_operators(np.random.SeedSequence([E.TASK_CODES[E.task_spec(task).key], int(seed), 6, 2]))
+
+
+def expert_profile(profiles: Sequence[Any], demo_id: int, source: str | None = "operators") -> OperatorProfileV2 | None:
+    """The operator recording expert demo ``demo_id``, its mistakes off: a ``better`` operator
+    (``source="operators"``), or (``"all_levels"``) the operators of every level in turn: demos 1, 2,
+    3 by the first ``better``, ``okay`` and ``worse`` operator, 4, 5, 6 by the second ones; None
+    (the bare scripted expert) for ``"scripted"``.
+
+    Why not the bare scripted expert by default: the paper's expert demos D* are human demos of the
+    same task (robomimic MH in simulation), so they share the operators' style (pace, speed profile,
+    path curvature, tremor). Three demos of a noiseless, constant-speed script show none of it,
+    and a selector trained on them reads every operator's habits as mistakes (docs/log/selection.md,
+    "2026-12-16, Segment selection on v2 data" and "2026-12-16, Expert demos by the better
+    operators"). ``all_levels`` shows the selector every level's habits
+    without a mistake: it measures how much of the selector's false alarms is D*'s single style.
+    """
+    if source == "scripted":
+        return None
+    if source == "all_levels":
+        by_level = [[p for p in profiles if p.level == lv] for lv in LEVELS]
+        i = demo_id - 1
+        chosen = by_level[i % len(LEVELS)][(i // len(LEVELS)) % len(by_level[0])]
+    else:
+        better = [p for p in profiles if p.level == LEVELS[0]]
+        chosen = better[(demo_id - 1) % len(better)]
+    return dataclasses.replace(chosen, p_phase=0.0, p_regrasp=0.0)
+
+
+def start(profile: OperatorProfileV2 | None, rng: np.random.Generator, expert: Any,
+          max_steps: int) -> OperatorModelV2 | ScriptedOperator:
+    if profile is None:
+        return ScriptedOperator()
+    return OperatorModelV2(profile, rng, expert.phases, expert.protected, expert.delicate, max_steps)
+
+
+def step(model: OperatorModelV2 | ScriptedOperator, cmd: Any, env: Any, expert: Any) -> tuple:
+    ctx = StepContext(cmd.action, cmd.target, E.eef_pos(env), expert.phase_name, expert.miss_offset)
+    a, kind = model.command(cmd.action, ctx)
+    return a, None, kind, None
+
+
+def file_attrs(info: FileInfo) -> tuple[dict, dict, dict, dict, dict]:
+    """Family A's file attributes (``operator_model``, ``expert_source``; no ``family``)."""
+    common = {"task": info.task, "seed": info.seed, "kinds": list(KINDS), "levels": list(LEVELS),
+              "hold_steps": info.hold_steps, "low_fraction": info.low_fraction, "s2i_version": info.version,
+              "operator_model": MODEL}
+    gt_mixed = {**common, "phases": info.phases, "operators": [asdict(o) for o in info.operators]}
+    gen_mixed = {"task": info.task, "seed": info.seed, "subset": info.subset, "num_demos": info.num_demos,
+                 "images": info.images, "hold_steps": info.hold_steps, "s2i_version": info.version, "role": "mixed",
+                 "operator_model": MODEL}
+    gen_expert = {**gen_mixed, "num_demos": info.expert_demos, "subset": None, "role": "expert",
+                  "expert_source": info.expert_source}
+    return gt_mixed, {**gt_mixed, "operators": []}, gen_mixed, gen_expert, {}
+
+
+FAMILY_A = Family("a", MODEL, None, KINDS, operator_profiles, expert_profile, start, step, file_attrs, pool=True,
+                  expert_sources=EXPERT_SOURCES, expert_note="the better operators' habits, no mistakes")

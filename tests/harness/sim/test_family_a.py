@@ -1,4 +1,4 @@
-"""Operator model v2 on a kinematic stand-in for the arm (no simulator): fast and exact.
+"""Family A's operators (operator model v2) on a kinematic stand-in for the arm (no simulator): fast and exact.
 
 The stand-in arm moves ``STEP_M * action`` per step; its "expert" is a clipped proportional servo
 to a fixed target, switching from ``approach`` to ``descend`` when it is within 1.2 cm (as the
@@ -11,15 +11,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from s2i_eval.sim.operators import LEVELS, StepContext
-from s2i_eval.sim.operators_v2 import (
+from s2i_eval.sim import LEVELS
+from s2i_eval.sim.family_a import (
     KIND_CODE,
     KINDS,
     LEVEL_HABITS,
     STEP_M,
     OperatorModelV2,
+    ScriptedOperator,
+    StepContext,
     make_operators,
     plan_path,
+    smooth_noise,
     time_scaling,
 )
 
@@ -180,3 +183,21 @@ def test_same_seed_same_actions() -> None:
     assert np.array_equal(a[1], b[1]) and np.array_equal(a[3], b[3])
     c = run_toy(op, 8)
     assert not np.array_equal(a[1], c[1])
+
+
+def test_smooth_noise_is_unit_std_and_correlated() -> None:
+    x = smooth_noise(np.random.default_rng(0), 20000, 2, 8)
+    assert x.shape == (20000, 2)
+    assert np.allclose(x.std(axis=0), 1.0, atol=0.05)
+    lag1 = np.corrcoef(x[:-1, 0], x[1:, 0])[0, 1]
+    assert lag1 > 0.8
+
+
+def test_scripted_operator_passes_the_expert_through() -> None:
+    op = ScriptedOperator()
+    a = np.array([0.3, -0.2, 0.1, 0.0, 0.0, 0.05, -1.0])
+    for _ in range(20):
+        out, kind = op.command(a, StepContext(a, TARGET, START, "approach", lambda r: np.zeros(3)))
+        assert kind == 0 and np.array_equal(out, a)
+    out, _ = op.command(np.array([2.0, -0.0, 0.0, 0.0, 0.0, -3.0, 1.0]), StepContext(a, TARGET, START, "approach", None))
+    assert np.array_equal(out, [1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 1.0]) and not np.signbit(out[1])
