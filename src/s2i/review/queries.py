@@ -75,10 +75,9 @@ def next_queries(run_dir: Path | str, n: int) -> list[dict]:
     out = []
     for i, d, m in zip(picks, dist, dens):
         s = segs[i]
-        vote = "high" if s["quality"] == 1 else "low"
         out.append({"demo": s["demo"], "start": s["start"], "end": s["end"], "score": s["score"],
-                    "reason": f"far from every reference and label (distance {d:.2f}), like {m:.1f} other segments "
-                              f"(density); the vote says {vote} ({s['score']:.2f})"})
+                    "reason": f"far from every reference and label (distance {d:.2f}), and like {m:.1f} other "
+                              "segments (density)"})
     return out
 
 

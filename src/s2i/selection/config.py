@@ -162,7 +162,7 @@ class SelectionConfig:
             ours, not in the paper): each score becomes clip(s - lambda (r / r*_phase - 1), 0, 1),
             r the segment path's roughness and r*_phase the roughest expert segment of its
             gripper phase. 0 = the paper's vote alone. Default 1: chosen on family A, then
-            tested on families B, v1 and C (docs/results.md, "Selection accuracy on the
+            tested on the held-out families (docs/results.md, "Selection accuracy on the
             simulated operator families").
         self_training: tau of self-training (ours, not in the paper; ``SegmentSelector.fit``'s
             ``unlabeled``): None = off (default). When set, the model fitted on the experts scores
