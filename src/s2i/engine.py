@@ -163,8 +163,10 @@ _STATE: tuple[EpisodeWork, DatasetReader, "SegmentSelector | None"] | None = Non
 def _init_worker(work: EpisodeWork) -> None:
     """Set a worker up once: its own read-only view of the dataset and its own copy of the model."""
     global _STATE
-    # Ctrl-C reaches the whole process group: the main process alone handles it (it stops the pool).
+    # Ctrl-C and a hangup reach the whole process group: the main process alone handles them (it
+    # stops the pool).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
     reader = open_dataset(work.path, work.format, work.keys)
     _STATE = (work, reader, None if work.model is None else _load_selector(work.model))
 

@@ -151,7 +151,7 @@ def run(
     """Run S2I on ``mixed`` and write the processed dataset to ``out``.
 
     Dataset and run folder are written to a hidden staging folder beside ``out`` and moved
-    into place together at the end (both or neither, SIGINT/SIGTERM held back meanwhile); any
+    into place together at the end (both or neither, SIGINT/SIGTERM/SIGHUP held back meanwhile); any
     failure or interrupt removes the staging folder. Every input demo is loaded (validated)
     before training, so bad data fails at once.
 

@@ -294,6 +294,34 @@ def test_sigterm_raises_in_the_cli_process_only(tmp_path):
     assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
 
 
+def test_sighup_raises_like_sigterm_unless_it_was_ignored():
+    # A closed terminal or a dropped ssh connection: the same cleanup as SIGTERM, exit 129; under
+    # nohup (SIGHUP ignored at start) a hangup must stay harmless.
+    import signal
+    import time
+
+    from s2i.io import Terminated, deferred_signals, sigterm_raises
+
+    old = signal.getsignal(signal.SIGHUP)
+    try:
+        signal.signal(signal.SIGHUP, signal.SIG_DFL)
+        with sigterm_raises(), pytest.raises(Terminated) as caught:
+            with deferred_signals():
+                os.kill(os.getpid(), signal.SIGHUP)
+                time.sleep(0.2)  # held back until the step is done
+            time.sleep(5)
+        assert caught.value.signum == signal.SIGHUP
+        assert signal.getsignal(signal.SIGHUP) == signal.SIG_DFL
+        signal.signal(signal.SIGHUP, signal.SIG_IGN)
+        with sigterm_raises():
+            assert signal.getsignal(signal.SIGHUP) == signal.SIG_IGN
+            os.kill(os.getpid(), signal.SIGHUP)
+            time.sleep(0.2)
+        assert signal.getsignal(signal.SIGHUP) == signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGHUP, old)
+
+
 def test_deferred_signals_hold_an_interrupt_until_the_step_is_done():
     import signal
     import time

@@ -265,6 +265,7 @@ def _interrupted_run(tmp_path, work, mixed, expert, phase, sig, extra=()):
 @pytest.mark.parametrize("phase, sig", [
     ("training", signal.SIGTERM), ("episodes", signal.SIGTERM), ("write", signal.SIGTERM),
     ("before-commit", signal.SIGTERM), ("training", signal.SIGINT), ("write", signal.SIGINT),
+    ("write", signal.SIGHUP), ("before-commit", signal.SIGHUP),  # a closed terminal, a dropped ssh connection
 ])
 def test_an_interrupt_leaves_nothing_behind(tmp_path, data, phase, sig):
     work, mixed, expert = data

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import signal
 import warnings
@@ -35,8 +36,9 @@ def handle_errors(fn: F) -> F:
     """Wrap a command: an :class:`S2IError` prints ``error: <message>`` on stderr and exits 2;
     an :class:`S2IWarning` prints ``warning: <message>`` and the command goes on.
 
-    SIGTERM is handled like SIGINT: it raises in the command, so every cleanup of temporaries
-    runs, and the command exits 128 + the signal number (130 for SIGINT, 143 for SIGTERM).
+    SIGTERM and SIGHUP are handled like SIGINT: they raise in the command, so every cleanup of
+    temporaries runs, and the command exits 128 + the signal number (130 for SIGINT, 143 for
+    SIGTERM, 129 for SIGHUP).
     """
 
     @functools.wraps(fn)
@@ -49,8 +51,9 @@ def handle_errors(fn: F) -> F:
                     return fn(*args, **kwargs)
             except KeyboardInterrupt as exc:
                 signum = exc.signum if isinstance(exc, Terminated) else signal.SIGINT
-                typer.echo(f"error: interrupted by {signal.Signals(signum).name}; s2i stopped and removed its "
-                           "temporary files", err=True)
+                with contextlib.suppress(OSError):  # after SIGHUP the terminal may be gone
+                    typer.echo(f"error: interrupted by {signal.Signals(signum).name}; s2i stopped and removed its "
+                               "temporary files", err=True)
                 raise typer.Exit(code=128 + int(signum)) from None
             except S2IError as exc:
                 typer.echo(f"error: {one_line(exc)}", err=True)

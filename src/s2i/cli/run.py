@@ -79,7 +79,7 @@ def run(
 
     The run folder ``<OUT stem>_s2i/`` beside OUT holds summary.json, demo_scores.csv,
     representations.npz, model.pt and report/index.html. OUT and the run folder appear together
-    at the end, or (after an error, Ctrl-C or SIGTERM) neither does.
+    at the end, or (after an error, Ctrl-C, SIGTERM or SIGHUP) neither does.
     """
     try:
         from s2i.selection import SelectionConfig

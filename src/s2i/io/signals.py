@@ -1,9 +1,10 @@
-"""SIGTERM handled like SIGINT, and short steps that an interrupt must not split.
+"""SIGTERM and SIGHUP handled like SIGINT, and short steps that an interrupt must not split.
 
-The CLI turns SIGTERM into :class:`Terminated` (a ``KeyboardInterrupt``), so the same cleanup
-that Ctrl-C runs (every ``finally`` and ``except BaseException`` that removes a temporary) also
-runs when a job scheduler or ``kill`` stops s2i. :func:`deferred_signals` holds both signals back
-while a commit or a cleanup runs, then delivers them.
+The CLI turns SIGTERM and SIGHUP into :class:`Terminated` (a ``KeyboardInterrupt``), so the same
+cleanup that Ctrl-C runs (every ``finally`` and ``except BaseException`` that removes a temporary)
+also runs when a job scheduler or ``kill`` stops s2i, or its terminal closes (a dropped ssh
+connection). A SIGHUP that is ignored when s2i starts (``nohup``) stays ignored.
+:func:`deferred_signals` holds these signals back while a commit or a cleanup runs, then delivers them.
 """
 
 from __future__ import annotations
@@ -14,11 +15,13 @@ import signal
 import threading
 from typing import Iterator
 
-_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+#: The signals :func:`sigterm_raises` turns into :class:`Terminated`.
+_TERMINATING = (signal.SIGTERM, signal.SIGHUP)
 
 
 class Terminated(KeyboardInterrupt):
-    """Raised in the main thread when SIGTERM arrives (see :func:`sigterm_raises`)."""
+    """Raised in the main thread when SIGTERM or SIGHUP arrives (see :func:`sigterm_raises`)."""
 
     def __init__(self, signum: int = signal.SIGTERM) -> None:
         super().__init__(signal.Signals(signum).name)
@@ -33,8 +36,9 @@ def _default_in_child() -> None:
     # A forked worker (e.g. the multiprocessing pool of `s2i sim generate`) would inherit the
     # handler; there SIGTERM keeps its default meaning, so Pool.terminate() ends workers at once,
     # even one blocked in C code where a Python handler would never run (it hung a pool before).
-    if signal.getsignal(signal.SIGTERM) is _raise_terminated:
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    for s in _TERMINATING:
+        if signal.getsignal(s) is _raise_terminated:
+            signal.signal(s, signal.SIG_DFL)
 
 
 os.register_at_fork(after_in_child=_default_in_child)
@@ -46,20 +50,25 @@ def _main_thread() -> bool:
 
 @contextlib.contextmanager
 def sigterm_raises() -> Iterator[None]:
-    """While inside, SIGTERM raises :class:`Terminated` (cleanup runs) instead of killing at once."""
+    """While inside, SIGTERM and SIGHUP raise :class:`Terminated` (cleanup runs) instead of killing
+    at once; an ignored SIGHUP (``nohup``) stays ignored."""
     if not _main_thread():  # signal handlers can only be set from the main thread
         yield
         return
-    old = signal.signal(signal.SIGTERM, _raise_terminated)
+    old = {s: signal.getsignal(s) for s in _TERMINATING}
+    for s in _TERMINATING:
+        if old[s] is not signal.SIG_IGN or s == signal.SIGTERM:
+            signal.signal(s, _raise_terminated)
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, signal.SIG_DFL if old is None else old)
+        for s, handler in old.items():
+            signal.signal(s, signal.SIG_DFL if handler is None else handler)
 
 
 @contextlib.contextmanager
 def deferred_signals() -> Iterator[None]:
-    """Run the body with SIGINT and SIGTERM held back; deliver the first one afterwards.
+    """Run the body with SIGINT, SIGTERM and SIGHUP held back; deliver the first one afterwards.
 
     A Python-level deferral rather than ``pthread_sigmask``: the interpreter runs handlers in
     the main thread whichever thread the kernel picked, so a handler swap covers every thread.
