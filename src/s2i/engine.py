@@ -23,6 +23,7 @@ import math
 import multiprocessing as mp
 import os
 import signal
+import threading
 from collections import deque
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -32,6 +33,7 @@ from typing import TYPE_CHECKING, Iterator, Sequence
 from s2i.annotate import EpisodeResult, EpisodeWork, process_episode
 from s2i.errors import ConfigError, WorkerError
 from s2i.formats import DatasetReader, open_dataset
+from s2i.io.lifetime import Reaper, die_with_parent
 from s2i.progress import ticker
 
 if TYPE_CHECKING:
@@ -160,9 +162,14 @@ def _load_selector(path: str) -> "SegmentSelector":
 _STATE: tuple[EpisodeWork, DatasetReader, "SegmentSelector | None"] | None = None
 
 
-def _init_worker(work: EpisodeWork) -> None:
-    """Set a worker up once: its own read-only view of the dataset and its own copy of the model."""
+def _init_worker(work: EpisodeWork, parent: int, main_thread: bool = True) -> None:
+    """Set a worker up once: its own read-only view of the dataset and its own copy of the model.
+
+    The worker ends with its parent (pid ``parent``), even one killed with SIGKILL (the OOM
+    killer): it must not go on holding the caller's pipes (:func:`s2i.io.lifetime.die_with_parent`).
+    """
     global _STATE
+    die_with_parent(parent, kernel=main_thread)
     # Ctrl-C and a hangup reach the whole process group: the main process alone handles them (it
     # stops the pool).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -181,15 +188,29 @@ def run_shard(names: list[str]) -> list[EpisodeResult]:
 
 def _in_pool(work, names, workers, description, progress) -> Iterator[EpisodeResult]:
     parts = shards(names, workers)
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(parts)), mp_context=mp.get_context("spawn"),
-                               initializer=_init_worker, initargs=(work,))
+    # The workers end with this process even when it is killed (SIGKILL): the reaper kills them,
+    # and each one set up watches its parent (:mod:`s2i.io.lifetime`).
+    reaper = Reaper()
+    try:
+        pool = ProcessPoolExecutor(max_workers=min(workers, len(parts)), mp_context=mp.get_context("spawn"),
+                                   initializer=_init_worker,
+                                   initargs=(work, os.getpid(), threading.current_thread() is threading.main_thread()))
+    except BaseException:
+        reaper.close()
+        raise
+
+    def submit(part: list[str]) -> Future:
+        future = pool.submit(run_shard, part)
+        reaper.watch(p.pid for p in list((pool._processes or {}).values()))  # the workers it started
+        return future
+
     pending: deque[tuple[list[str], Future]] = deque()
     todo = iter(parts)
     ok = False
     try:
         with ticker(len(names), description, progress) as advance:
             for part in todo:
-                pending.append((part, pool.submit(run_shard, part)))
+                pending.append((part, submit(part)))
                 if len(pending) >= 2 * workers:
                     break
             while pending:
@@ -198,7 +219,7 @@ def _in_pool(work, names, workers, description, progress) -> Iterator[EpisodeRes
                 pending.popleft()
                 nxt = next(todo, None)
                 if nxt is not None:
-                    pending.append((nxt, pool.submit(run_shard, nxt)))
+                    pending.append((nxt, submit(nxt)))
                 for res in results:
                     yield res
                 advance(len(part))
@@ -211,10 +232,13 @@ def _in_pool(work, names, workers, description, progress) -> Iterator[EpisodeRes
             "(each holds its own copy of the model and one shard of episodes)"
         ) from None
     finally:
-        if ok:
-            pool.shutdown(wait=True)
-        else:  # an error, an interrupt or an abandoned generator: stop the workers now
-            _stop(pool)
+        try:
+            if ok:
+                pool.shutdown(wait=True)
+            else:  # an error, an interrupt or an abandoned generator: stop the workers now
+                _stop(pool)
+        finally:
+            reaper.close()
 
 
 def _stop(pool: ProcessPoolExecutor) -> None:

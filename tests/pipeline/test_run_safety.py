@@ -8,6 +8,7 @@ before the final commit and inside it.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -366,3 +367,91 @@ def test_a_run_folder_of_s2i_0_1_counts_as_ours_but_not_with_a_foreign_file(tmp_
     (old / "notes.txt").unlink()
     (old / "summary.json").write_text(json.dumps({"anything": 1}))
     assert not is_run_dir(old)
+
+
+# -- nothing outlives a killed run, and a rerun after a kill finds nothing in its way ------------
+
+
+def _proc_stat(pid: int) -> list[str] | None:
+    """Fields 3 on of /proc/<pid>/stat (state, ppid, ...); None when there is no such process."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+
+
+def _alive(pid: int) -> bool:
+    st = _proc_stat(pid)
+    return st is not None and st[0] not in ("Z", "X")
+
+
+def _descendants(pid: int) -> set[int]:
+    parents: dict[int, list[int]] = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit() and (st := _proc_stat(int(entry))) is not None:
+            parents.setdefault(int(st[1]), []).append(int(entry))
+    found, todo = set(), [pid]
+    while todo:
+        for child in parents.get(todo.pop(), []):
+            if child not in found:
+                found.add(child)
+                todo.append(child)
+    return found
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode("utf-8", "replace")
+    except OSError:
+        return ""
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="walks the process tree through /proc")
+def test_no_process_outlives_a_killed_run(tmp_path, data):
+    # SIGKILL (the OOM killer) cannot be caught: the worker processes and multiprocessing's resource
+    # tracker must end by themselves, and let go of the caller's pipes, within 5 s.
+    work, mixed, expert = data
+    mixed = make_robomimic(work / "bigger.hdf5", n=24, length=60, seed=3)
+    cmd = [sys.executable, "-c", "from s2i.cli.main import app; app()", "run", str(mixed), "--expert", str(expert),
+           "-o", str(work / "clean.hdf5"), "--workers", "2", *FAST]
+    proc = subprocess.Popen(cmd, env={**os.environ, "PYTHONPATH": str(SRC)}, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    family: set[int] = set()
+    try:
+        # The first pool checks the inputs; the second, which annotates, loads torch and the model
+        # and holds its workers for seconds: kill the run 1 s into it.
+        deadline, workers, pools, since = time.monotonic() + 240, set(), [], 0.0
+        while True:
+            if proc.poll() is not None or time.monotonic() > deadline:
+                proc.kill()
+                pytest.fail(f"no second pool of two workers seen for 1 s: {proc.communicate()}")
+            family = _descendants(proc.pid)
+            now = {p for p in family if "spawn_main" in _cmdline(p)}
+            if now and pools and now & pools[-1]:
+                pools[-1] |= now
+            elif now and not now & set().union(*pools):
+                pools.append(set(now))
+            if len(now) < 2 or not workers <= now:
+                workers, since = now, time.monotonic()
+            elif len(pools) >= 2 and now <= pools[-1] and time.monotonic() - since > 1.0:
+                break
+            time.sleep(0.02)
+        proc.kill()
+        t0 = time.monotonic()
+        try:
+            proc.communicate(timeout=5)  # returns once every holder of the pipes has closed them
+        except subprocess.TimeoutExpired:
+            left = {p: _cmdline(p) for p in family if _alive(p)}
+            pytest.fail(f"the pipes were still held 5 s after the main process was killed, by {left}")
+        while any(_alive(p) for p in family) and time.monotonic() - t0 < 5:
+            time.sleep(0.05)
+        assert not [p for p in family if _alive(p)], {p: _cmdline(p) for p in family if _alive(p)}
+    finally:
+        for p in family | {proc.pid}:
+            if _alive(p):
+                with contextlib.suppress(OSError):
+                    os.kill(p, signal.SIGKILL)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=30)
