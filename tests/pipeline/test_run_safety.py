@@ -455,3 +455,21 @@ def test_no_process_outlives_a_killed_run(tmp_path, data):
         if proc.poll() is None:
             proc.kill()
             proc.wait(timeout=30)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("phase", ["write", "before-commit"])
+def test_a_rerun_after_a_sigkill_succeeds_and_leaves_no_hidden_file(tmp_path, data, phase):
+    # Killed while the dataset was written (a partial .tmp) or just before the commit (a staging
+    # folder holding the finished outputs): the lock files name a dead process, and the rerun
+    # removes what that process left, and nothing else.
+    work, mixed, expert = data
+    (work / "notes.txt").write_text("mine")
+    (work / ".clean.hdf5.bak").write_text("mine too")
+    rc, err = _interrupted_run(tmp_path, work, mixed, expert, phase, signal.SIGKILL)
+    assert rc == -signal.SIGKILL, err
+    left = set(listing(work)) - {"expert.hdf5", "mixed.hdf5", "notes.txt", ".clean.hdf5.bak"}
+    assert ".clean.hdf5.s2i-lock" in left and any(n.endswith(".s2i-tmp") for n in left), left
+    r = run(mixed, "--expert", expert, "-o", work / "clean.hdf5", *FAST)
+    assert r.exit_code == 0, r.output
+    assert listing(work) == [".clean.hdf5.bak", "clean.hdf5", "clean_s2i", "expert.hdf5", "mixed.hdf5", "notes.txt"]

@@ -11,7 +11,9 @@ what it had already moved when a later move fails.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
+import re
 import shutil
 import socket
 import sys
@@ -21,6 +23,7 @@ from pathlib import Path
 from typing import Callable, Iterator, Sequence
 
 from s2i.errors import OutputError
+from s2i.io.lifetime import boot_id, process_start
 from s2i.io.signals import deferred_signals
 
 
@@ -112,12 +115,79 @@ def lock_path(out: Path) -> Path:
     return out.parent / f".{out.name}.s2i-lock"
 
 
+#: The suffixes of s2i's temporaries beside an output ``out``: ``.<out name>.<8 characters>.<suffix>``
+#: (:func:`atomic_path`'s ``.tmp``, :func:`commit`'s ``.old``, ``s2i run``'s staging folder ``.s2i-tmp``).
+TEMP_SUFFIXES = ("tmp", "old", "s2i-tmp")
+
+
+def temporaries_of(out: Path) -> list[Path]:
+    """The temporaries beside ``out`` that s2i names after it, and nothing else: the random part is
+    the 8 characters :mod:`tempfile` draws, so another output's temporaries never match."""
+    out = Path(out)
+    pattern = re.compile(rf"\.{re.escape(out.name)}\.[a-z0-9_]{{8}}\.(?:{'|'.join(map(re.escape, TEMP_SUFFIXES))})")
+    try:
+        names = os.listdir(out.parent)
+    except OSError:
+        return []
+    return sorted(out.parent / n for n in names if pattern.fullmatch(n))
+
+
+def _lock_record() -> dict:
+    """Who holds a lock, as its file records it (its last line): pid, host, boot id and the process's start
+    time, so that a later writer can tell an owner that died from one that lives (a reused pid)."""
+    ps = process_start(os.getpid())
+    return {"pid": os.getpid(), "host": socket.gethostname(), "boot_id": boot_id(), "start": ps and ps[1]}
+
+
+def _owner_died(text: str) -> bool:
+    """True if the lock file content ``text`` names a writer on this machine that is gone (its pid
+    is dead, a zombie, or another process since, or the machine rebooted); False when that cannot
+    be told (another host, nothing recorded)."""
+    lines = text.splitlines()
+    try:
+        rec = json.loads(lines[-1]) if len(lines) > 1 else None
+    except ValueError:
+        rec = None
+    if not isinstance(rec, dict):  # the one line of earlier versions: "pid N on HOST since ..."
+        m = re.match(r"pid (\d+) on (\S+) since ", text)
+        rec = {"pid": int(m.group(1)), "host": m.group(2)} if m else {}
+    pid, host = rec.get("pid"), rec.get("host")
+    if not isinstance(pid, int) or pid <= 0 or host != socket.gethostname():
+        return False
+    if rec.get("boot_id") and boot_id() and rec["boot_id"] != boot_id():
+        return True
+    if Path("/proc/self/stat").exists():
+        ps = process_start(pid)
+        return ps is None or ps[0] in ("Z", "X") or (rec.get("start") is not None and ps[1] != rec["start"])
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except OSError:
+        pass
+    return False
+
+
+def _clean_abandoned(out: Path) -> None:
+    """Remove the temporaries a killed writer of ``out`` left (SIGKILL cannot be caught). Called
+    under the lock: an old ``.old`` is put back where its output is missing (a commit cut short)."""
+    with deferred_signals():
+        for tmp in temporaries_of(out):
+            if tmp.name.endswith(".old") and not (out.exists() or out.is_symlink()):
+                with contextlib.suppress(OSError):  # kept, if it cannot go back
+                    os.replace(tmp, out)
+                continue
+            remove(tmp)
+
+
 @contextlib.contextmanager
 def output_lock(out: Path) -> Iterator[Path]:
     """Hold an exclusive lock on the output path ``out`` while writing it.
 
     A second s2i process asking for the same path gets an OutputError naming the holder,
-    instead of both writing and one result silently replacing the other.
+    instead of both writing and one result silently replacing the other. A lock file left by a
+    writer that was killed (its pid is gone) has its writer's temporaries removed
+    (:func:`temporaries_of`).
     """
     import fcntl  # POSIX only, like the rest of s2i's I/O
 
@@ -130,7 +200,7 @@ def output_lock(out: Path) -> Iterator[Path]:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            holder = os.read(fd, 4096).decode("utf-8", "replace").strip() or "unknown process"
+            holder = os.read(fd, 4096).decode("utf-8", "replace").strip().split("\n")[0] or "unknown process"
             os.close(fd)
             raise OutputError(
                 f"output path {out} is being written by another s2i process ({holder}); "
@@ -146,9 +216,15 @@ def output_lock(out: Path) -> Iterator[Path]:
             break
         os.close(fd)
     try:
+        # The file outlives only a writer that was killed (SIGKILL): then it names that writer, and
+        # its temporaries are removed now.
+        previous = os.pread(fd, 4096, 0).decode("utf-8", "replace")
+        if previous and _owner_died(previous):
+            _clean_abandoned(out)
         os.ftruncate(fd, 0)
-        cmd = " ".join(os.path.basename(a) if i == 0 else a for i, a in enumerate(sys.argv))
-        os.write(fd, f"pid {os.getpid()} on {socket.gethostname()} since {time.strftime('%H:%M:%S')}: {cmd}".encode())
+        cmd = " ".join(os.path.basename(a) if i == 0 else a for i, a in enumerate(sys.argv)).replace("\n", " ")
+        human = f"pid {os.getpid()} on {socket.gethostname()} since {time.strftime('%H:%M:%S')}: {cmd}"
+        os.pwrite(fd, f"{human}\n{json.dumps(_lock_record())}\n".encode(), 0)
         yield lock
     finally:
         with deferred_signals():
