@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 from dataclasses import replace
+from pathlib import Path
 
 import lerobot_helpers
 import numpy as np
@@ -243,3 +244,34 @@ def test_episode_stats_stream_closes_the_meta_files_and_removes_its_copy(tmp_pat
             stream.close()
             assert not any(scratch.iterdir())
     assert sorted((p.relative_to(path), p.read_bytes()) for p in path.rglob("*") if p.is_file()) == before
+
+
+def test_the_writers_stats_copy_lies_inside_its_temporary_output(tmp_path, monkeypatch):
+    """The writer's copy of the source's stats lives in its own temporary output folder, never in the
+    system's temporary folder, which a killed process (SIGKILL) would leave it in; the finished
+    dataset does not hold it."""
+    import tempfile
+
+    from s2i.formats import lerobot
+    from s2i.io.atomic import temporaries_of
+    from s2i.testing.datasets import write_lerobot
+
+    path = write_lerobot(tmp_path / "src", synthetic_episodes(lengths=(6, 7, 8)), meta_row_group_rows=2)
+    scratch = tmp_path / "system-tmp"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
+    out, seen = tmp_path / "out", []
+    real = lerobot.LeRobotReader._copy_stats
+
+    def copy_stats(self, f, dest):
+        seen.append((Path(dest), list(scratch.iterdir()), temporaries_of(out)))
+        return real(self, f, dest)
+
+    monkeypatch.setattr(lerobot.LeRobotReader, "_copy_stats", copy_stats)
+    with open_dataset(path) as src:
+        get_format("lerobot").write(src, out, {}, metadata={"seed": 0})
+    assert seen
+    for dest, in_scratch, temporaries in seen:
+        assert in_scratch == [] and len(temporaries) == 1 and temporaries[0] in dest.parents, (dest, temporaries)
+    assert not list(scratch.iterdir()) and not list(out.rglob("*stats-*"))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "src", "system-tmp"]

@@ -189,7 +189,7 @@ class LeRobotReader(base.DatasetReader):
             raise DataError(f"{self.path} has no meta/episodes/*/*.parquet")
         return files
 
-    def iter_episode_stats(self) -> Iterator[tuple[int, dict[str, dict[str, list]]]]:
+    def iter_episode_stats(self, scratch: Path | None = None) -> Iterator[tuple[int, dict[str, dict[str, list]]]]:
         """(episode_index, feature -> stat name -> values) as stored, for the writer.
 
         For v3.0 the stats columns of ``meta/episodes`` are first copied into a temporary Arrow
@@ -199,7 +199,9 @@ class LeRobotReader(base.DatasetReader):
         footer is 9 MB on disk and 61 MB parsed, which would stay for the whole write. The copy
         needs a parquet row group in memory at a time, read one column at a time (decoding all
         columns together needs about twice the memory). It is deleted when the stream ends or is
-        dropped."""
+        closed. It lies in a hidden folder inside ``scratch`` (the writer passes its own temporary
+        output folder, so that a killed process leaves nothing elsewhere), or in the system's
+        temporary folder."""
         if self.version != "v3.0":
             f = self.path / "meta" / "episodes_stats.jsonl"
             if f.is_file():
@@ -210,7 +212,8 @@ class LeRobotReader(base.DatasetReader):
                             yield int(row["episode_index"]), row.get("stats", {})
             return
         pa, _ = _pa()
-        with tempfile.TemporaryDirectory(prefix="s2i-lerobot-stats-") as tmp:
+        prefix = "s2i-lerobot-stats-" if scratch is None else ".s2i-lerobot-stats-"
+        with tempfile.TemporaryDirectory(prefix=prefix, dir=scratch) as tmp:
             copies = [self._copy_stats(f, Path(tmp) / f"{i}.arrow") for i, f in enumerate(self._episodes_files())]
             release_freed_memory()  # the parsed footers
             for copy in copies:

@@ -293,6 +293,12 @@ class _StatsAhead:
             self._ahead[nxt[0]] = nxt[1]
         return self._ahead.pop(index)
 
+    def close(self) -> None:
+        """End the source's stream (its temporary copy is deleted)."""
+        close = getattr(self._stream, "close", None)
+        if close is not None:
+            close()
+
 
 # -- writing -------------------------------------------------------------------------------------
 #: Rows (frames) per parquet row group of the data files, and a byte cap for wide rows.
@@ -471,7 +477,7 @@ def write_dataset(source: LeRobotReader, tmp: Path, annotations: base.Annotation
     info.setdefault("video_files_size_in_mb", 200)
     for legacy in ("total_chunks", "total_videos"):
         info.pop(legacy, None)
-    src_stats = _StatsAhead(source.iter_episode_stats())
+    src_stats = _StatsAhead(source.iter_episode_stats(scratch=tmp))  # deleted before the write ends
     changed_features = {ACTION_ORIGINAL, *SCALAR_FEATURES}
     (tmp / "meta").mkdir()
     files = _DataFiles(tmp, int(info["data_files_size_in_mb"]) << 20, chunks_size)
@@ -530,6 +536,7 @@ def write_dataset(source: LeRobotReader, tmp: Path, annotations: base.Annotation
         rows.close()
         files.close()
     finally:
+        src_stats.close()
         files.abort()
         rows._close_file()  # after a failure: the open parts are closed, the folder is discarded
     stats_path = source.path / "meta" / "stats.json"
