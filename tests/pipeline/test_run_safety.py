@@ -473,3 +473,30 @@ def test_a_rerun_after_a_sigkill_succeeds_and_leaves_no_hidden_file(tmp_path, da
     r = run(mixed, "--expert", expert, "-o", work / "clean.hdf5", *FAST)
     assert r.exit_code == 0, r.output
     assert listing(work) == [".clean.hdf5.bak", "clean.hdf5", "clean_s2i", "expert.hdf5", "mixed.hdf5", "notes.txt"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("stdout", ["closed pipe", "full device"])
+def test_a_stdout_that_refuses_the_closing_line_does_not_fail_a_committed_run(tmp_path, data, stdout):
+    # `s2i run ... | head -0`: the outputs are committed before the closing line is printed; a
+    # stdout that cannot take it gives a warning, not an error (which would make the user rerun
+    # into "already exists").
+    work, mixed, expert = data
+    if stdout == "full device" and not os.path.exists("/dev/full"):
+        pytest.skip("no /dev/full")
+    cmd = [sys.executable, "-c", "from s2i.cli.main import app; app()", "run", str(mixed), "--expert", str(expert),
+           "-o", str(work / "clean.hdf5"), *FAST]
+    env = {**os.environ, "PYTHONPATH": str(SRC)}
+    if stdout == "closed pipe":
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        proc.stdout.close()  # the reader is gone before the line is written
+        err = proc.stderr.read()
+        rc = proc.wait(timeout=300)
+    else:
+        with open("/dev/full", "w") as full:
+            r = subprocess.run(cmd, env=env, stdout=full, stderr=subprocess.PIPE, text=True, timeout=300)
+        rc, err = r.returncode, r.stderr
+    assert rc == 0, err
+    assert error_lines(err) == [] and "Traceback" not in err, err
+    assert [ln for ln in err.splitlines() if ln.startswith("warning: the outputs are written")], err
+    assert listing(work) == ["clean.hdf5", "clean_s2i", "expert.hdf5", "mixed.hdf5"]

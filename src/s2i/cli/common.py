@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import os
 import signal
+import sys
 import warnings
 from typing import Callable, TypeVar
 
@@ -64,6 +66,25 @@ def handle_errors(fn: F) -> F:
                 raise typer.Exit(code=2) from None
 
     return wrapper  # type: ignore[return-value]
+
+
+def report_done(line: str) -> None:
+    """Print a command's closing line on stdout, once its outputs are in place.
+
+    The work is done by then: a stdout that is closed or full (``s2i run ... | head -0``) must not
+    turn it into a failure, so the command still exits 0, with a warning on stderr. Stdout is
+    pointed at the null device after that, or what is still buffered would fail again at exit.
+    """
+    try:
+        typer.echo(line)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            typer.echo(f"warning: the outputs are written, but stdout refused the closing line "
+                       f"({one_line(exc.strerror or exc)})", err=True)
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            os.close(devnull)
 
 
 def run_app(app: typer.Typer) -> None:

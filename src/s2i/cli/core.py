@@ -13,7 +13,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from s2i.annotate import RunConfig
-from s2i.cli.common import handle_errors
+from s2i.cli.common import handle_errors, report_done
 from s2i.commands import inspect_dataset, optimize_dataset, segment_dataset
 from s2i.episode import KeyMap
 from s2i.errors import ConfigError
@@ -143,7 +143,7 @@ def segment(
         workers=workers, engine=engine, ray_address=ray_address,
         progress=not quiet,
     )
-    typer.echo(f"wrote {report['output']}: {report['demos']} demos, {report['segments']} segments")
+    report_done(f"wrote {report['output']}: {report['demos']} demos, {report['segments']} segments")
 
 
 def optimize(
@@ -191,7 +191,7 @@ def optimize(
         only_low=only_low, overwrite=overwrite, workers=workers, engine=engine, ray_address=ray_address,
         progress=not quiet,
     )
-    typer.echo(
+    report_done(
         f"wrote {report['output']}: {report['demos']} demos, {report['optimized_segments']} segments optimized "
         f"({report['action_type']} actions), {report['kept']}/{report['steps']} steps kept as waypoints, "
         f"utilization {report['utilization']:.0%}"

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from s2i.cli.common import handle_errors
+from s2i.cli.common import handle_errors, report_done
 
 
 def report(
@@ -16,7 +16,7 @@ def report(
     optimization, a t-SNE of segment representations, and per-demo scores against the dataset's labels."""
     from s2i.report import write_report
 
-    typer.echo(str(write_report(run_dir)))
+    report_done(str(write_report(run_dir)))
 
 
 def register(app: typer.Typer) -> None:

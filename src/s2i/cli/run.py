@@ -9,6 +9,7 @@ from typing import Optional
 import typer
 
 from s2i.cli import core as c
+from s2i.cli.common import report_done
 from s2i.errors import FormatError, MissingDependencyError
 from s2i.optimization import OptimizationConfig
 from s2i.pipeline import RunConfig, run_dir_for
@@ -116,7 +117,7 @@ def run(
         workers=workers, engine=engine, ray_address=ray_address,
     )
     n = summary["counts"]
-    typer.echo(
+    report_done(
         f"wrote {summary['output']}: {n['demos']} demos, {n['segments']} segments, {n['high']} high / {n['low']} low "
         f"({summary['high_share']:.0%} high), {n['optimized_segments']} optimized, "
         f"utilization {summary['utilization']:.0%}; run folder {run_dir_for(Path(summary['output']))}"
