@@ -98,3 +98,22 @@ def test_the_lock_records_its_writer_and_a_blocked_writer_names_it(tmp_path):
         assert rec["pid"] == os.getpid() and rec["host"] == socket.gethostname()
         if sys.platform.startswith("linux"):
             assert rec["boot_id"] and rec["start"]
+
+
+def test_a_refused_output_still_loses_a_killed_writers_temporaries(tmp_path):
+    # Killed while its commit removed the replaced output: the new output is in place, the old one
+    # still sits aside. A rerun without --overwrite is refused, and removes that leftover.
+    from s2i.errors import OutputError
+    from s2i.io import claim_output
+
+    out = tmp_path / "clean.hdf5"
+    out.write_text("the new output")
+    (tmp_path / ".clean.hdf5.abcdefgh.old").write_text("the replaced output")
+    record = {**_lock_record(), "pid": _dead_pid()}
+    lock_path(out).write_text(f"pid {record['pid']}\n{json.dumps(record)}\n")
+    try:
+        with claim_output(out):
+            raise AssertionError("an existing output without overwrite must be refused")
+    except OutputError as exc:
+        assert "already exists" in str(exc)
+    assert _names(tmp_path) == {"clean.hdf5"}

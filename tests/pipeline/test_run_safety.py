@@ -458,11 +458,13 @@ def test_no_process_outlives_a_killed_run(tmp_path, data):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("phase", ["write", "before-commit"])
+@pytest.mark.parametrize("phase", ["write", "before-commit", "in-commit"])
 def test_a_rerun_after_a_sigkill_succeeds_and_leaves_no_hidden_file(tmp_path, data, phase):
-    # Killed while the dataset was written (a partial .tmp) or just before the commit (a staging
-    # folder holding the finished outputs): the lock files name a dead process, and the rerun
-    # removes what that process left, and nothing else.
+    # Killed while the dataset was written (a partial .tmp), just before the commit (a staging
+    # folder holding the finished outputs) or inside it (the dataset in place, the run folder still
+    # staged): the lock files name a dead process, and the rerun removes what that process left,
+    # and nothing else. After a kill inside the commit the dataset exists: the rerun needs
+    # --overwrite, and without it is refused but still removes the staging folder.
     work, mixed, expert = data
     (work / "notes.txt").write_text("mine")
     (work / ".clean.hdf5.bak").write_text("mine too")
@@ -470,7 +472,13 @@ def test_a_rerun_after_a_sigkill_succeeds_and_leaves_no_hidden_file(tmp_path, da
     assert rc == -signal.SIGKILL, err
     left = set(listing(work)) - {"expert.hdf5", "mixed.hdf5", "notes.txt", ".clean.hdf5.bak"}
     assert ".clean.hdf5.s2i-lock" in left and any(n.endswith(".s2i-tmp") for n in left), left
-    r = run(mixed, "--expert", expert, "-o", work / "clean.hdf5", *FAST)
+    extra = []
+    if phase == "in-commit":
+        r = run(mixed, "--expert", expert, "-o", work / "clean.hdf5", *FAST)
+        assert r.exit_code == 2 and "already exists" in r.output, r.output
+        assert not [n for n in listing(work) if n.startswith(".clean.hdf5.") and n != ".clean.hdf5.bak"]
+        extra = ["--overwrite"]
+    r = run(mixed, "--expert", expert, "-o", work / "clean.hdf5", *FAST, *extra)
     assert r.exit_code == 0, r.output
     assert listing(work) == [".clean.hdf5.bak", "clean.hdf5", "clean_s2i", "expert.hdf5", "mixed.hdf5", "notes.txt"]
 

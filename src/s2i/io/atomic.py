@@ -245,10 +245,19 @@ def claim_output(
 ) -> Iterator[Path]:
     """:func:`check_output_path`, then hold :func:`output_lock` on the path while the body writes it.
 
-    The check is repeated under the lock: another writer may have finished in between.
+    The check is repeated under the lock: another writer may have finished in between. A
+    refused path still loses what a killed writer left beside it (:func:`output_lock`).
     """
     kw = dict(directory=directory, owned=owned, what=what)
-    path = check_output_path(out, inputs, overwrite, **kw)
+    try:
+        path = check_output_path(out, inputs, overwrite, **kw)
+    except OutputError:
+        with contextlib.suppress(OutputError, OSError):
+            stale = Path(os.fspath(out)).expanduser().resolve()
+            if lock_path(stale).exists():
+                with output_lock(stale):
+                    pass
+        raise
     with output_lock(path):
         yield check_output_path(out, inputs, overwrite, **kw)
 
