@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import os
 import signal
+import sys
 import warnings
 from typing import Callable, TypeVar
 
@@ -35,8 +38,9 @@ def handle_errors(fn: F) -> F:
     """Wrap a command: an :class:`S2IError` prints ``error: <message>`` on stderr and exits 2;
     an :class:`S2IWarning` prints ``warning: <message>`` and the command goes on.
 
-    SIGTERM is handled like SIGINT: it raises in the command, so every cleanup of temporaries
-    runs, and the command exits 128 + the signal number (130 for SIGINT, 143 for SIGTERM).
+    SIGTERM and SIGHUP are handled like SIGINT: they raise in the command, so every cleanup of
+    temporaries runs, and the command exits 128 + the signal number (130 for SIGINT, 143 for
+    SIGTERM, 129 for SIGHUP).
     """
 
     @functools.wraps(fn)
@@ -49,8 +53,9 @@ def handle_errors(fn: F) -> F:
                     return fn(*args, **kwargs)
             except KeyboardInterrupt as exc:
                 signum = exc.signum if isinstance(exc, Terminated) else signal.SIGINT
-                typer.echo(f"error: interrupted by {signal.Signals(signum).name}; s2i stopped and removed its "
-                           "temporary files", err=True)
+                with contextlib.suppress(OSError):  # after SIGHUP the terminal may be gone
+                    typer.echo(f"error: interrupted by {signal.Signals(signum).name}; s2i stopped and removed its "
+                               "temporary files", err=True)
                 raise typer.Exit(code=128 + int(signum)) from None
             except S2IError as exc:
                 typer.echo(f"error: {one_line(exc)}", err=True)
@@ -61,6 +66,25 @@ def handle_errors(fn: F) -> F:
                 raise typer.Exit(code=2) from None
 
     return wrapper  # type: ignore[return-value]
+
+
+def report_done(line: str) -> None:
+    """Print a command's closing line on stdout, once its outputs are in place.
+
+    The work is done by then: a stdout that is closed or full (``s2i run ... | head -0``) must not
+    turn it into a failure, so the command still exits 0, with a warning on stderr. Stdout is
+    pointed at the null device after that, or what is still buffered would fail again at exit.
+    """
+    try:
+        typer.echo(line)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            typer.echo(f"warning: the outputs are written, but stdout refused the closing line "
+                       f"({one_line(exc.strerror or exc)})", err=True)
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            os.close(devnull)
 
 
 def run_app(app: typer.Typer) -> None:

@@ -9,6 +9,7 @@ import typer
 
 from s2i.annotate import RunConfig
 from s2i.cli import options as o
+from s2i.cli.common import report_done
 from s2i.configfile import stage_config
 from s2i.errors import ConfigError, FormatError
 from s2i.optimization import OptimizationConfig
@@ -82,8 +83,8 @@ def run(
     The run folder ``<OUT stem>_s2i/`` beside OUT holds summary.json, config.toml (this run's
     options: ``s2i run --config OUT_s2i/config.toml -o NEW`` runs it again), demo_scores.csv,
     representations.npz, model.pt and report/index.html. OUT and the run folder appear together
-    at the end, or (after an error, Ctrl-C or SIGTERM) neither does. Every option of the stages'
-    config classes can be set in a --config file; the command line wins over it.
+    at the end, or (after an error, Ctrl-C, SIGTERM or SIGHUP) neither does. Every option of the
+    stages' config classes can be set in a --config file; the command line wins over it.
     """
     file = o.read_stage_file(config_file)
     inputs = file.get("run", {})
@@ -127,17 +128,17 @@ def run(
         workers=workers, engine=engine, ray_address=ray_address,
     )
     n = summary["counts"]
-    typer.echo(
-        f"wrote {summary['output']}: {n['demos']} demos, {n['segments']} segments, {n['high']} high / {n['low']} low "
-        f"({summary['high_share']:.0%} high), {n['optimized_segments']} optimized, "
-        f"utilization {summary['utilization']:.0%}; run folder {run_dir_for(Path(summary['output']))}"
-    )
+    run_dir = run_dir_for(Path(summary["output"]))
+    lines = [f"wrote {summary['output']}: {n['demos']} demos, {n['segments']} segments, {n['high']} high / "
+             f"{n['low']} low ({summary['high_share']:.0%} high), {n['optimized_segments']} optimized, "
+             f"utilization {summary['utilization']:.0%}; run folder {run_dir}"]
     if "labels" in summary:
         lab = summary["labels"]
         changed = lab["unlabeled_votes_changed"]
-        typer.echo(f"labels: {lab['entries']} entries marked {lab['labeled_segments']} segments "
-                   f"({lab['vote_overruled']} against the vote)"
-                   + ("" if changed is None else f"; {changed} of {lab['unlabeled_compared_with_previous_run']} other "
-                      "votes changed since the labeled run"))
+        lines.append(f"labels: {lab['entries']} entries marked {lab['labeled_segments']} segments "
+                     f"({lab['vote_overruled']} against the vote)"
+                     + ("" if changed is None else f"; {changed} of {lab['unlabeled_compared_with_previous_run']} "
+                        "other votes changed since the labeled run"))
     if queries:
-        typer.echo(f"next: s2i review {run_dir_for(Path(summary['output']))}")
+        lines.append(f"next: s2i review {run_dir}")
+    report_done("\n".join(lines))
