@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Iterable
 
 import numpy as np
 
-from s2i.episode import HIGH, LOW, Annotation, Episode, KeyMap, Segment
+from s2i.episode import HIGH, LOW, UNLABELED, Annotation, Episode, KeyMap, Segment
 from s2i.errors import ConfigError, DataError
 from s2i.formats import DatasetReader
 from s2i.optimization import OptimizationConfig, guess_action_type, optimize_episode
@@ -133,6 +133,8 @@ class EpisodeWork:
     Attributes:
         step: ``check`` (read and validate only), ``segment``, ``optimize`` or ``run``.
         width: the action width every episode must have (that of ``first``); None = any.
+        pose: whether ``first`` has an orientation and a gripper state (:func:`pose_parts`), which
+            every episode must match; None = any.
         only_low: ``optimize``: optimize the segments an earlier annotation marked low.
         model: ``run``: the saved segment model (:meth:`SegmentSelector.save`), which a worker
             loads once.
@@ -148,6 +150,7 @@ class EpisodeWork:
     first: str = ""
     only_low: bool = False
     model: str | None = None
+    pose: tuple[bool, bool] | None = None
 
     def __post_init__(self) -> None:
         if self.step not in STEPS:
@@ -174,6 +177,8 @@ def process_episode(
             f"{reader.path}: {name} has actions of width {width}, {work.first} of width {work.width}; every "
             "episode of a dataset must have the same action dimensions"
         )
+    if work.pose is not None:
+        check_pose_parts(ep, work.pose, work.first, work.keys, str(reader.path))
     if work.step == "check":
         return EpisodeResult(name, None)
     if work.step == "segment":
@@ -184,12 +189,40 @@ def process_episode(
     prior = reader.annotation(name)
     if work.only_low and prior is None:
         raise DataError(f"{reader.path}: demo {name} has no s2i quality labels; run `s2i run` first or drop --only-low")
+    if work.only_low and (prior.quality == UNLABELED).all():
+        raise DataError(
+            f"{reader.path}: demo {name} has s2i segments but no quality labels (an `s2i segment` output), so "
+            "--only-low would optimize nothing; label the segments with `s2i run` (which also optimizes the "
+            "low ones), or drop --only-low to optimize every segment"
+        )
     ann = annotate_episode(ep, work.config, work.action_type,
                            boundaries=None if prior is None else prior.boundaries,
                            quality=None if prior is None else prior.quality)[0]
     if prior is not None:  # keep the earlier run's scores beside the new actions
         ann = Annotation(prior.boundaries, prior.quality, prior.score, ann.actions, ann.kept)
     return EpisodeResult(name, ann)
+
+
+def pose_parts(ep: Episode) -> tuple[bool, bool]:
+    """Whether ``ep`` has an orientation (``eef_quat``) and a gripper state (``gripper``)."""
+    return ep.eef_quat is not None, ep.gripper is not None
+
+
+def check_pose_parts(ep: Episode, first: tuple[bool, bool], first_name: str, keys: KeyMap, where: str) -> None:
+    """Refuse an episode that has an orientation or gripper state where the first episode has
+    none, or lacks one the first has: its actions would be relabeled (or its segments cut) on
+    other grounds than the rest of the dataset's, a mix no option asked for."""
+    for has, had, field_, what, flag in zip(pose_parts(ep), first, ("eef_quat", "gripper"),
+                                              ("orientation", "gripper state"), ("--eef-quat-key", "--gripper-key")):
+        if has == had:
+            continue
+        key = getattr(keys, field_)
+        with_, without = (ep.name, first_name) if has else (first_name, ep.name)
+        raise DataError(
+            f"{where}: {without} has no key {key!r} ({what}) but {with_} has it; s2i would treat their "
+            f"{'orientations' if field_ == 'eef_quat' else 'gripper states'} differently. Leave {without} out "
+            f"(--demos), or pass {flag} '' to ignore that key in every demo"
+        )
 
 
 class Tally:
@@ -233,4 +266,5 @@ class Tally:
 
 
 __all__ = ["RunConfig", "expert_segments", "annotate_episode", "action_type_of", "optimized_segments",
-           "utilization", "EpisodeWork", "EpisodeResult", "process_episode", "Tally", "STEPS"]
+           "utilization", "EpisodeWork", "EpisodeResult", "process_episode", "Tally", "STEPS", "pose_parts",
+           "check_pose_parts"]

@@ -14,7 +14,7 @@ from typing import Sequence
 
 import numpy as np
 
-from s2i.annotate import EpisodeWork, RunConfig, Tally, action_type_of
+from s2i.annotate import EpisodeWork, RunConfig, Tally, action_type_of, pose_parts
 from s2i.engine import Engine
 from s2i.episode import Episode, KeyMap, float_actions
 from s2i.errors import ConfigError, DataError
@@ -44,7 +44,9 @@ def segment_dataset(
     with claim_dataset_output(out, fmt, (data,), overwrite) as out, open_dataset(data, fmt.name, keys) as r:
         names = r.resolve_names(demos)
         eng = eng.resolved(len(names))
-        work = EpisodeWork(str(Path(data).resolve()), fmt.name, keys, "segment", config)
+        pose = pose_parts(r.load(names[0])) if names else None
+        work = EpisodeWork(str(Path(data).resolve()), fmt.name, keys, "segment", config,
+                           first=names[0] if names else "", pose=pose)
         tally = Tally(config.optimize)
         stream = _tallied(annotate(work, names, eng, r, description="segment", progress=progress), tally)
         fmt.write(r, out, stream, {"command": "segment", "config": config.to_dict()})
@@ -79,10 +81,11 @@ def optimize_dataset(
         width = first.actions.shape[1]
         config.optimization.check_action_width(width, f"{r.path}: {names[0]}")
         kind = action_type_of(first, config.optimization)
+        pose = pose_parts(first)
         del first
         eng = eng.resolved(len(names))
         work = EpisodeWork(str(Path(data).resolve()), fmt.name, keys, "optimize", config, kind, width, names[0],
-                           only_low=only_low)
+                           only_low=only_low, pose=pose)
         tally = Tally(config.optimize)
         stream = _tallied(annotate(work, names, eng, r, description="optimize", progress=progress), tally)
         fmt.write(r, out, stream, {"command": "optimize", "action_type": kind, "config": config.to_dict()})

@@ -26,12 +26,17 @@ class KeyMap:
 
     The defaults are robomimic's / robosuite's low-dim key names. ``eef_quat`` is (x, y, z, w),
     robosuite's convention. ``images`` names camera observation keys (T, H, W, 3) uint8.
+
+    ``eef_quat`` and ``gripper`` are optional: an episode without the key goes without it (no
+    orientation, no gripper state), unless the field is in ``required`` (the user named the key,
+    so an episode without it is an error naming the key and the keys it has).
     """
 
     eef_pos: str = "robot0_eef_pos"
     eef_quat: str | None = "robot0_eef_quat"
     gripper: str | None = "robot0_gripper_qpos"
     images: tuple[str, ...] = ()
+    required: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True, eq=False)

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Iterable, Iterator, Sequence
 
 from s2i.annotate import (  # noqa: F401  (RunConfig, annotate_episode, ...: the pipeline's public names)
     EpisodeWork, RunConfig, Tally, action_type_of, annotate_episode, expert_segments, optimized_segments,
-    utilization,
+    pose_parts, utilization,
 )
 from s2i.configfile import config_text
 from s2i.engine import Engine, map_episodes
@@ -46,7 +46,8 @@ def check_inputs(
     """Read and validate every episode in ``names`` before any work, so bad input fails at once.
 
     Each episode is checked on load (:func:`s2i.episode.validate_episode`); the action width must
-    be the same in every episode and hold ``config``'s position/rotation/gripper dimensions.
+    be the same in every episode and hold ``config``'s position/rotation/gripper dimensions, and
+    every episode must have an orientation and a gripper state if and only if the first has.
 
     Returns:
         The action type (``config``'s, or guessed from the first episode) and the action width.
@@ -59,7 +60,8 @@ def check_inputs(
     first = reader.load(names[0])
     width = first.actions.shape[1]
     config.check_action_width(width, f"{reader.path}: {names[0]}")
-    work = EpisodeWork(str(reader.path), format, reader.keys, "check", width=width, first=names[0])
+    work = EpisodeWork(str(reader.path), format, reader.keys, "check", width=width, first=names[0],
+                       pose=pose_parts(first))
     for _ in map_episodes(work, names[1:], engine, reader=reader, description="check inputs", progress=progress):
         pass
     return action_type_of(first, config), width
@@ -262,7 +264,7 @@ def run(
                       "expert_demos": list(ex_names), "format": fmt.name,
                       "demos": demos if isinstance(demos, str) or demos is None else list(demos), "optimize": config.optimize}
         # "" keeps a key that is off (None) off when the file is read back, where a missing one means the default.
-        key_table = {k: ("" if v is None else v) for k, v in asdict(keys).items()}
+        key_table = {k: ("" if v is None else v) for k, v in asdict(keys).items() if k != "required"}
         (staged_run / "config.toml").write_text(config_text(
             run_inputs, key_table, {"segmentation": config.segmentation, "selection": config.selection,
                                     "optimization": config.optimization}))

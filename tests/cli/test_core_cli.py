@@ -29,11 +29,13 @@ def test_segment_then_optimize_only_low(tmp_path, tiny_hdf5):
     seg = tmp_path / "seg.hdf5"
     r = invoke("segment", tiny_hdf5, "-o", seg, "-q")
     assert r.exit_code == 0, r.output
-    # segment alone labels nothing, so --only-low has nothing to optimize but must still succeed
+    # segment alone labels nothing, so --only-low would optimize nothing: refused, saying which command labels
     opt = tmp_path / "opt.hdf5"
     r = invoke("optimize", seg, "-o", opt, "--only-low", "-q")
+    assert r.exit_code == 2, r.output
+    assert "no quality labels" in r.output and "s2i run" in r.output and not opt.exists()
+    r = invoke("optimize", seg, "-o", opt, "-q")  # every segment, on the earlier boundaries
     assert r.exit_code == 0, r.output
-    assert "0 segments optimized" in r.output
     opt_all = tmp_path / "opt_all.hdf5"
     r = invoke("optimize", tiny_hdf5, "-o", opt_all, "-q")
     assert r.exit_code == 0, r.output

@@ -80,9 +80,15 @@ def stage_values(**given: Any) -> dict[str, Any]:
 # --- dataset I/O, shared by every command that reads a dataset --------------------------------
 
 FormatOpt = typer.Option(None, "--format", help="Dataset format (default: detected from the path).")
-EefPosOpt = typer.Option("robot0_eef_pos", "--eef-pos-key", help="Observation key of the end-effector position (T, 3).")
-EefQuatOpt = typer.Option("robot0_eef_quat", "--eef-quat-key", help="Observation key of the end-effector quaternion (T, 4), x y z w.")
-GripperOpt = typer.Option("robot0_gripper_qpos", "--gripper-key", help="Observation key of the gripper joint positions.")
+# The key options default to None (not given), so that a key the user names is known: one that
+# an episode lacks is an error, where a default missing from the data only switches its use off.
+_KEYS = KeyMap()
+EefPosOpt = typer.Option(None, "--eef-pos-key", help="Observation key of the end-effector position (T, 3).",
+                         show_default=_KEYS.eef_pos)
+EefQuatOpt = typer.Option(None, "--eef-quat-key", help="Observation key of the end-effector quaternion (T, 4), x y z w "
+                          "('' = none: position-only relabeling).", show_default=_KEYS.eef_quat)
+GripperOpt = typer.Option(None, "--gripper-key", help="Observation key of the gripper joint positions ('' = none).",
+                          show_default=_KEYS.gripper)
 ImageOpt = typer.Option(None, "--image-key", help="Camera observation key(s) for selection; none = state-based (empty images).")
 DemosOpt = typer.Option(None, "--demos", help="Process only these demos: a filter key or comma-separated names.")
 OverwriteOpt = typer.Option(
@@ -107,8 +113,31 @@ ConfigFileOpt = typer.Option(
 )
 
 
-def keys_of(eef_pos: str, eef_quat: str, gripper: str, images: Optional[list[str]] = None) -> KeyMap:
-    return KeyMap(eef_pos=eef_pos, eef_quat=eef_quat or None, gripper=gripper or None, images=tuple(images or ()))
+def keys_of(eef_pos: Optional[str], eef_quat: Optional[str], gripper: Optional[str],
+            images: Optional[list[str]] = None, file: Optional[dict[str, Any]] = None) -> KeyMap:
+    """The KeyMap of the key options (None: not given), over a ``--config`` file's ``[keys]`` and
+    the defaults; '' switches an optional key off.
+
+    An optional key (quaternion, gripper) that was named explicitly is required of every episode:
+    given on the command line, or in the file with another value than the default (a run folder's
+    config.toml lists every key, the defaults too, and those stay as lenient as the defaults).
+    """
+    file = file or {}
+    values: dict[str, Any] = {}
+    required = []
+    for name, given in (("eef_pos", eef_pos), ("eef_quat", eef_quat), ("gripper", gripper)):
+        default = getattr(_KEYS, name)
+        if given is not None:
+            value, named = given, True
+        elif file.get(name) is not None:
+            value = file[name]
+            named = value != default
+        else:
+            value, named = default, False
+        values[name] = value if name == "eef_pos" else (value or None)
+        if name != "eef_pos" and named and value:
+            required.append(name)
+    return KeyMap(**values, images=tuple(images or ()), required=tuple(required))
 
 
 # --- stage options -------------------------------------------------------------------------------

@@ -32,9 +32,9 @@ def run(
     ),
     config_file: Optional[Path] = o.ConfigFileOpt,
     format: Optional[str] = o.FormatOpt,
-    eef_pos_key: Optional[str] = typer.Option(None, "--eef-pos-key", help=o.EefPosOpt.help, show_default="robot0_eef_pos"),
-    eef_quat_key: Optional[str] = typer.Option(None, "--eef-quat-key", help=o.EefQuatOpt.help, show_default="robot0_eef_quat"),
-    gripper_key: Optional[str] = typer.Option(None, "--gripper-key", help=o.GripperOpt.help, show_default="robot0_gripper_qpos"),
+    eef_pos_key: Optional[str] = o.EefPosOpt,
+    eef_quat_key: Optional[str] = o.EefQuatOpt,
+    gripper_key: Optional[str] = o.GripperOpt,
     image_key: Optional[list[str]] = o.ImageOpt,
     demos: Optional[str] = o.DemosOpt,
     min_gap: Optional[int] = o.MinGapOpt,
@@ -109,9 +109,7 @@ def run(
         optimize=optimize or inputs.get("optimize", "low"),
     )
     images = image_key or list(keyspec.get("images", ()))
-    keys = o.keys_of(eef_pos_key or keyspec.get("eef_pos", "robot0_eef_pos"),
-                     eef_quat_key if eef_quat_key is not None else keyspec.get("eef_quat", "robot0_eef_quat"),
-                     gripper_key if gripper_key is not None else keyspec.get("gripper", "robot0_gripper_qpos"), images)
+    keys = o.keys_of(eef_pos_key, eef_quat_key, gripper_key, images, keyspec)
     summary = run_pipeline(
         mixed, out, expert=expert, expert_demos=expert_demos, config=config,
         format=format or inputs.get("format"), keys=keys, demos=demos or inputs.get("demos"),

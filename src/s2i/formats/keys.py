@@ -206,14 +206,15 @@ def load_pose(
         float64 or None; images ``{key: (T, H, W, 3) uint8}`` for every key in ``keys.images``.
 
     ``eef_pos`` is required. ``eef_quat`` and ``gripper`` are optional: a spec naming no stored key
-    gives None, except that an fk ``eef_pos`` then also supplies the orientation.
+    gives None, except that an fk ``eef_pos`` then also supplies the orientation, and except for
+    a field in ``keys.required``, whose missing key is a :class:`DataError`.
     """
     pos_spec = parse_key(keys.eef_pos)
     eef_pos = read_spec(source, pos_spec, "pos", "eef pos", where).astype(np.float64)
     eef_quat = None
     if keys.eef_quat is not None:
         quat_spec = parse_key(keys.eef_quat)
-        if has_key(source, quat_spec):
+        if has_key(source, quat_spec) or "eef_quat" in keys.required:
             eef_quat = read_spec(source, quat_spec, "quat", "eef quat", where).astype(np.float64)
         elif isinstance(pos_spec, FKSpec):
             eef_quat = read_spec(source, pos_spec, "quat", "eef quat", where)
@@ -222,7 +223,7 @@ def load_pose(
     gripper = None
     if keys.gripper is not None:
         grip_spec = parse_key(keys.gripper)
-        if has_key(source, grip_spec):
+        if has_key(source, grip_spec) or "gripper" in keys.required:
             gripper = read_spec(source, grip_spec, "value", "gripper", where).astype(np.float64)
             if gripper.ndim == 1:
                 gripper = gripper[:, None]

@@ -1,0 +1,145 @@
+"""Input that used to be accepted with exit 0 and a quietly worse result.
+
+Each case runs the real CLI on a tiny dataset built here and asserts what a user sees: either
+exactly one ``error:`` line (exit 2) that names the demo, key or path at fault and nothing
+written, or exactly one ``warning:`` line naming the demo and key while the command goes on.
+The input is unchanged either way.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from reliability.reachable import assert_unchanged, snapshot  # tests/ is on sys.path (conftest)
+from s2i.cli.main import app
+from s2i.testing import datasets as synthetic
+
+
+def _invoke(*args: object):
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+def _lines(result, kind: str) -> list[str]:
+    return [line for line in result.output.splitlines() if line.startswith(f"{kind}:")]
+
+
+def _refused(result, *words: str) -> str:
+    """The one ``error:`` line of a refused command, which must name ``words``."""
+    assert result.exit_code == 2, result.output
+    assert "Traceback" not in result.output
+    errors = _lines(result, "error")
+    assert len(errors) == 1, result.output
+    for word in words:
+        assert word in errors[0], errors[0]
+    return errors[0]
+
+
+def _h5(folder: Path, episodes=None, masks=None) -> Path:
+    eps = episodes if episodes is not None else synthetic.synthetic_episodes(lengths=(20, 24, 18))
+    return synthetic.write_robomimic(folder / "in.hdf5", eps, masks)
+
+
+# --- key options: a key the user names must exist --------------------------------------------
+
+
+@pytest.mark.parametrize("flag, key", [("--eef-quat-key", "robot0_eef_quatt"), ("--gripper-key", "robot0_grip")])
+@pytest.mark.parametrize("command", ["segment", "optimize"])
+def test_misspelled_key_option_is_an_error(tmp_path, command, flag, key):
+    inp = _h5(tmp_path)
+    before = snapshot([inp])
+    result = _invoke(command, inp, "-o", tmp_path / "out.hdf5", flag, key, "-q")
+    line = _refused(result, repr(key), flag, "robot0_eef_quat", "robot0_gripper_qpos")  # the keys that exist
+    assert "demo_0" in line
+    assert not (tmp_path / "out.hdf5").exists()
+    assert_unchanged(before)
+
+
+def test_misspelled_key_option_is_an_error_for_run(tmp_path):
+    inp = _h5(tmp_path)
+    result = _invoke("run", inp, "--expert-demos", "demo_0", "-o", tmp_path / "out.hdf5",
+                     "--eef-quat-key", "eef_quat", "-q", "--no-report", "--epochs", "1")
+    _refused(result, "'eef_quat'", "--eef-quat-key", "robot0_eef_quat")
+    assert not (tmp_path / "out.hdf5").exists()
+
+
+def test_default_keys_missing_from_every_demo_stay_lenient(tmp_path):
+    """The defaults are robomimic's names: a dataset without them is relabeled without them."""
+    eps = synthetic.synthetic_episodes(lengths=(20, 24))
+    for ep in eps:
+        del ep["robot0_eef_quat"], ep["robot0_gripper_qpos"]
+    inp = _h5(tmp_path, eps)
+    result = _invoke("optimize", inp, "-o", tmp_path / "out.hdf5", "-q")
+    assert result.exit_code == 0, result.output
+    assert not _lines(result, "error") and not _lines(result, "warning")
+
+
+def test_key_option_off_with_empty_string(tmp_path):
+    inp = _h5(tmp_path)
+    result = _invoke("optimize", inp, "-o", tmp_path / "out.hdf5", "--eef-quat-key", "", "--gripper-key", "", "-q")
+    assert result.exit_code == 0, result.output
+
+
+def test_key_named_in_a_config_file_must_exist(tmp_path):
+    """A [keys] value other than the default was named by the user; the defaults (which a run
+    folder's config.toml lists too) stay lenient."""
+    inp = _h5(tmp_path)
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[keys]\neef_quat = "robot0_quat"\n')
+    result = _invoke("run", inp, "--config", bad, "--expert-demos", "demo_0", "-o", tmp_path / "out.hdf5", "-q",
+                     "--no-report", "--epochs", "1")
+    _refused(result, "'robot0_quat'", "--eef-quat-key")
+    from s2i.cli.options import keys_of
+
+    keys = keys_of(None, None, None, None, {"eef_quat": "robot0_eef_quat", "gripper": "robot0_gripper_qpos"})
+    assert keys.required == ()
+    assert keys_of(None, "robot0_eef_quat", None).required == ("eef_quat",)  # given on the command line
+    assert keys_of(None, "", "").required == () and keys_of(None, "", "").eef_quat is None
+
+
+# --- one demo without the quaternion or the gripper among demos that have it ---------------------
+
+
+@pytest.mark.parametrize("key, flag", [("robot0_eef_quat", "--eef-quat-key"), ("robot0_gripper_qpos", "--gripper-key")])
+@pytest.mark.parametrize("command", ["segment", "optimize"])
+def test_one_demo_without_the_quaternion_is_refused(tmp_path, command, key, flag):
+    eps = synthetic.synthetic_episodes(lengths=(20, 24, 18))
+    del eps[1][key]
+    inp = _h5(tmp_path, eps)
+    before = snapshot([inp])
+    result = _invoke(command, inp, "-o", tmp_path / "out.hdf5", "-q")
+    _refused(result, "demo_1", repr(key), "demo_0", flag, "--demos")
+    assert not (tmp_path / "out.hdf5").exists()
+    assert_unchanged(before)
+    # Either way out that the message offers works.
+    ok = _invoke(command, inp, "-o", tmp_path / "out2.hdf5", "-q", flag, "")
+    assert ok.exit_code == 0, ok.output
+    ok = _invoke(command, inp, "-o", tmp_path / "out3.hdf5", "-q", "--demos", "demo_0,demo_2")
+    assert ok.exit_code == 0, ok.output
+
+
+def test_first_demo_without_the_quaternion_is_refused_for_run(tmp_path):
+    eps = synthetic.synthetic_episodes(lengths=(20, 24, 18))
+    del eps[0]["robot0_eef_quat"]
+    inp = _h5(tmp_path, eps)
+    result = _invoke("run", inp, "--expert-demos", "demo_2", "-o", tmp_path / "out.hdf5", "-q", "--no-report",
+                     "--epochs", "1")
+    _refused(result, "demo_0", "demo_1", "'robot0_eef_quat'")
+
+
+# --- --only-low on an input without quality labels -----------------------------------------------
+
+
+def test_only_low_on_a_segment_output_says_there_are_no_labels(tmp_path):
+    inp = _h5(tmp_path)
+    seg = tmp_path / "seg.hdf5"
+    assert _invoke("segment", inp, "-o", seg, "-q").exit_code == 0
+    before = snapshot([seg])
+    result = _invoke("optimize", seg, "-o", tmp_path / "out.hdf5", "--only-low", "-q")
+    _refused(result, "no quality labels", "s2i segment", "s2i run", "--only-low", "demo_0")
+    assert not (tmp_path / "out.hdf5").exists()
+    assert_unchanged(before)
