@@ -143,3 +143,32 @@ def test_only_low_on_a_segment_output_says_there_are_no_labels(tmp_path):
     _refused(result, "no quality labels", "s2i segment", "s2i run", "--only-low", "demo_0")
     assert not (tmp_path / "out.hdf5").exists()
     assert_unchanged(before)
+
+
+# --- a filter key named like a demo ---------------------------------------------------------------
+
+
+@pytest.mark.parametrize("option", ["--demos", "--expert-demos"])
+def test_filter_key_named_like_a_demo_is_ambiguous(tmp_path, option):
+    inp = _h5(tmp_path, masks={"demo_1": ["demo_0", "demo_2"]})
+    before = snapshot([inp])
+    args = ["segment", inp, "-o", tmp_path / "out.hdf5", "-q"] if option == "--demos" else \
+        ["run", inp, "-o", tmp_path / "out.hdf5", "-q", "--no-report", "--epochs", "1"]
+    result = _invoke(*args, option, "demo_1")
+    _refused(result, "'demo_1'", "episode", "filter key", "'demo_1,'", "'mask/demo_1'")
+    assert not (tmp_path / "out.hdf5").exists()
+    assert_unchanged(before)
+
+
+def test_filter_key_named_like_a_demo_either_way(tmp_path):
+    inp = _h5(tmp_path, masks={"demo_1": ["demo_0", "demo_2"], "better": ["demo_2"]})
+    from s2i.formats import open_dataset
+
+    with open_dataset(inp) as r:
+        assert r.resolve_names("demo_1,") == ["demo_1"]
+        assert r.resolve_names("mask/demo_1") == ["demo_0", "demo_2"]
+        assert r.resolve_names("better") == ["demo_2"]  # a filter key of its own name is not ambiguous
+        assert r.resolve_names("mask/better") == ["demo_2"]
+    result = _invoke("segment", inp, "-o", tmp_path / "out.hdf5", "-q", "--demos", "mask/demo_1")
+    assert result.exit_code == 0, result.output
+    assert "2 demos" in result.output

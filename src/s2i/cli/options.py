@@ -90,7 +90,8 @@ EefQuatOpt = typer.Option(None, "--eef-quat-key", help="Observation key of the e
 GripperOpt = typer.Option(None, "--gripper-key", help="Observation key of the gripper joint positions ('' = none).",
                           show_default=_KEYS.gripper)
 ImageOpt = typer.Option(None, "--image-key", help="Camera observation key(s) for selection; none = state-based (empty images).")
-DemosOpt = typer.Option(None, "--demos", help="Process only these demos: a filter key or comma-separated names.")
+DemosOpt = typer.Option(None, "--demos", help="Process only these demos: a filter key (mask/KEY where a demo is "
+                        "called KEY too) or comma-separated names.")
 OverwriteOpt = typer.Option(
     False, "--overwrite", help="Replace an existing output that s2i wrote (never anything else, never an input)."
 )

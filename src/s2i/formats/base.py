@@ -16,7 +16,7 @@ from typing import Iterable, Iterator, Mapping, Sequence, Union
 import numpy as np
 
 from s2i.episode import UNLABELED, Annotation, Episode, KeyMap
-from s2i.errors import DataError, FormatError
+from s2i.errors import ConfigError, DataError, FormatError
 from s2i.io import atomic_path, foreign_refusal, write_manifest
 
 # Names of s2i's additions, shared by every writer.
@@ -28,6 +28,8 @@ KEPT = "s2i_kept"  # (T,) bool: step lies on the optimized path tau'
 WEIGHT = "s2i_weight"  # (T,) float32: per-step weight for weighted BC (the segment's score)
 BOUNDARIES = "s2i_boundaries"  # (S+1,) int64 segment offsets
 MASK_HIGH, MASK_LOW = "s2i_high", "s2i_low"  # demo-level filter keys
+#: ``--demos mask/NAME`` names filter key NAME, where NAME alone would also name an episode.
+MASK_PREFIX = "mask/"
 #: Stored ``s2i_score`` of a segment that was not scored (an expert demo's, an unannotated
 #: episode's). A vote share lies in [0, 1]; NaN (the in-memory value) is never written, since a
 #: user's statistics or normalization over the column would turn NaN.
@@ -76,11 +78,22 @@ class DatasetReader(abc.ABC):
             yield self.load(name)
 
     def resolve_names(self, spec: str | Sequence[str] | None) -> list[str]:
-        """Episode names from a filter key, a comma-separated list of names, or None (all)."""
+        """Episode names from a filter key, a comma-separated list of names, or None (all).
+
+        A name that is both a filter key and an episode is refused as ambiguous: ``NAME,`` (a
+        list) means the episode, ``mask/NAME`` the filter key.
+        """
         if spec is None:
             return list(self.names)
         if isinstance(spec, str):
+            if spec.startswith(MASK_PREFIX) and spec[len(MASK_PREFIX):] in self.masks:
+                return list(self.masks[spec[len(MASK_PREFIX):]])
             if spec in self.masks:
+                if spec in set(self.names):
+                    raise ConfigError(
+                        f"{self.path}: {spec!r} is both an episode and a filter key (of {len(self.masks[spec])} "
+                        f"episode(s)); write {spec + ','!r} for the episode or {MASK_PREFIX + spec!r} for the filter key"
+                    )
                 return list(self.masks[spec])
             given = spec
             spec = [s.strip() for s in spec.split(",") if s.strip()]
