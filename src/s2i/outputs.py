@@ -21,6 +21,7 @@ import numpy as np
 
 from s2i.annotate import Tally
 from s2i.episode import HIGH, Annotation
+from s2i.errors import OutputError
 from s2i.formats import DatasetFormat
 from s2i.io import claim_output, foreign_refusal
 
@@ -37,13 +38,35 @@ _LEGACY_RUN_ENTRIES = {"summary.json", "demo_scores.csv", "representations.npz",
 _RUN_ENTRIES = _LEGACY_RUN_ENTRIES | {RUN_MARKER, "config.toml", "report/index.html"}
 
 
+#: Output suffixes that name a format. s2i writes the input's format (an annotated copy), so an
+#: output whose suffix names another one is refused rather than written in the wrong format.
+SUFFIX_FORMATS = {".hdf5": "robomimic", ".h5": "robomimic", ".zarr": "zarr", ".npz": "npz"}
+#: The suffix a dataset of each format is usually named with ("" for a plain folder).
+FORMAT_SUFFIX = {"robomimic": ".hdf5", "zarr": ".zarr"}
+
+
+def check_output_suffix(out: Path | str, fmt: DatasetFormat) -> None:
+    """Refuse an output path whose suffix names another format than ``fmt``, the input's."""
+    out = Path(out)
+    named = SUFFIX_FORMATS.get(out.suffix.lower())
+    if named is None or named == fmt.name:
+        return
+    fix = out.with_suffix(FORMAT_SUFFIX.get(fmt.name, ""))
+    raise OutputError(
+        f"-o {out} names a {named} dataset ({out.suffix}), but the input is {fmt.name} ({fmt.description}) and "
+        f"s2i writes an annotated copy in the input's format, without converting; name the output e.g. {fix}"
+    )
+
+
 def claim_dataset_output(out: Path | str, fmt: DatasetFormat, inputs: Sequence[Path | str], overwrite: bool):
     """Check and lock the output dataset path ``out`` of format ``fmt`` (a context manager
     yielding the resolved path; see :func:`s2i.io.claim_output`).
 
     ``overwrite`` may replace only a dataset of ``fmt`` that s2i wrote; ``out`` never is, holds
-    or lies inside an input; a trailing '/' is refused for a single-file format.
+    or lies inside an input; a trailing '/' is refused for a single-file format, and a suffix
+    that names another format (:func:`check_output_suffix`).
     """
+    check_output_suffix(out, fmt)
     article = "an" if fmt.name == "npz" or fmt.name[:1] in "aeiou" else "a"  # "an npz", "a zarr"
     return claim_output(out, inputs=inputs, overwrite=overwrite, directory=fmt.writes_folder,
                         owned=fmt.written_by_s2i, what=f"{article} {fmt.name} dataset",

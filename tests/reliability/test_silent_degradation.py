@@ -172,3 +172,38 @@ def test_filter_key_named_like_a_demo_either_way(tmp_path):
     result = _invoke("segment", inp, "-o", tmp_path / "out.hdf5", "-q", "--demos", "mask/demo_1")
     assert result.exit_code == 0, result.output
     assert "2 demos" in result.output
+
+
+# --- the output's suffix names another format than the input's ----------------------------------
+
+
+def _inputs(folder: Path) -> dict[str, Path]:
+    eps = synthetic.synthetic_episodes(lengths=(20, 24, 18))
+    return {"robomimic": _h5(folder, eps), "npz": synthetic.write_npz(folder / "in_npz", eps),
+            "zarr": synthetic.write_zarr(folder / "in_zarr", eps)}
+
+
+@pytest.mark.parametrize("source, out, fix", [
+    ("robomimic", "out.zarr", "out.hdf5"), ("robomimic", "out.npz", "out.hdf5"),
+    ("zarr", "out.hdf5", "out.zarr"), ("npz", "out.h5", "out"), ("npz", "out.zarr", "out"),
+])
+def test_output_suffix_of_another_format_is_refused(tmp_path, source, out, fix):
+    pytest.importorskip("zarr")
+    inp = _inputs(tmp_path)[source]
+    before = snapshot([inp])
+    for command in ("segment", "optimize"):
+        result = _invoke(command, inp, "-o", tmp_path / out, "-q")
+        _refused(result, str(tmp_path / out), source, str(tmp_path / fix))
+        assert not (tmp_path / out).exists()
+    assert_unchanged(before)
+
+
+def test_output_suffix_of_the_same_format_is_written(tmp_path):
+    pytest.importorskip("zarr")
+    inputs = _inputs(tmp_path)
+    for source, out in (("robomimic", "a.h5"), ("robomimic", "b"), ("zarr", "c.zarr"), ("npz", "d.npz"), ("npz", "e")):
+        result = _invoke("segment", inputs[source], "-o", tmp_path / out, "-q")
+        assert result.exit_code == 0, result.output
+        from s2i.formats import get_format
+
+        assert get_format(None, tmp_path / out).name == source
