@@ -8,6 +8,8 @@ The input is unchanged either way.
 
 from __future__ import annotations
 
+import os
+import stat
 from pathlib import Path
 
 import h5py
@@ -207,3 +209,38 @@ def test_output_suffix_of_the_same_format_is_written(tmp_path):
         from s2i.formats import get_format
 
         assert get_format(None, tmp_path / out).name == source
+
+
+# --- output folders get the mode a plain mkdir gives ----------------------------------------------
+
+
+@pytest.fixture
+def umask():
+    def set_(mask: int) -> None:
+        os.umask(mask)
+
+    old = os.umask(0o022)
+    yield set_
+    os.umask(old)
+
+
+@pytest.mark.parametrize("mask", [0o022, 0o027], ids=["umask022", "umask027"])
+@pytest.mark.parametrize("source", ["npz", "lerobot", "zarr"])
+def test_output_folder_mode_follows_the_umask(tmp_path, umask, source, mask):
+    if source == "zarr":
+        pytest.importorskip("zarr")
+    if source == "lerobot":
+        pytest.importorskip("pyarrow")
+    umask(mask)
+    eps = synthetic.synthetic_episodes(lengths=(20, 24, 18))
+    inp = getattr(synthetic, f"write_{source}")(tmp_path / f"in_{source}", eps)
+    keys = synthetic.KEYMAPS[source]
+    out = tmp_path / f"out_{source}{'.zarr' if source == 'zarr' else ''}"
+    result = _invoke("segment", inp, "-o", out, "-q", "--eef-pos-key", keys.eef_pos, "--eef-quat-key", keys.eef_quat,
+                     "--gripper-key", keys.gripper)
+    assert result.exit_code == 0, result.output
+    want = 0o777 & ~mask
+    assert stat.S_IMODE(out.stat().st_mode) == want, oct(out.stat().st_mode)
+    folders = [p for p in out.rglob("*") if p.is_dir()]
+    assert all(stat.S_IMODE(p.stat().st_mode) == want for p in folders), [
+        (str(p), oct(p.stat().st_mode)) for p in folders]

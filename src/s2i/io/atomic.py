@@ -299,6 +299,19 @@ def commit(moves: Sequence[tuple[Path, Path]]) -> None:
                 remove(old)
 
 
+def current_umask() -> int:
+    """The process's file mode creation mask, read without changing it where the system says it."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 @contextlib.contextmanager
 def atomic_path(
     out: Path,
@@ -331,6 +344,8 @@ def atomic_path(
     try:
         if directory:
             tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+            # mkdtemp's folder is private (0700); the output gets the mode a plain mkdir would give.
+            os.chmod(tmp, 0o777 & ~current_umask())
         else:
             fd, name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
             os.close(fd)
