@@ -244,3 +244,54 @@ def test_output_folder_mode_follows_the_umask(tmp_path, umask, source, mask):
     folders = [p for p in out.rglob("*") if p.is_dir()]
     assert all(stat.S_IMODE(p.stat().st_mode) == want for p in folders), [
         (str(p), oct(p.stat().st_mode)) for p in folders]
+
+
+# --- data the metadata does not list, entries that are not archives ------------------------------
+
+
+def _drop_episode_meta(path: Path, index: int, version: str) -> None:
+    if version == "v2.1":
+        f = path / "meta" / "episodes.jsonl"
+        lines = [line for line in f.read_text().splitlines() if f'"episode_index": {index},' not in line]
+        f.write_text("\n".join(lines) + "\n")
+        return
+    import pyarrow.parquet as pq
+
+    f = path / "meta" / "episodes" / "chunk-000" / "file-000.parquet"
+    tbl = pq.read_table(f)
+    pq.write_table(tbl.filter(tbl.column("episode_index").to_numpy() != index), f)
+
+
+@pytest.mark.parametrize("version, index", [("v3.0", 1), ("v3.0", 2), ("v2.1", 1)])
+def test_lerobot_rows_of_an_unlisted_episode_are_refused(tmp_path, version, index):
+    pytest.importorskip("pyarrow")
+    inp = synthetic.write_lerobot(tmp_path / "in_lerobot", synthetic.synthetic_episodes(lengths=(20, 24, 18)),
+                                  version=version)
+    _drop_episode_meta(inp, index, version)
+    before = snapshot([inp])
+    keys = synthetic.KEYMAPS["lerobot"]
+    for command in ("inspect", "segment"):
+        out = [] if command == "inspect" else ["-o", tmp_path / "out"]
+        result = _invoke(command, inp, *out, "--eef-pos-key", keys.eef_pos, "--eef-quat-key", keys.eef_quat,
+                         "--gripper-key", keys.gripper)
+        _refused(result, f"episode {index}", "meta/episodes", "drop")
+    assert not (tmp_path / "out").exists()
+    assert_unchanged(before)
+
+
+@pytest.mark.parametrize("kind", ["folder", "broken link"])
+def test_npz_entry_that_is_not_an_archive_is_refused(tmp_path, kind):
+    inp = synthetic.write_npz(tmp_path / "in_npz", synthetic.synthetic_episodes(lengths=(20, 24, 18)))
+    odd = inp / "episode_3.npz"
+    if kind == "folder":
+        odd.mkdir()
+        (odd / "actions.npy").write_bytes(b"")
+    else:
+        odd.symlink_to(tmp_path / "nowhere.npz")
+    before = snapshot([inp])
+    for command in ("inspect", "segment"):
+        out = [] if command == "inspect" else ["-o", tmp_path / "out"]
+        result = _invoke(command, inp, *out, "-q" if out else "--json")
+        _refused(result, str(odd), "episode_3", "not an .npz archive")
+    assert not (tmp_path / "out").exists()
+    assert_unchanged(before)

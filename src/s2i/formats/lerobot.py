@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 import tempfile
 from collections import OrderedDict
 from pathlib import Path
@@ -166,6 +167,44 @@ class LeRobotReader(base.DatasetReader):
                 loc = (int(ep["data/chunk_index"]), int(ep["data/file_index"]))
                 starts[loc] = min(starts.get(loc, 1 << 62), int(ep["dataset_from_index"]))
             self._file_start = starts
+        self._check_unlisted_rows()
+
+    def _check_unlisted_rows(self) -> None:
+        """Refuse data files that hold rows of episodes the metadata does not list: every reader
+        (and s2i's writer, which copies episode by episode) would drop them without a word."""
+        template = self.info.get("data_path")
+        if not template:
+            return  # refused where the data is read
+        listed: dict[Path, int] = {}
+        for name in self._names:
+            f = self.data_file(name)
+            listed[f] = listed.get(f, 0) + int(self._by_name[name]["length"])
+        meta = "meta/episodes" if self.version == "v3.0" else "meta/episodes.jsonl"
+        _, pq = _pa()
+        for f in sorted(self.path.glob(re.sub(r"\{[^}]*\}", "*", template))):
+            if not f.is_file():
+                continue
+            if f in listed:
+                if self.version != "v3.0":
+                    continue  # one episode per file: its rows are checked against it when read
+                try:
+                    rows = pq.read_metadata(f).num_rows
+                except (OSError, ValueError):
+                    continue  # an unreadable file is refused, with its reason, where it is read
+                if rows <= listed[f]:
+                    continue  # fewer rows than listed: refused, naming the episode, where it is read
+            try:
+                index = pq.read_table(f, columns=["episode_index"]).column("episode_index").to_numpy()
+            except (OSError, ValueError, KeyError):
+                raise DataError(f"{f} is a data file of {self.path} that {meta} does not account for (and it has no "
+                                "readable episode_index column); remove it or restore its episodes' metadata") from None
+            unlisted = sorted({int(i) for i in np.unique(index)} - {int(ep["episode_index"]) for ep in self.episodes_meta})
+            what = (f"rows of episode {', '.join(map(str, unlisted[:5]))}{' ...' if len(unlisted) > 5 else ''}"
+                    if unlisted else f"{len(index)} rows where {meta} lists {listed.get(f, 0)}")
+            raise DataError(
+                f"{f.relative_to(self.path)} of {self.path} holds {what} that {meta} does not list, so s2i would "
+                f"drop them from the output; restore their rows in {meta} or remove them from the data file"
+            )
 
     # -- metadata ---------------------------------------------------------------------------
     def _load_episodes_meta(self) -> list[dict]:

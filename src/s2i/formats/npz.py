@@ -70,7 +70,16 @@ class NpzReader(base.DatasetReader):
                     f"{fmt}: unsupported npz dataset ({info.get('format')!r} version {info.get('version')!r}); "
                     f"this s2i reads {FORMAT_NAME!r} version {FORMAT_VERSION}"
                 )
-        self._files = {p.stem: p for p in self.path.glob("*.npz") if p.is_file()}
+        entries = sorted(self.path.glob("*.npz"))
+        odd = [p for p in entries if not p.is_file()]
+        if odd:
+            what = "a folder" if odd[0].is_dir() else "not a file (a broken link?)"
+            raise DataError(
+                f"{odd[0]} is {what}, not an .npz archive, so episode {odd[0].stem!r} cannot be read (nor copied); "
+                f"if it holds the episode's .npy files, zip them into one {odd[0].name} file, else rename it "
+                "without the .npz suffix (it is then copied unchanged)"
+            )
+        self._files = {p.stem: p for p in entries}
         if not self._files:
             raise DataError(f"{self.path} holds no .npz files")
         self._names = sorted(self._files, key=_natural_key)
