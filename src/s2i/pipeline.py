@@ -229,6 +229,8 @@ def run(
         if not ex_names:
             raise DataError("the expert set is empty; name at least one expert demo")
         _check_expert_set(ex_names, names, same_file=expert_path == mixed)
+        if expert is not None:
+            _check_expert_task(ex_reader, reader)
         ex_segments = expert_segments(ex_reader.episodes(ex_names), config.segmentation)
         timings["segmentation_expert"] = time.perf_counter() - t0
 
@@ -298,6 +300,29 @@ def _check_expert_set(ex_names: Sequence[str], names: Sequence[str], same_file: 
         warnings.warn(
             f"the expert set holds {len(ex_names)} demos; S2I is meant to use a handful (paper: 3) of the best "
             "demos as D*: pass fewer with --expert-demos if these are not all expert quality",
+            S2IWarning, stacklevel=3,
+        )
+
+
+def _env_name(reader: DatasetReader) -> str | None:
+    """The task a dataset records (robomimic ``data.attrs["env_args"]["env_name"]``), or None."""
+    try:
+        env = getattr(reader, "env_args", None)
+    except (ValueError, TypeError):  # env_args that are not JSON: nothing to compare
+        return None
+    name = env.get("env_name") if isinstance(env, dict) else None
+    return str(name) if name is not None else None
+
+
+def _check_expert_task(ex_reader: DatasetReader, reader: DatasetReader) -> None:
+    """Warn when the expert file records another task than the mixed one: D* of another task
+    judges every segment of this one by the wrong standard."""
+    ex_env, env = _env_name(ex_reader), _env_name(reader)
+    if ex_env is not None and env is not None and ex_env != env:
+        warnings.warn(
+            f"the expert demos are of another task: {ex_reader.path} has env_args env_name {ex_env!r}, "
+            f"{reader.path} has {env!r}; S2I judges the mixed demos against the experts' segments, so give expert "
+            "demos of the same task (--expert), or ignore this if only the name differs",
             S2IWarning, stacklevel=3,
         )
 

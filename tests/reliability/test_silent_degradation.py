@@ -295,3 +295,30 @@ def test_npz_entry_that_is_not_an_archive_is_refused(tmp_path, kind):
         _refused(result, str(odd), "episode_3", "not an .npz archive")
     assert not (tmp_path / "out").exists()
     assert_unchanged(before)
+
+
+# --- expert demos of another task -----------------------------------------------------------------
+
+FAST_RUN = ["--num-positive", "8", "--num-negative", "8", "--epochs", "1", "--image-size", "32", "-q", "--no-report"]
+
+
+@pytest.mark.parametrize("expert_env", ["Lift", "Synthetic"])
+def test_expert_file_of_another_task_warns(tmp_path, expert_env):
+    pytest.importorskip("torch")
+    import json
+
+    mixed = _h5(tmp_path, synthetic.synthetic_episodes(lengths=(30, 34, 28, 31), seed=1))
+    expert = synthetic.write_robomimic(tmp_path / "expert.hdf5", synthetic.synthetic_episodes(lengths=(30, 32)))
+    with h5py.File(expert, "r+") as f:
+        f["data"].attrs["env_args"] = json.dumps({"env_name": expert_env, "type": 1, "env_kwargs": {}})
+    before = snapshot([mixed, expert])
+    result = _invoke("run", mixed, "--expert", expert, "-o", tmp_path / "out.hdf5", *FAST_RUN)
+    assert result.exit_code == 0, result.output
+    warned = [line for line in _lines(result, "warning") if "task" in line]
+    if expert_env == "Synthetic":
+        assert not warned, result.output
+    else:
+        assert len(warned) == 1, result.output
+        for word in (str(expert), "'Lift'", str(mixed), "'Synthetic'", "env_name"):
+            assert word in warned[0], warned[0]
+    assert_unchanged(before)
