@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Iterable, Iterator, Sequence
 
 from s2i.annotate import (  # noqa: F401  (RunConfig, annotate_episode, ...: the pipeline's public names)
     EpisodeWork, RunConfig, Tally, action_type_of, annotate_episode, expert_segments, optimized_segments,
-    utilization,
+    pose_parts, utilization,
 )
 from s2i.configfile import config_text
 from s2i.engine import Engine, map_episodes
@@ -48,7 +48,8 @@ def check_inputs(
     """Read and validate every episode in ``names`` before any work, so bad input fails at once.
 
     Each episode is checked on load (:func:`s2i.episode.validate_episode`); the action width must
-    be the same in every episode and hold ``config``'s position/rotation/gripper dimensions.
+    be the same in every episode and hold ``config``'s position/rotation/gripper dimensions, and
+    every episode must have an orientation and a gripper state if and only if the first has.
 
     Returns:
         The action type (``config``'s, or guessed from the first episode) and the action width.
@@ -61,7 +62,8 @@ def check_inputs(
     first = reader.load(names[0])
     width = first.actions.shape[1]
     config.check_action_width(width, f"{reader.path}: {names[0]}")
-    work = EpisodeWork(str(reader.path), format, reader.keys, "check", width=width, first=names[0])
+    work = EpisodeWork(str(reader.path), format, reader.keys, "check", width=width, first=names[0],
+                       pose=pose_parts(first))
     for _ in map_episodes(work, names[1:], engine, reader=reader, description="check inputs", progress=progress):
         pass
     return action_type_of(first, config), width
@@ -287,6 +289,8 @@ def run(
         if not ex_names:
             raise DataError("the expert set is empty; name at least one expert demo")
         _check_expert_set(ex_names, names, same_file=expert_path == mixed)
+        if expert is not None:
+            _check_expert_task(ex_reader, reader)
         ex_segments = expert_segments(ex_reader.episodes(ex_names), config.segmentation)
         timings["segmentation_expert"] = time.perf_counter() - t0
 
@@ -335,7 +339,7 @@ def run(
                       "expert_demos": list(ex_names), "format": fmt.name,
                       "demos": demos if isinstance(demos, str) or demos is None else list(demos), "optimize": config.optimize}
         # "" keeps a key that is off (None) off when the file is read back, where a missing one means the default.
-        key_table = {k: ("" if v is None else v) for k, v in asdict(keys).items()}
+        key_table = {k: ("" if v is None else v) for k, v in asdict(keys).items() if k != "required"}
         (staged_run / "config.toml").write_text(config_text(
             run_inputs, key_table, {"segmentation": config.segmentation, "selection": config.selection,
                                     "optimization": config.optimization}))
@@ -373,6 +377,29 @@ def _check_expert_set(ex_names: Sequence[str], names: Sequence[str], same_file: 
         warnings.warn(
             f"the expert set holds {len(ex_names)} demos; S2I is meant to use a handful (paper: 3) of the best "
             "demos as D*: pass fewer with --expert-demos if these are not all expert quality",
+            S2IWarning, stacklevel=3,
+        )
+
+
+def _env_name(reader: DatasetReader) -> str | None:
+    """The task a dataset records (robomimic ``data.attrs["env_args"]["env_name"]``), or None."""
+    try:
+        env = getattr(reader, "env_args", None)
+    except (ValueError, TypeError):  # env_args that are not JSON: nothing to compare
+        return None
+    name = env.get("env_name") if isinstance(env, dict) else None
+    return str(name) if name is not None else None
+
+
+def _check_expert_task(ex_reader: DatasetReader, reader: DatasetReader) -> None:
+    """Warn when the expert file records another task than the mixed one: D* of another task
+    judges every segment of this one by the wrong standard."""
+    ex_env, env = _env_name(ex_reader), _env_name(reader)
+    if ex_env is not None and env is not None and ex_env != env:
+        warnings.warn(
+            f"the expert demos are of another task: {ex_reader.path} has env_args env_name {ex_env!r}, "
+            f"{reader.path} has {env!r}; S2I judges the mixed demos against the experts' segments, so give expert "
+            "demos of the same task (--expert), or ignore this if only the name differs",
             S2IWarning, stacklevel=3,
         )
 

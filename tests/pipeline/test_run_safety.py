@@ -102,7 +102,7 @@ def test_overwrite_replaces_the_dataset_and_the_run_folder(data):
     with h5py.File(out) as f:
         assert json.loads(f["data"].attrs["s2i"])["config"]["selection"]["k"] == 5
     assert listing(work / "clean_s2i") == sorted(
-        [".s2i-run", "demo_scores.csv", "model.pt", "report", "representations.npz", "summary.json"])
+        [".s2i-run", "config.toml", "demo_scores.csv", "model.pt", "report", "representations.npz", "summary.json"])
     assert (work / "clean_s2i" / "report" / "index.html").is_file()
     assert listing(work) == ["clean.hdf5", "clean_s2i", "expert.hdf5", "mixed.hdf5"]
     assert (sha256(mixed), sha256(expert)) == before

@@ -68,7 +68,7 @@ def test_an_externally_linked_group_is_read_never_written(tmp_path, which, comma
     before = snapshot([inp])
     assert folder / "linked.hdf5" in reachable_files([inp])
     out = (folder if beside else tmp_path) / "out.hdf5"
-    extra = ("--expert", "demo_0", *FAST_RUN) if command == "run" else ("-q",)
+    extra = ("--expert-demos", "demo_0", *FAST_RUN) if command == "run" else ("-q",)
     r = invoke(command, inp, "-o", out, *extra)
     assert r.exit_code == 0, r.output
     assert_unchanged(before)
