@@ -47,7 +47,11 @@ def _h5_targets(path: Path) -> set[Path]:
             elif isinstance(obj, h5py.Dataset) and obj.external:  # raw data kept in other files
                 found.update(resolve(name.decode() if isinstance(name, bytes) else name) for name, *_ in obj.external)
 
-    with h5py.File(path, "r") as f:
+    try:
+        f = h5py.File(path, "r")
+    except OSError:  # truncated, locked by a writer: HDF5 cannot follow its links, nor can s2i
+        return found
+    with f:
         walk(f)
     return found
 

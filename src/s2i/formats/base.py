@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import abc
 import json
+import warnings
 from pathlib import Path
 from typing import Iterable, Iterator, Mapping, Sequence, Union
 
 import numpy as np
 
 from s2i.episode import UNLABELED, Annotation, Episode, KeyMap
-from s2i.errors import DataError, FormatError
+from s2i.errors import DataError, FormatError, S2IWarning
 from s2i.io import atomic_path, foreign_refusal, write_manifest
 
 # Names of s2i's additions, shared by every writer.
@@ -44,6 +45,34 @@ def loaded_score(score: np.ndarray) -> np.ndarray:
     """Inverse of :func:`stored_score`: :data:`NOT_SCORED` back to NaN (older outputs hold NaN already)."""
     score = np.asarray(score, np.float32)
     return np.where(score == np.float32(NOT_SCORED), np.float32(np.nan), score)
+
+
+def stored_annotation(where: str, present: Iterable[str], get, actions=None, kept=None) -> Annotation:
+    """The :class:`Annotation` stored as ``s2i_boundaries`` plus per-step ``s2i_quality`` and
+    ``s2i_score`` (robomimic, npz), read with ``get(key)``; ``actions``/``kept`` are callables
+    or None. An incomplete or inconsistent one (a key missing, boundaries that do not run
+    strictly from 0 to the episode's length) is refused, naming ``where``."""
+    present = set(present)
+    fix = ("remove s2i's additions (the s2i_* keys) from a copy to process it as unannotated, or annotate the "
+           "original input again with s2i segment")
+    missing = [k for k in (QUALITY, SCORE) if k not in present]
+    if missing:
+        raise DataError(f"{where} has {BOUNDARIES} but no {' or '.join(missing)}: an incomplete s2i annotation; {fix}")
+    quality, score = np.asarray(get(QUALITY)), np.asarray(get(SCORE))
+    raw = np.asarray(get(BOUNDARIES))
+    t = quality.shape[0] if quality.ndim == 1 else -1
+    ok = (raw.ndim == 1 and raw.size >= 2 and raw.dtype.kind in "iuf" and np.isfinite(raw).all()
+          and (raw == np.round(raw)).all())
+    b = raw.astype(np.int64) if ok else raw
+    if not ok or b[0] != 0 or (np.diff(b) <= 0).any() or b[-1] != t or score.shape != quality.shape:
+        shown = np.array2string(raw.ravel()[:8], separator=", ") if raw.size else "[]"
+        raise DataError(
+            f"{where}: {BOUNDARIES} {shown} are not segment offsets that increase strictly from 0 to the "
+            f"episode's {t} steps (as {QUALITY} and {SCORE} count them); {fix}"
+        )
+    starts = b[:-1]
+    return Annotation(boundaries=b, quality=quality[starts].astype(np.int8), score=loaded_score(score[starts]),
+                      actions=None if actions is None else actions(), kept=None if kept is None else kept())
 
 
 class DatasetReader(abc.ABC):
@@ -75,24 +104,34 @@ class DatasetReader(abc.ABC):
         for name in self.names if names is None else names:
             yield self.load(name)
 
-    def resolve_names(self, spec: str | Sequence[str] | None) -> list[str]:
-        """Episode names from a filter key, a comma-separated list of names, or None (all)."""
+    def resolve_names(self, spec: str | Sequence[str] | None, option: str = "--demos") -> list[str]:
+        """Episode names from a filter key, a comma-separated list of names, or None (all).
+        ``option`` is the option that gave ``spec``, named in errors. A name given twice is
+        taken once (with a warning)."""
         if spec is None:
             return list(self.names)
+        what = f"{option} {spec!r}"
         if isinstance(spec, str):
             if spec in self.masks:
-                return list(self.masks[spec])
-            given = spec
-            spec = [s.strip() for s in spec.split(",") if s.strip()]
-            if not spec:
-                raise FormatError(f"--demos {given!r} names no demo; give a filter key or comma-separated demo names")
+                what = f"filter key {spec!r} of {self.path}"
+                spec = list(self.masks[spec])
+            else:
+                given = spec
+                spec = [s.strip() for s in spec.split(",") if s.strip()]
+                if not spec:
+                    raise FormatError(f"{option} {given!r} names no demo; give a filter key or comma-separated demo names")
         missing = [n for n in spec if n not in set(self.names)]
         if missing:
             raise FormatError(
                 f"{self.path}: no episode or filter key named {', '.join(missing[:5])}; "
                 f"episodes are e.g. {', '.join(self.names[:3])}, filter keys: {', '.join(self.masks) or 'none'}"
             )
-        return list(spec)
+        unique = list(dict.fromkeys(spec))
+        if len(unique) < len(spec):
+            twice = sorted({n for n in spec if spec.count(n) > 1}, key=spec.index)
+            warnings.warn(f"{what} lists {', '.join(twice[:5])} more than once; each demo is processed once",
+                          S2IWarning, stacklevel=2)
+        return unique
 
     def close(self) -> None:
         pass

@@ -109,9 +109,13 @@ def _episode_rows(f: Path) -> list[dict]:
     row group (a whole-file read of LeRobot's recorder layout, row groups of 10 episodes, holds much
     more; docs/log/scale.md, "2026-12-17, LeRobot: the footer of LeRobot's recorder layout")."""
     _, pq = _pa()
-    with pq.ParquetFile(f) as pf:
-        cols = [c for c in pf.schema_arrow.names if not c.startswith("stats/")]
-        return [row for g in range(pf.num_row_groups) for row in pf.read_row_group(g, columns=cols).to_pylist()]
+    try:
+        with pq.ParquetFile(f) as pf:
+            cols = [c for c in pf.schema_arrow.names if not c.startswith("stats/")]
+            return [row for g in range(pf.num_row_groups) for row in pf.read_row_group(g, columns=cols).to_pylist()]
+    except (OSError, ValueError) as exc:  # pyarrow's ArrowInvalid is a ValueError
+        raise DataError(f"{f} is not a readable parquet file ({' '.join(str(exc).split())}); it may be truncated: "
+                        "copy it again from the dataset's source") from None
 
 
 def _check_info(info: object, info_path: Path) -> None:
@@ -124,6 +128,12 @@ def _check_info(info: object, info_path: Path) -> None:
     features = info["features"]
     if not isinstance(features, dict) or not all(isinstance(f, dict) for f in features.values()):
         raise DataError(f"{info_path}: 'features' must map each feature name to an object with dtype and shape")
+    for name, feature in features.items():
+        shape = feature.get("shape", [1])
+        if (not isinstance(shape, (list, tuple))
+                or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape)):
+            raise DataError(f"{info_path}: features[{name!r}]['shape'] must be a list of sizes such as [7], "
+                            f"got {shape!r}; fix it in info.json")
     fps = info["fps"]
     if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not np.isfinite(fps) or fps <= 0:
         raise DataError(f"{info_path}: 'fps' must be a positive number of frames per second, got {fps!r}")
@@ -347,7 +357,12 @@ class LeRobotReader(base.DatasetReader):
         col = self.table(name, [key]).column(key)
         if feat.get("dtype") == "image":
             return _decode_images(col)
-        return column_to_numpy(col, feat.get("shape", (1,)))
+        shape = feat.get("shape", (1,))
+        try:
+            return column_to_numpy(col, shape)
+        except ValueError as exc:  # the values do not fill the stated shape
+            raise DataError(f"{self.path}: {name}: {key} does not hold values of shape {list(shape)}, as "
+                            f"meta/info.json says ({exc}); fix its shape in info.json") from None
 
     def original_actions(self, name: str) -> np.ndarray:
         # s2i always processes the input's original actions, also when the input is an s2i output.

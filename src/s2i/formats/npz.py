@@ -30,6 +30,7 @@ import json
 import re
 import shutil
 import zipfile
+import zlib
 from pathlib import Path
 import numpy as np
 
@@ -51,6 +52,22 @@ def _open_npz(path: Path):
         return np.load(path, allow_pickle=False)
     except (OSError, ValueError, zipfile.BadZipFile) as exc:
         raise DataError(f"{path} is not a readable .npz archive ({exc})") from exc
+
+
+def _member(z, key: str, path: Path) -> np.ndarray:
+    """Array ``key`` of the open archive ``z`` (of file ``path``), refused where it cannot be read."""
+    try:
+        return z[key]
+    except ValueError as exc:
+        if "allow_pickle" in str(exc):
+            raise DataError(
+                f"{path}: array {key!r} holds Python objects (dtype object), which s2i does not load: unpickling "
+                "can run code; store it as a numeric or string array (e.g. np.asarray(values, dtype=float))"
+            ) from None
+        raise DataError(f"{path}: array {key!r} cannot be read ({exc}); the archive is damaged: write it again") from None
+    except (OSError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+        raise DataError(f"{path}: array {key!r} cannot be read ({exc}); the archive is damaged or truncated: "
+                        "write it again") from None
 
 
 class NpzReader(base.DatasetReader):
@@ -99,8 +116,9 @@ class NpzReader(base.DatasetReader):
 
     def arrays(self, name: str) -> dict[str, np.ndarray]:
         """Every array of episode ``name``'s archive, as stored."""
-        with _open_npz(self.file(name)) as z:
-            return {k: z[k] for k in z.files}
+        path = self.file(name)
+        with _open_npz(path) as z:
+            return {k: _member(z, k, path) for k in z.files}
 
     def load(self, name: str) -> Episode:
         path = self.file(name)
@@ -110,24 +128,21 @@ class NpzReader(base.DatasetReader):
             key = base.ORIGINAL_ACTIONS if base.ORIGINAL_ACTIONS in files else next((k for k in ACTION_KEYS if k in files), None)
             if key is None:
                 raise DataError(f"{where} has no 'actions' array; keys are {', '.join(sorted(files))}")
-            actions = float_actions(z[key], where)
+            actions = float_actions(_member(z, key, path), where)
             # Arrays load lazily (NpzFile reads a member on access): only KeyMap keys are read.
-            source = DictSource({k: (lambda k=k: z[k]) for k in files})
+            source = DictSource({k: (lambda k=k: _member(z, k, path)) for k in files})
             pos, quat, grip, images = load_pose(source, self.keys, where)
         return Episode(name=name, actions=actions, eef_pos=pos, eef_quat=quat, gripper=grip, images=images)
 
     def annotation(self, name: str) -> Annotation | None:
-        with _open_npz(self.file(name)) as z:
+        path = self.file(name)
+        with _open_npz(path) as z:
             if base.BOUNDARIES not in z.files:
                 return None
-            b = z[base.BOUNDARIES].astype(np.int64)
-            starts = b[:-1]
-            return Annotation(
-                boundaries=b,
-                quality=z[base.QUALITY][starts].astype(np.int8),
-                score=base.loaded_score(z[base.SCORE][starts]),
-                actions=z["actions"] if base.ORIGINAL_ACTIONS in z.files else None,
-                kept=z[base.KEPT].astype(bool) if base.KEPT in z.files else None,
+            return base.stored_annotation(
+                str(path), z.files, lambda k: _member(z, k, path),
+                actions=(lambda: _member(z, "actions", path)) if base.ORIGINAL_ACTIONS in z.files else None,
+                kept=(lambda: _member(z, base.KEPT, path).astype(bool)) if base.KEPT in z.files else None,
             )
 
 

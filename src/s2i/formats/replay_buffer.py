@@ -38,7 +38,7 @@ from typing import Sequence
 import numpy as np
 
 from s2i.episode import Annotation, Episode, KeyMap, float_actions
-from s2i.errors import DataError, FormatError, MissingDependencyError
+from s2i.errors import DataError, FormatError, MissingDependencyError, S2IError
 from s2i.formats import base, columns
 from s2i.formats.keys import FKSpec, load_pose, parse_key
 
@@ -96,6 +96,18 @@ class ReplayBufferReader(base.DatasetReader):
         self.zarr_format = store_version(self.path)
         if self.zarr_format is None:
             raise FormatError(f"{self.path} is not a zarr group (no .zgroup or zarr.json)")
+        try:
+            self._open(zarr)
+        except S2IError:
+            raise
+        except Exception as exc:  # zarr and its codecs raise many types for a corrupt store
+            bad = _bad_metadata(self.path)
+            which = f"{bad} is not valid JSON" if bad else "a .zarray, .zgroup, .zattrs or zarr.json file is corrupt"
+            raise DataError(
+                f"{self.path}: cannot read the zarr store's metadata ({_gist(exc)}); {which}: copy the store again"
+            ) from None
+
+    def _open(self, zarr) -> None:
         self._root = zarr.open_group(str(self.path), mode="r")
         for group in ("data", "meta"):
             if group not in self._root:
@@ -188,7 +200,7 @@ class ReplayBufferReader(base.DatasetReader):
     def raw(self, name: str, key: str) -> np.ndarray:
         """(T, ...) rows of ``data/<key>`` for episode ``name``."""
         s, e = self.bounds(name)
-        return np.asarray(self._arrays[key][s:e])
+        return _rows(self._arrays[key], s, e, f"{self.path}: data/{key}")
 
     def original_actions(self, name: str) -> np.ndarray:
         # s2i always processes the input's original actions, also when the input is an s2i output.
@@ -199,7 +211,7 @@ class ReplayBufferReader(base.DatasetReader):
     def load(self, name: str) -> Episode:
         s, e = self.bounds(name)
         actions = float_actions(self.original_actions(name), f"{self.path}: {name}")
-        source = _LazySource({k: v for k, v in self._arrays.items()}, s, e)
+        source = _LazySource({k: v for k, v in self._arrays.items()}, s, e, self.path)
         pos, quat, grip, images = load_pose(source, self.keys, f"{self.path}: {name}")
         return Episode(name=name, actions=actions, eef_pos=pos, eef_quat=quat, gripper=grip, images=images,
                        attrs={"episode_index": self._index[name]})
@@ -215,17 +227,45 @@ class ReplayBufferReader(base.DatasetReader):
         )
 
 
+def _bad_metadata(path: Path) -> Path | None:
+    """The first metadata file under the zarr store ``path`` that is not valid JSON, if any."""
+    for f in sorted(path.rglob("*")):
+        if f.name in (".zarray", ".zgroup", ".zattrs", "zarr.json") and f.is_file():
+            try:
+                json.loads(f.read_bytes())
+            except ValueError:
+                return f
+    return None
+
+
+def _gist(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    text = text if len(text) <= 160 else text[:157] + "..."
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def _rows(arr, start: int, stop: int, where: str) -> np.ndarray:
+    """Rows ``[start, stop)`` of zarr array ``arr``; a chunk that cannot be decoded is refused."""
+    try:
+        return np.asarray(arr[start:stop])
+    except Exception as exc:  # the codecs raise RuntimeError, ValueError, ... for a damaged chunk
+        raise DataError(
+            f"{where}: a chunk file of rows {start}..{stop - 1} cannot be decoded ({_gist(exc)}); the store is "
+            "corrupt or was copied incompletely: copy it again"
+        ) from None
+
+
 class _LazySource:
     """:class:`~s2i.formats.keys.ArraySource` over rows [start, stop) of zarr arrays, read on use."""
 
-    def __init__(self, arrays: dict, start: int, stop: int) -> None:
-        self._arrays, self._s, self._e = arrays, start, stop
+    def __init__(self, arrays: dict, start: int, stop: int, path: Path | str = "") -> None:
+        self._arrays, self._s, self._e, self._path = arrays, start, stop, path
 
     def keys(self) -> list[str]:
         return list(self._arrays)
 
     def get(self, name: str) -> np.ndarray:
-        return np.asarray(self._arrays[name][self._s : self._e])
+        return _rows(self._arrays[name], self._s, self._e, f"{self._path}: data/{name}")
 
     def dim_names(self, name: str) -> Sequence[str] | None:
         return None

@@ -73,6 +73,29 @@ def vds_source_candidates(path: Path, name: str) -> list[Path]:
     return [*out, folder / rel, Path.cwd() / rel, Path(os.path.realpath(path)).parent / given]
 
 
+def open_h5(path: Path, mode: str = "r") -> h5py.File:
+    """``h5py.File(path, mode)``, with HDF5's terse refusals of an input said in words: a file
+    cut short, a file another process holds open for writing (HDF5's file lock)."""
+    try:
+        return h5py.File(path, mode)
+    except OSError as exc:
+        text = str(exc)
+        m = re.search(r"truncated file: eof = (\d+).*stored_eof = (\d+)", text)
+        if m:
+            raise DataError(
+                f"{path} is truncated: it has {m.group(1)} bytes but its HDF5 header says {m.group(2)}; it was copied "
+                "or downloaded incompletely (or its writer was killed): copy it again from its source"
+            ) from None
+        if "unable to lock file" in text:
+            raise DataError(
+                f"{path} is in use: another process holds it open for writing (HDF5's file lock, errno 11, resource "
+                "temporarily unavailable); wait until that process closes it (close the program or notebook writing "
+                "it). Only if nothing writes to the file any more (a stale lock, e.g. on a network filesystem), run "
+                "with HDF5_USE_FILE_LOCKING=FALSE"
+            ) from None
+        raise
+
+
 class RobomimicReader(base.DatasetReader):
     def __init__(self, path: Path, keys: KeyMap = KeyMap()) -> None:
         self.path = Path(path)
@@ -86,7 +109,7 @@ class RobomimicReader(base.DatasetReader):
             self._file.close()
             raise DataError(f"{self.path} has no 'data' group; it is not a robomimic dataset")
         links = list(self._data.keys())  # listed first: a visit may reopen the file under an iteration
-        self._names = sorted((k for k in links if isinstance(self._visit(k), h5py.Group)), key=_natural_key)
+        self._names = sorted((k for k in links if isinstance(self._entry(k), h5py.Group)), key=_natural_key)
         if not self._names:
             self._file.close()
             raise DataError(f"{self.path}: 'data' holds no demos")
@@ -111,7 +134,10 @@ class RobomimicReader(base.DatasetReader):
     def masks(self) -> dict[str, list[str]]:
         if "mask" not in self._file:
             return {}
-        return {k: [n.decode() if isinstance(n, bytes) else str(n) for n in v[()]] for k, v in self._file["mask"].items()}
+        # Filter keys are datasets of names; anything else under mask/ (a group) is not one.
+        masks = {k: self._file["mask"].get(k) for k in self._file["mask"]}
+        return {k: [n.decode() if isinstance(n, bytes) else str(n) for n in np.atleast_1d(v[()])]
+                for k, v in masks.items() if isinstance(v, h5py.Dataset)}
 
     @property
     def env_args(self) -> dict:
@@ -123,7 +149,7 @@ class RobomimicReader(base.DatasetReader):
         return sorted(demo["obs"].keys()) if "obs" in demo else []
 
     def _open(self) -> None:
-        self._file = small_metadata_cache(h5py.File(self.path, "r"))
+        self._file = small_metadata_cache(open_h5(self.path))
         self._data = self._file.get("data")
 
     def _visit(self, name: str) -> object:
@@ -134,6 +160,24 @@ class RobomimicReader(base.DatasetReader):
             self._file.close()
             self._open()
         return self._data[name]
+
+    def _entry(self, name: str) -> object:
+        """``data/name``; a link there that leads nowhere is refused, naming where it points."""
+        try:
+            return self._visit(name)
+        except (KeyError, OSError):  # h5py's errors for a dangling soft or external link
+            link = self._data.get(name, getlink=True)
+            if isinstance(link, h5py.SoftLink):
+                target = f"a soft link to {link.path}, which does not exist in the file"
+            elif isinstance(link, h5py.ExternalLink):
+                target = f"an external link to {link.path} in {link.filename}, which cannot be opened"
+            else:
+                target = "an object that cannot be opened"
+            self._file.close()
+            raise DataError(
+                f"{self.path}: data/{name} is {target}; repair the link or remove it from a copy of the file "
+                f"(h5py: del f['data/{name}'])"
+            ) from None
 
     def _demo(self, name: str) -> h5py.Group:
         if name not in self._data:
@@ -194,14 +238,10 @@ class RobomimicReader(base.DatasetReader):
         def values(key: str) -> np.ndarray:
             return self._values(demo[key], where, key)
 
-        b = values(base.BOUNDARIES).astype(np.int64)
-        starts = b[:-1]
-        return Annotation(
-            boundaries=b,
-            quality=values(base.QUALITY)[starts].astype(np.int8),
-            score=base.loaded_score(values(base.SCORE)[starts]),
-            actions=values("actions") if base.ORIGINAL_ACTIONS in demo else None,
-            kept=values(base.KEPT).astype(bool) if base.KEPT in demo else None,
+        return base.stored_annotation(
+            where, [k for k in (base.QUALITY, base.SCORE) if k in demo], values,
+            actions=(lambda: values("actions")) if base.ORIGINAL_ACTIONS in demo else None,
+            kept=(lambda: values(base.KEPT).astype(bool)) if base.KEPT in demo else None,
         )
 
     def _values(self, ds: h5py.Dataset, where: str, key: str) -> np.ndarray:
@@ -332,7 +372,7 @@ class RobomimicFormat(base.DatasetFormat):
 
     def write_into(self, source: RobomimicReader, tmp: Path, annotations: base.AnnotationStream, metadata: dict) -> None:
         shutil.copyfile(source.path, tmp)
-        src = small_metadata_cache(h5py.File(source.path, "r"))  # resolves links as the reader did
+        src = small_metadata_cache(open_h5(source.path))  # resolves links as the reader did
         f = small_metadata_cache(h5py.File(tmp, "r+"))
         try:
             for group in ("data", "mask"):

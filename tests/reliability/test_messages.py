@@ -1,0 +1,184 @@
+"""Bad input that used to end in a traceback or in a message that named no file or no fix.
+
+Each test builds a tiny damaged input, runs the real CLI on it and asserts the promise: exit
+code 2, exactly one ``error:`` line that says what is wrong and where, no traceback, and the
+input's bytes unchanged.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from reliability.reachable import assert_unchanged, snapshot  # tests/ is on sys.path (conftest)
+from s2i.cli.main import app
+from s2i.testing import datasets as synthetic
+
+FAST_RUN = ["--num-positive", "8", "--num-negative", "8", "--epochs", "1", "--image-size", "32", "-q", "--no-report"]
+LEROBOT_KEYS = ["--eef-pos-key", "observation.state[0:3]", "--eef-quat-key", "observation.state[3:7]",
+                "--gripper-key", "observation.state[7:9]"]
+
+
+def _episodes() -> list[dict]:
+    return synthetic.synthetic_episodes(lengths=(40, 45, 38))
+
+
+def _h5(folder: Path) -> Path:
+    return synthetic.write_robomimic(folder / "in.hdf5", _episodes())
+
+
+def invoke(args: list, inputs: list[Path]) -> tuple[int, str]:
+    before = snapshot(inputs)
+    result = CliRunner().invoke(app, [str(a) for a in args])
+    assert_unchanged(before)
+    assert "Traceback" not in result.output
+    assert result.exception is None or isinstance(result.exception, SystemExit), repr(result.exception)
+    return result.exit_code, result.output
+
+
+def assert_one_error(code: int, output: str, pattern: str) -> str:
+    errors = [line for line in output.splitlines() if line.startswith("error:")]
+    assert code == 2, output
+    assert len(errors) == 1, output
+    assert re.search(pattern, errors[0]), errors[0]
+    return errors[0]
+
+
+def refused(args: list, inputs: list[Path], pattern: str) -> str:
+    return assert_one_error(*invoke(args, inputs), pattern)
+
+
+# -- robomimic -------------------------------------------------------------------------------
+
+def test_group_inside_mask(tmp_path: Path) -> None:
+    p = _h5(tmp_path)
+    with h5py.File(p, "r+") as f:
+        f.create_dataset("mask/good", data=np.array([b"demo_0"]))
+        f.create_group("mask/sub")
+    code, out = invoke(["optimize", p, "-o", tmp_path / "o.hdf5", "-q", "--demos", "good"], [p])
+    assert code == 0, out
+    code, out = invoke(["inspect", p], [p])
+    assert code == 0 and "good" in out, out
+
+
+def test_dangling_soft_link_in_data(tmp_path: Path) -> None:
+    p = _h5(tmp_path)
+    with h5py.File(p, "r+") as f:
+        f["data/demo_9"] = h5py.SoftLink("/nowhere")
+    refused(["optimize", p, "-o", tmp_path / "o.hdf5", "-q"], [p], r"in\.hdf5.*data/demo_9.*soft link.*/nowhere.*repair")
+
+
+def test_truncated_hdf5_names_the_file_and_the_fix(tmp_path: Path) -> None:
+    p = _h5(tmp_path)
+    data = p.read_bytes()
+    p.write_bytes(data[: len(data) - 100])
+    refused(["optimize", p, "-o", tmp_path / "o.hdf5", "-q"], [p], r"in\.hdf5 is truncated.*copy it again")
+
+
+def test_input_locked_by_a_writer(tmp_path: Path) -> None:
+    p = _h5(tmp_path)
+    code = f"import h5py, sys, time; f = h5py.File({str(p)!r}, 'a'); print('open', flush=True); sys.stdin.read()"
+    writer = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert writer.stdout.readline().strip() == "open"
+        result = CliRunner().invoke(app, ["optimize", str(p), "-o", str(tmp_path / "o.hdf5"), "-q"])
+    finally:
+        writer.communicate("")
+    line = assert_one_error(result.exit_code, result.output, r"in\.hdf5 is in use.*writing.*lock")
+    assert "HDF5_USE_FILE_LOCKING=FALSE" in line and "errno = 11" not in line
+
+
+def test_duplicated_filter_key_entry_is_taken_once(tmp_path: Path) -> None:
+    p = synthetic.write_robomimic(tmp_path / "in.hdf5", _episodes(), masks={"m": ["demo_0", "demo_0", "demo_1"]})
+    code, out = invoke(["optimize", p, "-o", tmp_path / "o.hdf5", "-q", "--demos", "m"], [p])
+    assert code == 0, out
+    assert "annotated twice" not in out
+    assert re.search(r"warning: filter key 'm'.*demo_0.*more than once", out), out
+
+
+def _segmented(tmp_path: Path, edit) -> Path:
+    p = _h5(tmp_path)
+    seg = tmp_path / "seg.hdf5"
+    result = CliRunner().invoke(app, ["segment", str(p), "-o", str(seg), "-q"])
+    assert result.exit_code == 0, result.output
+    with h5py.File(seg, "r+") as f:
+        edit(f["data/demo_0"])
+    return seg
+
+
+def test_annotation_without_quality(tmp_path: Path) -> None:
+    seg = _segmented(tmp_path, lambda d: d.pop("s2i_quality"))
+    for extra in ([], ["--only-low"]):
+        refused(["optimize", seg, "-o", tmp_path / "o.hdf5", "-q", *extra], [seg],
+                r"seg\.hdf5: demo_0 has s2i_boundaries but no s2i_quality.*incomplete")
+
+
+def test_annotation_with_non_increasing_boundaries(tmp_path: Path) -> None:
+    def swap(demo):
+        b = demo["s2i_boundaries"][()]
+        b[1], b[2] = b[2], b[1]
+        del demo["s2i_boundaries"]
+        demo["s2i_boundaries"] = b
+
+    seg = _segmented(tmp_path, swap)
+    refused(["optimize", seg, "-o", tmp_path / "o.hdf5", "-q"], [seg], r"seg\.hdf5: demo_0: s2i_boundaries.*increase strictly")
+
+
+def test_npz_annotation_without_score(tmp_path: Path) -> None:
+    p = synthetic.write_npz(tmp_path / "in_npz", _episodes())
+    seg = tmp_path / "seg_npz"
+    assert CliRunner().invoke(app, ["segment", str(p), "-o", str(seg), "-q"]).exit_code == 0
+    arrays = dict(np.load(seg / "episode_1.npz"))
+    del arrays["s2i_score"]
+    np.savez(seg / "episode_1.npz", **arrays)
+    refused(["optimize", seg, "-o", tmp_path / "o_npz", "-q"], [seg], r"episode_1\.npz has s2i_boundaries but no s2i_score")
+
+
+# -- npz, zarr, LeRobot ----------------------------------------------------------------------
+
+@pytest.mark.parametrize("key", ["actions", "object"])
+def test_npz_object_array(tmp_path: Path, key: str) -> None:
+    p = synthetic.write_npz(tmp_path / "in_npz", _episodes())
+    ep = _episodes()[0]
+    ep[key] = np.array([None] * 40, dtype=object)
+    np.savez(p / "episode_0.npz", **ep)
+    refused(["optimize", p, "-o", tmp_path / "o_npz", "-q"], [p], rf"episode_0\.npz: array '{key}' holds Python objects")
+
+
+def test_zarr_corrupt_zarray(tmp_path: Path) -> None:
+    p = synthetic.write_zarr(tmp_path / "in_zarr", _episodes())
+    (p / "data" / "action" / ".zarray").write_text("{not json")
+    refused(["optimize", p, "-o", tmp_path / "o_zarr", "-q"], [p], r"in_zarr.*data/action/\.zarray is not valid JSON")
+
+
+def test_zarr_corrupt_chunk(tmp_path: Path) -> None:
+    p = synthetic.write_zarr(tmp_path / "in_zarr", _episodes())
+    chunk = sorted(c for c in (p / "data" / "action").iterdir() if not c.name.startswith("."))[1]
+    chunk.write_bytes(chunk.read_bytes()[:10])
+    refused(["optimize", p, "-o", tmp_path / "o_zarr", "-q"], [p], r"in_zarr: data/action: a chunk file .*cannot be decoded")
+
+
+def test_lerobot_shape_as_string(tmp_path: Path) -> None:
+    p = synthetic.write_lerobot(tmp_path / "in_lerobot", _episodes())
+    info_path = p / "meta" / "info.json"
+    info = json.loads(info_path.read_text())
+    info["features"]["action"]["shape"] = "7"
+    info_path.write_text(json.dumps(info))
+    refused(["optimize", p, "-o", tmp_path / "o_lerobot", "-q", *LEROBOT_KEYS], [p], r"info\.json.*'action'.*shape.*'7'")
+
+
+def test_lerobot_truncated_episodes_meta(tmp_path: Path) -> None:
+    p = synthetic.write_lerobot(tmp_path / "in_lerobot", _episodes())
+    f = next((p / "meta" / "episodes").rglob("*.parquet"))
+    f.write_bytes(f.read_bytes()[:200])
+    refused(["optimize", p, "-o", tmp_path / "o_lerobot", "-q", *LEROBOT_KEYS], [p],
+            r"meta/episodes/.*\.parquet is not a readable parquet file.*truncated")
