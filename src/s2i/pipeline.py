@@ -204,6 +204,9 @@ def run(
         from s2i.selection.selector import round_two_checkpoint
 
         inputs += (ckpt, training_state_path(ckpt), round_two_checkpoint(training_state_path(ckpt)))
+    if ckpt is not None and ckpt.is_dir():
+        raise ConfigError(f"--checkpoint {ckpt} is a folder; give the model file's path, e.g. {ckpt / 'model.pt'} "
+                          "(loaded if it exists, else trained and saved there)")
     if ckpt is not None and not ckpt.exists() and not ckpt.parent.is_dir():
         raise OutputError(f"checkpoint folder {ckpt.parent} does not exist; create it first")
     timings: dict[str, float] = {}
@@ -223,7 +226,7 @@ def run(
 
         t0 = time.perf_counter()
         ex_reader = stack.enter_context(open_dataset(expert_path, None, keys)) if expert is not None else reader
-        ex_names = ex_reader.resolve_names(expert_demos)
+        ex_names = ex_reader.resolve_names(expert_demos, "--expert-demos")
         if not ex_names:
             raise DataError("the expert set is empty; name at least one expert demo")
         _check_expert_set(ex_names, names, same_file=expert_path == mixed)

@@ -182,3 +182,38 @@ def test_lerobot_truncated_episodes_meta(tmp_path: Path) -> None:
     f.write_bytes(f.read_bytes()[:200])
     refused(["optimize", p, "-o", tmp_path / "o_lerobot", "-q", *LEROBOT_KEYS], [p],
             r"meta/episodes/.*\.parquet is not a readable parquet file.*truncated")
+
+
+# -- options ---------------------------------------------------------------------------------
+
+def test_negative_seed(tmp_path: Path) -> None:
+    p = _h5(tmp_path)
+    refused(["run", p, "--expert-demos", "demo_0", "-o", tmp_path / "o.hdf5", *FAST_RUN, "--seed", "-1"], [p],
+            r"seed must be .*-1")
+
+
+def test_expert_demos_only_commas(tmp_path: Path) -> None:
+    p = _h5(tmp_path)
+    line = refused(["run", p, "--expert-demos", ",", "-o", tmp_path / "o.hdf5", *FAST_RUN], [p], r"--expert-demos ','")
+    assert "--demos" not in line.replace("--expert-demos", "")
+
+
+def test_checkpoint_is_a_folder(tmp_path: Path) -> None:
+    p = _h5(tmp_path)
+    (tmp_path / "ck").mkdir()
+    refused(["run", p, "--expert-demos", "demo_0", "-o", tmp_path / "o.hdf5", *FAST_RUN, "--checkpoint", tmp_path / "ck"],
+            [p], r"--checkpoint .*ck is a folder.*model\.pt")
+
+
+class _NotATensor:
+    pass
+
+
+def test_checkpoint_with_python_objects_is_one_short_line(tmp_path: Path) -> None:
+    torch = pytest.importorskip("torch")
+    p = _h5(tmp_path)
+    ck = tmp_path / "model.pt"
+    torch.save({"format": _NotATensor()}, ck)
+    line = refused(["run", p, "--expert-demos", "demo_0", "-o", tmp_path / "o.hdf5", *FAST_RUN, "--checkpoint", ck],
+                   [p, ck], r"model\.pt is not an s2i selection model")
+    assert "weights_only" not in line and len(line) < 400, line

@@ -251,6 +251,8 @@ class SelectionConfig:
         # Both classes are needed: without positives (or negatives) the kNN vote can only say one label.
         for name in ("n_positive_per_demo", "n_negative_per_demo"):
             positive_int(name)
+        if not isinstance(self.seed, (int, np.integer)) or isinstance(self.seed, bool) or not 0 <= self.seed < 2**63:
+            raise ConfigError(f"seed must be an integer from 0 to 2**63 - 1, got {self.seed!r}; give e.g. --seed 0")
         if self.embedding_dim % 2:
             raise ConfigError(f"embedding_dim must be even (half per branch), got {self.embedding_dim}")
         if self.batch_size < 2:

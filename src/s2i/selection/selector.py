@@ -83,6 +83,19 @@ def context_window(segment: Segment, length: int) -> Segment:
     return Segment(segment.episode, start, min(total, start + length), segment.index)
 
 
+def _first_line(exc: BaseException, limit: int = 160) -> str:
+    """The gist of ``exc`` on one short line. torch's refusal of a file that holds more than
+    tensors runs to many lines of advice about ``weights_only``; of it, only the unpickler's reason
+    is kept (s2i loads model files with ``weights_only=True`` only: unpickling can run code)."""
+    raw = str(exc).replace("\x1b[1m", "").replace("\x1b[0m", "")
+    marker = "WeightsUnpickler error:"
+    if marker in raw:
+        text = raw.split(marker, 1)[1].strip().splitlines()[0].split(". ")[0].strip()
+    else:
+        text = f"{type(exc).__name__}: {' '.join(raw.split())}" if raw.strip() else type(exc).__name__
+    return text if len(text) <= limit else text[: limit - 3].rstrip() + "..."
+
+
 def round_two_checkpoint(checkpoint: str | Path) -> Path:
     """Training checkpoint of self-training's second fit, beside the first's (a.pt -> a.round2.pt)."""
     checkpoint = Path(checkpoint)
@@ -354,14 +367,16 @@ class SegmentSelector:
                 the differences).
         """
         path = Path(path)
+        if path.is_dir():
+            raise DataError(f"selection model {path} is a folder; give the model file's path (e.g. {path / 'model.pt'})")
         if not path.is_file():
             raise DataError(f"selection model {path} does not exist")
         try:
             state = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as exc:  # torch raises several types for foreign files
             raise ConfigError(
-                f"{path} is not an s2i selection model ({type(exc).__name__}: {exc}); give a model.pt written by "
-                "s2i run, or a path that does not exist yet to train and save one there"
+                f"{path} is not an s2i selection model (torch cannot load it: {_first_line(exc)}); give a model.pt "
+                "written by s2i run, or a path that does not exist yet to train and save one there"
             ) from None
         if not isinstance(state, dict) or state.get("format") != MODEL_FORMAT:
             raise ConfigError(f"{path} is not an s2i selection model (expected format {MODEL_FORMAT!r})")
