@@ -217,3 +217,32 @@ def test_checkpoint_with_python_objects_is_one_short_line(tmp_path: Path) -> Non
     line = refused(["run", p, "--expert-demos", "demo_0", "-o", tmp_path / "o.hdf5", *FAST_RUN, "--checkpoint", ck],
                    [p, ck], r"model\.pt is not an s2i selection model")
     assert "weights_only" not in line and len(line) < 400, line
+
+
+# -- usage errors ----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("args, pattern", [
+    (["optimize", "--bogus"], r"^error: s2i optimize: No such option: --bogus.*; see s2i optimize --help$"),
+    (["optimize"], r"^error: s2i optimize: Missing argument 'data'; see s2i optimize --help$"),
+    (["optimize", "in.hdf5", "-o", "o.hdf5", "--min-gap", "abc"], r"^error: s2i optimize: Invalid value for '--min-gap'"),
+    (["bogus"], r"^error: s2i: No such command 'bogus'"),
+])
+def test_usage_error_is_one_line(args: list[str], pattern: str, tmp_path: Path) -> None:
+    code, out = invoke(args, [])
+    assert out.count("\n") == 1 and "╭" not in out and "Usage:" not in out, out
+    assert_one_error(code, out, pattern)
+
+
+def test_usage_error_from_the_console_script(tmp_path: Path) -> None:
+    result = subprocess.run([sys.executable, "-c", "from s2i.cli.main import main; main()", "optimize", "--bogus"],
+                            capture_output=True, text=True, cwd=tmp_path)
+    assert result.returncode == 2
+    assert result.stdout == ""
+    assert re.fullmatch(r"error: \S+ optimize: No such option: --bogus.*\n", result.stderr), result.stderr
+
+
+def test_help_is_unchanged() -> None:
+    result = CliRunner().invoke(app, ["optimize", "--help"])
+    assert result.exit_code == 0 and "Usage:" in result.output and "--out" in result.output
+    result = CliRunner().invoke(app, [])
+    assert "Usage:" in result.output and "optimize" in result.output and "error:" not in result.output

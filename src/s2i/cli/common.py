@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import functools
 import signal
+import sys
 import warnings
 from typing import Callable, TypeVar
 
 import typer
+from typer.core import TyperGroup
 
 from s2i.errors import S2IError, S2IWarning
 from s2i.io.signals import Terminated, sigterm_raises
@@ -61,6 +63,36 @@ def handle_errors(fn: F) -> F:
                 raise typer.Exit(code=2) from None
 
     return wrapper  # type: ignore[return-value]
+
+
+# click's exception classes as typer uses them (recent typer releases vendor click).
+_ClickException = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "ClickException")
+_UsageError = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "UsageError")
+
+
+class OneLineErrors(TyperGroup):
+    """The ``s2i`` command group: a usage error (unknown option, missing argument, bad value)
+    prints one ``error: <message>`` line and exits 2, like every other error, instead of click's
+    usage block and rich's boxed panel. Help and everything else are typer's."""
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode: bool = True, **extra):
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        try:
+            rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except _ClickException as exc:
+            if type(exc).__name__ == "NoArgsIsHelpError":  # the help, printed already
+                sys.exit(exc.exit_code)
+            ctx = getattr(exc, "ctx", None)
+            where = f"{ctx.command_path}: " if ctx is not None else ""
+            hint = f"; see {ctx.command_path} --help" if ctx is not None and isinstance(exc, _UsageError) else ""
+            message = one_line(exc.format_message())
+            typer.echo(f"error: {where}{message.rstrip('.') if hint else message}{hint}", err=True)
+            sys.exit(exc.exit_code)
+        except typer.Abort:
+            typer.echo("error: aborted", err=True)
+            sys.exit(1)
+        sys.exit(rv if isinstance(rv, int) else 0)
 
 
 def run_app(app: typer.Typer) -> None:
