@@ -25,7 +25,7 @@ from s2i.annotate import (  # noqa: F401  (RunConfig, annotate_episode, ...: the
 from s2i.configfile import config_text
 from s2i.engine import Engine, map_episodes
 from s2i.episode import Annotation, KeyMap, Segment
-from s2i.errors import ConfigError, DataError, MissingDependencyError, OutputError, S2IWarning
+from s2i.errors import ConfigError, DataError, MissingDependencyError, OutputError, S2IError, S2IWarning
 from s2i.formats import DatasetReader, get_format, open_dataset
 from s2i.io import check_output_path, commit, deferred_signals, remove
 from s2i.optimization import OptimizationConfig
@@ -271,9 +271,7 @@ def run(
                                     "optimization": config.optimization}))
         records.finish(summary, tail)
         if report:
-            from s2i.report import write_report
-
-            write_report(staged_run, dataset=staged_out)
+            _draw_report(staged_run, staged_out, run_dir)
         # Asked again: a file of the user's may have been put into an old output meanwhile.
         check_output_path(out, inputs, overwrite, directory=fmt.writes_folder, owned=fmt.written_by_s2i,
                           refuse=fmt.overwrite_refusal)
@@ -281,6 +279,23 @@ def run(
                           refuse=lambda path: run_dir_refusal(path, out))
         commit([(staged_out, out), (staged_run, run_dir)])
     return {**summary, **tail}
+
+
+def _draw_report(staged_run: Path, staged_out: Path, run_dir: Path) -> None:
+    """Write the report into the staged run folder. The report comes after all the work: a
+    failure to draw it (a bug, a name a figure cannot show) is a warning, and the dataset and
+    run folder are written without it, for ``s2i report`` to draw once the cause is fixed."""
+    from s2i.report import write_report
+
+    try:
+        write_report(staged_run, dataset=staged_out)
+    except S2IError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - anything else must not lose the run
+        text = " ".join(str(exc).split())
+        warnings.warn(
+            f"the report could not be drawn ({type(exc).__name__}: {text[:200]}); the dataset and the run folder "
+            f"are written without it: draw it later with s2i report {run_dir}", S2IWarning, stacklevel=2)
 
 
 #: More expert demos than this is no longer "a handful" (the paper uses 3).

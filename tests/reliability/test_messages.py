@@ -246,3 +246,42 @@ def test_help_is_unchanged() -> None:
     assert result.exit_code == 0 and "Usage:" in result.output and "--out" in result.output
     result = CliRunner().invoke(app, [])
     assert "Usage:" in result.output and "optimize" in result.output and "error:" not in result.output
+
+
+# -- the report after training ---------------------------------------------------------------
+
+def _dollar_names(tmp_path: Path) -> Path:
+    p = _h5(tmp_path)
+    with h5py.File(p, "r+") as f:
+        f["data"].move("demo_1", "demo_$x^$")
+        f["data"].move("demo_2", "cost_$5")
+    return p
+
+
+RUN_WITH_REPORT = ["--num-positive", "8", "--num-negative", "8", "--epochs", "1", "--image-size", "32", "-q",
+                   "--optimize", "all"]
+
+
+def test_demo_names_with_dollar_signs_in_the_report(tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib")
+    pytest.importorskip("sklearn")
+    p = _dollar_names(tmp_path)
+    code, out = invoke(["run", p, "--expert-demos", "demo_0", "-o", tmp_path / "o.hdf5", *RUN_WITH_REPORT], [p])
+    assert code == 0, out
+    assert "warning:" not in out, out
+    assert (tmp_path / "o_s2i" / "report" / "index.html").is_file()
+
+
+def test_a_report_that_fails_loses_nothing(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    pytest.importorskip("matplotlib")
+    import s2i.report as report
+
+    def broken(*args, **kwargs):
+        raise ValueError("a figure that cannot be drawn")
+
+    monkeypatch.setattr(report, "write_report", broken)
+    p = _h5(tmp_path)
+    code, out = invoke(["run", p, "--expert-demos", "demo_0", "-o", tmp_path / "o.hdf5", *RUN_WITH_REPORT], [p])
+    assert code == 0, out
+    assert re.search(r"warning: the report could not be drawn \(ValueError: a figure.*s2i report .*o_s2i", out), out
+    assert (tmp_path / "o.hdf5").is_file() and (tmp_path / "o_s2i" / "summary.json").is_file()

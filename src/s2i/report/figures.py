@@ -24,6 +24,12 @@ KIND_STYLE = {  # t-SNE: (label, color, marker, size, z-order)
 DPI = 100
 
 
+def plain(text: object) -> str:
+    """``text`` as matplotlib shows it literally: a ``$`` would start mathtext (``demo_$x$``,
+    ``cost_$5``), which draws something else or fails to parse."""
+    return str(text).replace("$", r"\$")
+
+
 def _figure(width_in: float, height_in: float):
     try:
         from matplotlib.figure import Figure
@@ -56,7 +62,7 @@ def timeline(demos: Sequence[dict]) -> bytes:
         spans = [(s["start"], s["stop"] - s["start"]) for s in segs]
         colors = [COLORS.get(int(s["quality"]), COLORS[-1]) for s in segs]
         ax.broken_barh(spans, (row - 0.38, 0.76), facecolors=colors, edgecolors="white", linewidth=0.8)
-    ax.set_yticks(range(n), [d["name"] for d in demos], fontsize=8)
+    ax.set_yticks(range(n), [plain(d["name"]) for d in demos], fontsize=8)
     ax.set_ylim(n - 0.5, -0.5)
     ax.set_xlim(0, max([d["length"] for d in demos] + [1]))
     ax.set_xlabel("step")
@@ -86,7 +92,7 @@ def paths(segments: Sequence[LowSegment], columns: int = 3) -> bytes:
         ax.plot(q[:, 0], q[:, 1], q[:, 2], color=COLORS[LOW], lw=2.0, marker="o", ms=4, label="after (kept steps)")
         ax.scatter(*p[0], color="black", s=20, marker="^", label="start")
         score = "" if np.isnan(seg.score) else f", score {seg.score:.2f}"
-        ax.set_title(f"{seg.demo} seg {seg.index} [{seg.start}, {seg.stop}){score}\n"
+        ax.set_title(f"{plain(seg.demo)} seg {seg.index} [{seg.start}, {seg.stop}){score}\n"
                      f"{int(seg.kept.sum())}/{len(seg.kept)} steps kept", fontsize=8)
         ax.tick_params(labelsize=6)
         # True proportions: a detour that looks small must be small.
