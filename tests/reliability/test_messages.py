@@ -285,3 +285,33 @@ def test_a_report_that_fails_loses_nothing(tmp_path: Path, monkeypatch: pytest.M
     assert code == 0, out
     assert re.search(r"warning: the report could not be drawn \(ValueError: a figure.*s2i report .*o_s2i", out), out
     assert (tmp_path / "o.hdf5").is_file() and (tmp_path / "o_s2i" / "summary.json").is_file()
+
+
+# -- a write that fails ----------------------------------------------------------------------
+
+def _file_size_limit(limit: int):
+    def preexec() -> None:
+        import resource
+        import signal
+
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # the write fails with EFBIG instead of a kill
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    return preexec
+
+
+@pytest.mark.parametrize("fmt", ["robomimic", "npz"])
+def test_output_too_large_names_the_output(tmp_path: Path, fmt: str) -> None:
+    eps = synthetic.synthetic_episodes(lengths=(400, 450, 380))
+    if fmt == "robomimic":
+        inp, out = synthetic.write_robomimic(tmp_path / "in.hdf5", eps), tmp_path / "o.hdf5"
+    else:
+        inp, out = synthetic.write_npz(tmp_path / "in_npz", eps, compressed=False), tmp_path / "o_npz"
+    before = snapshot([inp])
+    result = subprocess.run([sys.executable, "-c", "from s2i.cli.main import main; main()", "optimize", str(inp),
+                             "-o", str(out), "-q"], capture_output=True, text=True, preexec_fn=_file_size_limit(60_000))
+    assert_unchanged(before)
+    assert result.returncode == 2, result.stderr
+    assert re.fullmatch(rf"error: cannot write {re.escape(str(out))}: File too large \(.*ulimit.*-o\)\n", result.stderr), \
+        result.stderr
+    assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == [inp.name]

@@ -58,6 +58,13 @@ def handle_errors(fn: F) -> F:
                 typer.echo(f"error: {one_line(exc)}", err=True)
                 raise typer.Exit(code=2) from None
             except OSError as exc:
+                from s2i.io.atomic import WRITE_ERRNOS, write_failure
+
+                if exc.errno in WRITE_ERRNOS:  # a write failed: name the file written (filename2 of a copy)
+                    where = getattr(exc, "filename2", None) or getattr(exc, "filename", "") or ""
+                    typer.echo(f"error: cannot write {where}: {one_line(write_failure(exc))}".replace("write :", "write:"),
+                               err=True)
+                    raise typer.Exit(code=2) from None
                 where = getattr(exc, "filename", "") or ""
                 typer.echo(f"error: {one_line(exc.strerror or exc)}: {where}".rstrip(": "), err=True)
                 raise typer.Exit(code=2) from None

@@ -153,6 +153,25 @@ def _compressed(path: Path) -> bool:
         return bool(infos) and infos[0].compress_type == zipfile.ZIP_DEFLATED
 
 
+def _savez(path: Path, arrays: dict[str, np.ndarray], compressed: bool) -> None:
+    """``np.savez``/``np.savez_compressed`` of ``arrays`` to ``path``, closing the archive also
+    when a write fails (a full disk), so that the error is raised once and no half-closed archive
+    reports it again when garbage-collected ("Exception ignored in ZipFile.__del__")."""
+    zf = zipfile.ZipFile(path, mode="w", compression=zipfile.ZIP_DEFLATED if compressed else zipfile.ZIP_STORED,
+                         allowZip64=True)
+    try:
+        for key, value in arrays.items():
+            with zf.open(f"{key}.npy", "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.asanyarray(value), allow_pickle=False)
+    except BaseException:
+        try:
+            zf.close()
+        except OSError:
+            pass  # the same failing write; the first error is the one raised
+        raise
+    zf.close()
+
+
 def annotate_arrays(arrays: dict[str, np.ndarray], ann: Annotation, where: str) -> dict[str, np.ndarray]:
     """One episode's arrays plus ``ann`` (relabeled ``actions``, originals kept, s2i's keys)."""
     out = dict(arrays)
@@ -204,8 +223,7 @@ class NpzFormat(base.DatasetFormat):
                 shutil.copyfile(src, tmp / src.name)
                 continue
             arrays = annotate_arrays(source.arrays(name), ann, str(src))
-            save = np.savez_compressed if _compressed(src) else np.savez
-            save(tmp / src.name, **arrays)
+            _savez(tmp / src.name, arrays, compressed=_compressed(src))
         masks.update(annotations.masks())
         (tmp / "masks.json").write_text(json.dumps(masks, indent=1))
         (tmp / "format.json").write_text(json.dumps({"format": FORMAT_NAME, "version": FORMAT_VERSION}))

@@ -12,6 +12,7 @@ what it had already moved when a later move fails.
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import shutil
 import socket
@@ -299,6 +300,22 @@ def commit(moves: Sequence[tuple[Path, Path]]) -> None:
                 remove(old)
 
 
+#: errno values that only a write gives: the output's disk or quota is full, or a size limit hit.
+WRITE_ERRNOS = {errno.ENOSPC, errno.EFBIG, errno.EDQUOT, errno.EROFS}
+
+
+def write_failure(exc: OSError) -> str:
+    """What a failed write (errno in :data:`WRITE_ERRNOS`) means, and what to do."""
+    why = {
+        errno.ENOSPC: "no space left on its disk; free space there or choose an output on another disk with -o",
+        errno.EDQUOT: "the disk quota is used up; free space or choose an output elsewhere with -o",
+        errno.EFBIG: ("a file grew past the largest size allowed (the shell's ulimit -f, or the filesystem's "
+                      "maximum file size); raise the limit or choose an output on another filesystem with -o"),
+        errno.EROFS: "its filesystem is read-only; choose an output elsewhere with -o",
+    }
+    return f"{exc.strerror or exc} ({why.get(exc.errno, 'choose another output path')})"
+
+
 @contextlib.contextmanager
 def atomic_path(
     out: Path,
@@ -339,7 +356,12 @@ def atomic_path(
     except OSError as exc:
         raise OutputError(f"cannot write in {out.parent}: {exc.strerror}; choose another output path") from exc
     try:
-        yield tmp
+        try:
+            yield tmp
+        except OSError as exc:
+            if exc.errno in WRITE_ERRNOS:  # only writing fails so: name the output, not the file read
+                raise OutputError(f"cannot write {out}: {write_failure(exc)}") from exc
+            raise
         check()
         commit([(tmp, out)])
     except BaseException:
