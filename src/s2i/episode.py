@@ -152,6 +152,8 @@ class Annotation:
 MAX_POSITION_M = 100.0
 #: Quaternions shorter than this have no orientation to normalize.
 MIN_QUAT_NORM = 1e-6
+#: A quaternion norm above this is no orientation that was merely not normalized.
+MAX_QUAT_NORM = 1e3
 
 
 def float_actions(raw: np.ndarray, where: str) -> np.ndarray:
@@ -212,7 +214,14 @@ def validate_episode(ep: Episode) -> None:
             "end-effector positions in metres: convert them, or check --eef-pos-key"
         )
     if ep.eef_quat is not None:
-        norms = np.linalg.norm(ep.eef_quat, axis=1)
+        with np.errstate(over="ignore"):  # an overflowing norm is refused just below
+            norms = np.linalg.norm(ep.eef_quat, axis=1)
+        if not (norms <= MAX_QUAT_NORM).all():
+            bad = int(np.argmax(~(norms <= MAX_QUAT_NORM)))
+            raise DataError(
+                f"{where}: eef_quat at step {bad} has norm {norms[bad]:.3g} ({ep.eef_quat[bad].tolist()}), far from a "
+                "unit quaternion's 1; check --eef-quat-key (does it name another quantity?) or normalize the quaternions"
+            )
         if (norms < MIN_QUAT_NORM).any():
             bad = int(np.argmax(norms < MIN_QUAT_NORM))
             raise DataError(

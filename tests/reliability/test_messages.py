@@ -315,3 +315,30 @@ def test_output_too_large_names_the_output(tmp_path: Path, fmt: str) -> None:
     assert re.fullmatch(rf"error: cannot write {re.escape(str(out))}: File too large \(.*ulimit.*-o\)\n", result.stderr), \
         result.stderr
     assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == [inp.name]
+
+
+# -- numpy's RuntimeWarnings -----------------------------------------------------------------
+
+def test_huge_quaternion_is_refused_without_a_raw_warning(tmp_path: Path) -> None:
+    eps = _episodes()
+    eps[0]["robot0_eef_quat"] = eps[0]["robot0_eef_quat"] * 1e200
+    p = synthetic.write_robomimic(tmp_path / "in.hdf5", eps)
+    code, out = invoke(["optimize", p, "-o", tmp_path / "o.hdf5", "-q"], [p])
+    assert "RuntimeWarning" not in out, out
+    assert_one_error(code, out, r"demo_0.*eef_quat at step 0 has norm .*unit quaternion")
+
+
+def test_runtime_warning_is_one_line(capsys: pytest.CaptureFixture) -> None:
+    import warnings
+
+    from s2i.cli.common import handle_errors
+
+    @handle_errors
+    def command() -> None:
+        warnings.simplefilter("always", RuntimeWarning)
+        np.array([1e308]) * 10
+
+    command()
+    err = capsys.readouterr().err
+    assert "RuntimeWarning" not in err and len(err.splitlines()) == 1, err
+    assert re.match(r"warning: a computation met an extreme value \(overflow encountered in multiply", err), err

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import os
 import signal
 import sys
 import warnings
@@ -26,6 +27,9 @@ def one_line(message: object) -> str:
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
     if issubclass(category, S2IWarning):
         typer.echo(f"warning: {one_line(message)}", err=True)
+    elif issubclass(category, RuntimeWarning):  # numpy's "overflow encountered in ...": one line, in words
+        typer.echo(f"warning: a computation met an extreme value ({one_line(message)}, in {os.path.basename(filename)}:"
+                   f"{lineno}); the input may hold values far out of range: check them with s2i inspect", err=True)
     else:
         _default_showwarning(message, category, filename, lineno, file, line)
 
