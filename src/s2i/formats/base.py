@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import abc
 import json
+import os
 import warnings
 from pathlib import Path
 from typing import Iterable, Iterator, Mapping, Sequence, Union
@@ -320,7 +321,24 @@ def get_format(name: str | None, path: Path | None = None) -> DatasetFormat:
     )
 
 
+def dangling_links(folder: Path) -> Iterator[Path]:
+    """Symbolic links under ``folder`` (not followed) whose target does not exist."""
+    for root, dirs, files in os.walk(folder):
+        for name in dirs + files:
+            p = Path(root) / name
+            if p.is_symlink() and not p.exists():
+                yield p
+
+
 def open_dataset(path: Path | str, format: str | None = None, keys: KeyMap = KeyMap()) -> DatasetReader:
-    """Open a dataset of any registered format, read-only."""
+    """Open a dataset of any registered format, read-only. A folder dataset holding a symbolic
+    link that leads nowhere is refused: a reader would skip or fail on it, a writer could not
+    copy it."""
     path = Path(path)
-    return get_format(format, path).open(path, keys)
+    fmt = get_format(format, path)
+    if path.is_dir():
+        link = next(dangling_links(path), None)
+        if link is not None:
+            raise DataError(f"{link} is a symbolic link to {os.readlink(link)}, which does not exist; restore its "
+                            "target, or remove the link if the dataset does not need it")
+    return fmt.open(path, keys)

@@ -70,8 +70,20 @@ def _pa():
     return pa, pq
 
 
-def column_to_numpy(col, shape: Sequence[int]) -> np.ndarray:
-    """A pyarrow (chunked) column of T rows -> (T, *shape) array; shape (1,) gives (T,)."""
+def column_to_numpy(col, shape: Sequence[int], where: str = "a feature") -> np.ndarray:
+    """A pyarrow (chunked) column of T rows -> (T, *shape) array; shape (1,) gives (T,).
+
+    Raises:
+        DataError: the values do not fill ``shape`` (named ``where``), the shape info.json gives.
+    """
+    try:
+        return _column_to_numpy(col, shape)
+    except ValueError as exc:
+        raise DataError(f"{where} does not hold values of shape {list(shape)}, as meta/info.json says ({exc}); "
+                        "fix its shape in info.json") from None
+
+
+def _column_to_numpy(col, shape: Sequence[int]) -> np.ndarray:
     pa, _ = _pa()
     arr = col.combine_chunks() if isinstance(col, pa.ChunkedArray) else col
     t = len(arr)
@@ -357,12 +369,7 @@ class LeRobotReader(base.DatasetReader):
         col = self.table(name, [key]).column(key)
         if feat.get("dtype") == "image":
             return _decode_images(col)
-        shape = feat.get("shape", (1,))
-        try:
-            return column_to_numpy(col, shape)
-        except ValueError as exc:  # the values do not fill the stated shape
-            raise DataError(f"{self.path}: {name}: {key} does not hold values of shape {list(shape)}, as "
-                            f"meta/info.json says ({exc}); fix its shape in info.json") from None
+        return column_to_numpy(col, feat.get("shape", (1,)), f"{self.path}: {name}: {key}")
 
     def original_actions(self, name: str) -> np.ndarray:
         # s2i always processes the input's original actions, also when the input is an s2i output.

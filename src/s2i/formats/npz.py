@@ -50,8 +50,9 @@ def _natural_key(name: str) -> list[object]:
 def _open_npz(path: Path):
     try:
         return np.load(path, allow_pickle=False)
-    except (OSError, ValueError, zipfile.BadZipFile) as exc:
-        raise DataError(f"{path} is not a readable .npz archive ({exc})") from exc
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise DataError(f"{path} is not a readable .npz archive ({exc}); it may be truncated: write or copy it "
+                        "again") from None
 
 
 def _member(z, key: str, path: Path) -> np.ndarray:
