@@ -23,8 +23,11 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from reliability.reachable import (  # tests/ is on sys.path (conftest)
+    assert_unchanged,
+    snapshot,
+)
 
-from reliability.reachable import assert_unchanged, snapshot  # tests/ is on sys.path (conftest)
 from s2i.annotate import RunConfig
 from s2i.cli.common import one_line
 from s2i.commands import optimize_dataset, segment_dataset

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import re
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -17,9 +16,12 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from reliability.reachable import (  # tests/ is on sys.path (conftest)
+    assert_unchanged,
+    snapshot,
+)
 from typer.testing import CliRunner
 
-from reliability.reachable import assert_unchanged, snapshot  # tests/ is on sys.path (conftest)
 from s2i.cli.main import app
 from s2i.testing import datasets as synthetic
 
@@ -235,7 +237,7 @@ def test_usage_error_is_one_line(args: list[str], pattern: str, tmp_path: Path) 
 
 def test_usage_error_from_the_console_script(tmp_path: Path) -> None:
     result = subprocess.run([sys.executable, "-c", "from s2i.cli.main import main; main()", "optimize", "--bogus"],
-                            capture_output=True, text=True, cwd=tmp_path)
+                            capture_output=True, text=True, cwd=tmp_path, check=False)
     assert result.returncode == 2
     assert result.stdout == ""
     assert re.fullmatch(r"error: \S+ optimize: No such option: --bogus.*\n", result.stderr), result.stderr
@@ -274,7 +276,7 @@ def test_demo_names_with_dollar_signs_in_the_report(tmp_path: Path) -> None:
 
 def test_a_report_that_fails_loses_nothing(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     pytest.importorskip("matplotlib")
-    import s2i.report as report
+    from s2i import report
 
     def broken(*args, **kwargs):
         raise ValueError("a figure that cannot be drawn")
@@ -309,7 +311,8 @@ def test_output_too_large_names_the_output(tmp_path: Path, fmt: str) -> None:
         inp, out = synthetic.write_npz(tmp_path / "in_npz", eps, compressed=False), tmp_path / "o_npz"
     before = snapshot([inp])
     result = subprocess.run([sys.executable, "-c", "from s2i.cli.main import main; main()", "optimize", str(inp),
-                             "-o", str(out), "-q"], capture_output=True, text=True, preexec_fn=_file_size_limit(60_000))
+                             "-o", str(out), "-q"], capture_output=True, text=True, check=False,
+                            preexec_fn=_file_size_limit(60_000))
     assert_unchanged(before)
     assert result.returncode == 2, result.stderr
     assert re.fullmatch(rf"error: cannot write {re.escape(str(out))}: File too large \(.*ulimit.*-o\)\n", result.stderr), \

@@ -100,7 +100,7 @@ class ReplayBufferReader(base.DatasetReader):
             self._open(zarr)
         except S2IError:
             raise
-        except Exception as exc:  # zarr and its codecs raise many types for a corrupt store
+        except Exception as exc:  # noqa: BLE001 - zarr and its codecs raise many types for a corrupt store
             bad = _bad_metadata(self.path)
             which = f"{bad} is not valid JSON" if bad else "a .zarray, .zgroup, .zattrs or zarr.json file is corrupt"
             raise DataError(
@@ -248,7 +248,7 @@ def _rows(arr, start: int, stop: int, where: str) -> np.ndarray:
     """Rows ``[start, stop)`` of zarr array ``arr``; a chunk that cannot be decoded is refused."""
     try:
         return np.asarray(arr[start:stop])
-    except Exception as exc:  # the codecs raise RuntimeError, ValueError, ... for a damaged chunk
+    except Exception as exc:  # noqa: BLE001 - the codecs raise RuntimeError, ValueError, ... for a damaged chunk
         raise DataError(
             f"{where}: a chunk file of rows {start}..{stop - 1} cannot be decoded ({_gist(exc)}); the store is "
             "corrupt or was copied incompletely: copy it again"
