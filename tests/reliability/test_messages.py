@@ -345,3 +345,14 @@ def test_runtime_warning_is_one_line(capsys: pytest.CaptureFixture) -> None:
     err = capsys.readouterr().err
     assert "RuntimeWarning" not in err and len(err.splitlines()) == 1, err
     assert re.match(r"warning: a computation met an extreme value \(overflow encountered in multiply", err), err
+
+
+def test_damaged_training_state_is_one_short_line(tmp_path: Path) -> None:
+    pytest.importorskip("torch")
+    p = _h5(tmp_path)
+    state = tmp_path / "model.training.pt"
+    state.write_text("not a training state")
+    line = refused(["run", p, "--expert-demos", "demo_0", "-o", tmp_path / "o.hdf5", *FAST_RUN,
+                    "--checkpoint", tmp_path / "model.pt"], [p, state],
+                   r"training state .*model\.training\.pt cannot be loaded.*delete it")
+    assert "weights_only" not in line and len(line) < 400, line

@@ -72,6 +72,19 @@ def _tuplify(value: Any) -> Any:
     return value
 
 
+def torch_load_reason(exc: BaseException, limit: int = 160) -> str:
+    """The gist of ``exc`` on one short line. torch's refusal of a file that holds more than
+    tensors runs to many lines of advice about ``weights_only``; of it, only the unpickler's reason
+    is kept (s2i loads model files with ``weights_only=True`` only: unpickling can run code)."""
+    raw = str(exc).replace("\x1b[1m", "").replace("\x1b[0m", "")
+    marker = "WeightsUnpickler error:"
+    if marker in raw:
+        text = raw.split(marker, 1)[1].strip().splitlines()[0].split(". ")[0].strip()
+    else:
+        text = f"{type(exc).__name__}: {' '.join(raw.split())}" if raw.strip() else type(exc).__name__
+    return text if len(text) <= limit else text[: limit - 3].rstrip() + "..."
+
+
 @dataclass(frozen=True)
 class SelectionConfig:
     """Options of the segment model, its augmentations and the vote.

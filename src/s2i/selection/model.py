@@ -18,7 +18,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from s2i.errors import ConfigError, MissingDependencyError
-from s2i.selection.config import SelectionConfig
+from s2i.selection.config import SelectionConfig, torch_load_reason
 
 # ImageNet statistics: what the torchvision ResNets expect (kept for the small CNN too, so that
 # inputs look alike whatever the backbone).
@@ -64,7 +64,11 @@ def _resnet(name: str, in_channels: int, weights_path: str | None) -> tuple[nn.M
         path = Path(weights_path)
         if not path.is_file():
             raise ConfigError(f"pretrained_weights {path} is not a file; give a local torchvision {name} state dict")
-        state = torch.load(path, map_location="cpu", weights_only=True)
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as exc:  # noqa: BLE001 - torch raises several types for a foreign file
+            raise ConfigError(f"pretrained_weights {path} cannot be loaded ({torch_load_reason(exc)}); give a local "
+                              f"torchvision {name} state dict (a file of tensors only)") from None
         state = {k: v for k, v in state.items() if not k.startswith("fc.")}
         missing, unexpected = net.load_state_dict(state, strict=False)
         if unexpected or [m for m in missing if not m.startswith("fc.")]:

@@ -25,7 +25,7 @@ from s2i.errors import ConfigError, DataError
 from s2i.io.atomic import atomic_path
 from s2i.progress import ticker
 from s2i.selection.augment import Sample, augment
-from s2i.selection.config import SelectionConfig
+from s2i.selection.config import SelectionConfig, torch_load_reason
 from s2i.selection.model import SegmentEncoder
 from s2i.selection.render import RenderFrame, SegmentRenderer
 from s2i.selection.smoothness import RoughnessReference, adjust_scores
@@ -81,19 +81,6 @@ def context_window(segment: Segment, length: int) -> Segment:
     total = segment.episode.length
     start = 0 if segment.start == 0 else max(0, segment.stop - length)
     return Segment(segment.episode, start, min(total, start + length), segment.index)
-
-
-def _first_line(exc: BaseException, limit: int = 160) -> str:
-    """The gist of ``exc`` on one short line. torch's refusal of a file that holds more than
-    tensors runs to many lines of advice about ``weights_only``; of it, only the unpickler's reason
-    is kept (s2i loads model files with ``weights_only=True`` only: unpickling can run code)."""
-    raw = str(exc).replace("\x1b[1m", "").replace("\x1b[0m", "")
-    marker = "WeightsUnpickler error:"
-    if marker in raw:
-        text = raw.split(marker, 1)[1].strip().splitlines()[0].split(". ")[0].strip()
-    else:
-        text = f"{type(exc).__name__}: {' '.join(raw.split())}" if raw.strip() else type(exc).__name__
-    return text if len(text) <= limit else text[: limit - 3].rstrip() + "..."
 
 
 def round_two_checkpoint(checkpoint: str | Path) -> Path:
@@ -375,7 +362,7 @@ class SegmentSelector:
             state = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as exc:  # torch raises several types for foreign files
             raise ConfigError(
-                f"{path} is not an s2i selection model (torch cannot load it: {_first_line(exc)}); give a model.pt "
+                f"{path} is not an s2i selection model (torch cannot load it: {torch_load_reason(exc)}); give a model.pt "
                 "written by s2i run, or a path that does not exist yet to train and save one there"
             ) from None
         if not isinstance(state, dict) or state.get("format") != MODEL_FORMAT:

@@ -23,7 +23,7 @@ from torch import nn
 
 from s2i.errors import ConfigError
 from s2i.io.atomic import atomic_path
-from s2i.selection.config import SelectionConfig
+from s2i.selection.config import SelectionConfig, torch_load_reason
 
 CHECKPOINT_FORMAT = "s2i.selection.train/1"
 
@@ -114,7 +114,11 @@ def train_encoder(
     first_epoch = 0
     ckpt_path = Path(checkpoint) if checkpoint is not None else None
     if ckpt_path is not None and ckpt_path.exists():
-        ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+        try:
+            ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+        except Exception as exc:  # noqa: BLE001 - torch raises several types for a damaged file
+            raise ConfigError(f"the training state {ckpt_path} cannot be loaded ({torch_load_reason(exc)}); delete it "
+                              "to train from the start") from None
         _fingerprint_matches(ckpt, config, fingerprint, ckpt_path)
         model.load_state_dict(ckpt["model"])
         opt.load_state_dict(ckpt["optimizer"])
