@@ -264,6 +264,17 @@ RUN_WITH_REPORT = ["--num-positive", "8", "--num-negative", "8", "--epochs", "1"
                    "--optimize", "all"]
 
 
+def test_figures_draw_dollar_signs_literally() -> None:
+    pytest.importorskip("matplotlib")
+    from s2i.report import figures
+
+    demos = [{"name": name, "length": 10, "segments": [{"start": 0, "stop": 10, "quality": 1}]}
+             for name in ("demo_$x^$", "cost_$5", "a$b$c")]
+    assert figures.timeline(demos).startswith(b"\x89PNG")
+    assert figures.plain("demo_$x^$") == r"demo_\$x^\$"
+
+
+@pytest.mark.slow
 def test_demo_names_with_dollar_signs_in_the_report(tmp_path: Path) -> None:
     pytest.importorskip("matplotlib")
     pytest.importorskip("sklearn")
