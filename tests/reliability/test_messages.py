@@ -367,3 +367,10 @@ def test_damaged_training_state_is_one_short_line(tmp_path: Path) -> None:
                     "--checkpoint", tmp_path / "model.pt"], [p, state],
                    r"training state .*model\.training\.pt cannot be loaded.*delete it")
     assert "weights_only" not in line and len(line) < 400, line
+
+
+@pytest.mark.parametrize("keep", [8, 100, 1000])
+def test_hdf5_cut_short_anywhere(tmp_path: Path, keep: int) -> None:
+    p = _h5(tmp_path)
+    p.write_bytes(p.read_bytes()[:keep])
+    refused(["optimize", p, "-o", tmp_path / "o.hdf5", "-q"], [p], r"in\.hdf5 (is truncated|cannot be opened as an HDF5).*copy it again")

@@ -93,7 +93,12 @@ def open_h5(path: Path, mode: str = "r") -> h5py.File:
                 "it). Only if nothing writes to the file any more (a stale lock, e.g. on a network filesystem), run "
                 "with HDF5_USE_FILE_LOCKING=FALSE"
             ) from None
-        raise
+        if isinstance(exc, (FileNotFoundError, PermissionError, IsADirectoryError)):
+            raise
+        raise DataError(
+            f"{path} cannot be opened as an HDF5 file ({' '.join(text.split())}); it is damaged or incomplete (cut "
+            "short by a copy, a download or a killed writer?): copy it again from its source"
+        ) from None
 
 
 class RobomimicReader(base.DatasetReader):
