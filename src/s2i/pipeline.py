@@ -26,7 +26,7 @@ from s2i.annotate import (  # noqa: F401  (RunConfig, annotate_episode, ...: the
 from s2i.configfile import config_text
 from s2i.engine import Engine, map_episodes
 from s2i.episode import Annotation, KeyMap, Segment
-from s2i.errors import ConfigError, DataError, MissingDependencyError, OutputError, S2IWarning
+from s2i.errors import ConfigError, DataError, MissingDependencyError, OutputError, S2IError, S2IWarning
 from s2i.formats import DatasetReader, get_format, open_dataset
 from s2i.io import check_output_path, commit, deferred_signals, remove
 from s2i.optimization import OptimizationConfig
@@ -262,6 +262,9 @@ def run(
         from s2i.selection.selector import round_two_checkpoint
 
         inputs += (ckpt, training_state_path(ckpt), round_two_checkpoint(training_state_path(ckpt)))
+    if ckpt is not None and ckpt.is_dir():
+        raise ConfigError(f"--checkpoint {ckpt} is a folder; give the model file's path, e.g. {ckpt / 'model.pt'} "
+                          "(loaded if it exists, else trained and saved there)")
     if ckpt is not None and labels:
         raise ConfigError("give --checkpoint or --labels, not both: a saved segment model does not record the labels "
                           "it was fitted with, so it cannot be reused for a fit with labels")
@@ -285,7 +288,7 @@ def run(
 
         t0 = time.perf_counter()
         ex_reader = stack.enter_context(open_dataset(expert_path, None, keys)) if expert is not None else reader
-        ex_names = ex_reader.resolve_names(expert_demos)
+        ex_names = ex_reader.resolve_names(expert_demos, "--expert-demos")
         if not ex_names:
             raise DataError("the expert set is empty; name at least one expert demo")
         _check_expert_set(ex_names, names, same_file=expert_path == mixed)
@@ -349,9 +352,7 @@ def run(
 
             write_queries(staged_run, next_queries(staged_run, queries))
         if report:
-            from s2i.report import write_report
-
-            write_report(staged_run, dataset=staged_out)
+            _draw_report(staged_run, staged_out, run_dir)
         # Asked again: a file of the user's may have been put into an old output meanwhile.
         check_output_path(out, inputs, overwrite, directory=fmt.writes_folder, owned=fmt.written_by_s2i,
                           refuse=fmt.overwrite_refusal)
@@ -359,6 +360,23 @@ def run(
                           refuse=lambda path: run_dir_refusal(path, out))
         commit([(staged_out, out), (staged_run, run_dir)])
     return {**summary, **tail}
+
+
+def _draw_report(staged_run: Path, staged_out: Path, run_dir: Path) -> None:
+    """Write the report into the staged run folder. The report comes after all the work: a
+    failure to draw it (a bug, a name a figure cannot show) is a warning, and the dataset and
+    run folder are written without it, for ``s2i report`` to draw once the cause is fixed."""
+    from s2i.report import write_report
+
+    try:
+        write_report(staged_run, dataset=staged_out)
+    except S2IError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - anything else must not lose the run
+        text = " ".join(str(exc).split())
+        warnings.warn(
+            f"the report could not be drawn ({type(exc).__name__}: {text[:200]}); the dataset and the run folder "
+            f"are written without it: draw it later with s2i report {run_dir}", S2IWarning, stacklevel=2)
 
 
 #: More expert demos than this is no longer "a handful" (the paper uses 3).
