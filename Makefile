@@ -15,7 +15,7 @@ LEROBOT_STAMP := $(LEROBOT_VENV)/.s2i-installed
 LEROBOT_VERSION ?= 0.4.4
 DEMO := demo_out
 
-.PHONY: install install-lerobot demo test test-fast test-lerobot clean
+.PHONY: install install-lerobot demo test test-fast test-lerobot lint clean
 
 install: $(STAMP)
 
@@ -58,6 +58,12 @@ test: install
 # Tests that need robosuite or robomimic skip here; the LeRobot client tests run only here.
 test-lerobot: install-lerobot
 	HF_HUB_OFFLINE=1 S2I_REQUIRE_LEROBOT=1 $(LEROBOT_BIN)/python -m pytest -q
+
+# ruff (lint and format) and mypy on the product package, as CI runs them.
+lint: install
+	$(BIN)/ruff check src/s2i
+	$(BIN)/ruff format --check src/s2i
+	$(BIN)/mypy
 
 test-fast: install
 	$(BIN)/python -m pytest -q -m "not slow"
