@@ -11,7 +11,7 @@ from __future__ import annotations
 import abc
 import json
 from pathlib import Path
-from typing import Iterable, Iterator, Mapping, Sequence, TypeVar, Union
+from typing import Generic, Iterable, Iterator, Mapping, Sequence, TypeVar, Union
 
 import numpy as np
 
@@ -200,7 +200,7 @@ class AnnotationStream:
                 MASK_LOW: [n for n, q in self._seen.items() if q == 0]}
 
 
-class DatasetFormat(abc.ABC):
+class DatasetFormat(abc.ABC, Generic[_Reader]):  # _Reader: the reader whose dataset it writes a copy of
     """One dataset format: how to recognise, read and write it."""
 
     name: str = ""
@@ -235,7 +235,7 @@ class DatasetFormat(abc.ABC):
 
     def write(
         self,
-        source: DatasetReader,
+        source: _Reader,
         out: Path,
         annotations: AnnotationsIn,
         metadata: Mapping[str, object] | None = None,
@@ -268,7 +268,7 @@ class DatasetFormat(abc.ABC):
                 write_manifest(tmp)
 
     @abc.abstractmethod
-    def write_into(self, source: DatasetReader, tmp: Path, annotations: AnnotationStream, metadata: dict) -> None:
+    def write_into(self, source: _Reader, tmp: Path, annotations: AnnotationStream, metadata: dict) -> None:
         """Write the annotated copy into ``tmp``: an empty folder, or for a single-file format a
         path that does not exist yet. Read ``annotations`` once."""
 
@@ -285,7 +285,7 @@ def formats() -> dict[str, DatasetFormat]:
     return dict(_REGISTRY)
 
 
-def get_format(name: str | None, path: Path | None = None) -> DatasetFormat:
+def get_format(name: str | None, path: Path | str | None = None) -> DatasetFormat:
     """The format called ``name``, or the one that recognises ``path`` when ``name`` is None."""
     if name is not None:
         if name not in _REGISTRY:

@@ -37,7 +37,7 @@ import json
 import tempfile
 from collections import OrderedDict
 from pathlib import Path
-from typing import Iterator, Mapping, Sequence
+from typing import Any, Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -138,7 +138,7 @@ class LeRobotReader(base.DatasetReader):
     def __init__(self, path: Path, keys: KeyMap = KeyMap()) -> None:
         self.path = Path(path)
         self.keys = keys
-        self._open_files: OrderedDict[Path, object] = OrderedDict()
+        self._open_files: OrderedDict[Path, Any] = OrderedDict()  # pyarrow.parquet.ParquetFile (unstubbed)
         info_path = self.path / "meta" / "info.json"
         if not info_path.is_file():
             raise FormatError(f"{self.path} has no meta/info.json; it is not a LeRobot dataset")
@@ -366,7 +366,7 @@ class LeRobotReader(base.DatasetReader):
 
     def _source(self, name: str) -> DictSource:
         arrays: dict = {k: (lambda k=k: self.column(name, k)) for k in self.features}
-        names = {k: dim_names(f) for k, f in self.features.items()}
+        names: dict[str, Sequence[str] | None] = {k: dim_names(f) for k, f in self.features.items()}
         # Bare robomimic-style names (the KeyMap defaults) also match LeRobot's observation.<name>.
         for k in list(arrays):
             if k.startswith("observation.") and k[len("observation."):] not in arrays:
@@ -388,7 +388,8 @@ class LeRobotReader(base.DatasetReader):
         tbl = self.table(name, keys)
         cols = [column_to_numpy(tbl.column(k), (1,)) for k in keys]
         relabeled = bool(self.meta(name).get(EP_RELABELED))
-        return columns.annotation_from_columns(*cols, self.column(name, ACTION) if relabeled else None)
+        return columns.annotation_from_columns(cols[0], cols[1], cols[2], cols[3],
+                                               self.column(name, ACTION) if relabeled else None)
 
     def close(self) -> None:
         while self._open_files:

@@ -27,7 +27,7 @@ import json
 import shutil
 import warnings
 from pathlib import Path
-from typing import Callable, Iterator, Mapping
+from typing import Any, Callable, Iterator, Mapping
 
 import numpy as np
 
@@ -92,10 +92,16 @@ def aggregate_stats(per_episode: list[dict[str, list]]) -> dict[str, list]:
 def _aggregate(counts: np.ndarray, arr: Callable[[str], np.ndarray | None]) -> dict[str, list]:
     """:func:`aggregate_stats` from (E,) episode frame counts and ``arr(stat)``: the (E, ...)
     values of one stat of every episode (None if some episode lacks it)."""
+    def need(stat: str) -> np.ndarray:
+        v = arr(stat)
+        if v is None:
+            raise DataError(f"some episode's stats have no {stat!r}; every episode's stats need min, max, mean and std")
+        return v
+
     w = counts / counts.sum()
-    mean = np.tensordot(w, arr("mean"), axes=1)
-    var = np.tensordot(w, arr("std") ** 2 + (arr("mean") - mean) ** 2, axes=1)
-    out = {"min": arr("min").min(axis=0).tolist(), "max": arr("max").max(axis=0).tolist(),
+    mean = np.tensordot(w, need("mean"), axes=1)
+    var = np.tensordot(w, need("std") ** 2 + (need("mean") - mean) ** 2, axes=1)
+    out = {"min": need("min").min(axis=0).tolist(), "max": need("max").max(axis=0).tolist(),
            "mean": mean.tolist(), "std": np.sqrt(var).tolist(), "count": [int(counts.sum())]}
     for k in QUANTILES:
         q = arr(k)
@@ -166,7 +172,7 @@ class _EpisodeFiles:
         self.root, self.chunks_size = root, chunks_size
         self._batch: list[dict] = []
         self._schema = None
-        self._writer = None
+        self._writer: Any = None  # pyarrow.parquet.ParquetWriter | None (pyarrow is unstubbed)
         self.n = 0
 
     def location(self, row: int) -> tuple[int, int]:
@@ -283,6 +289,8 @@ class _StatsAhead:
     source's stream only as far as the requested episode (stats met early wait in a buffer,
     which stays empty when the source stores them in episode order, as LeRobot does)."""
 
+    _ahead: dict[int, dict]
+
     def __init__(self, stream: Iterator[tuple[int, dict]]) -> None:
         self._stream, self._ahead = stream, {}
 
@@ -315,7 +323,7 @@ class _DataFiles:
         self.root, self.limit, self.chunks_size = root, limit_bytes, chunks_size
         self.chunk = self.file = 0
         self.size = 0
-        self.writer = None
+        self.writer: Any = None  # pyarrow.parquet.ParquetWriter | None (pyarrow is unstubbed)
         self.pending: list = []
         self.pending_rows = self.pending_bytes = 0
 
@@ -443,7 +451,7 @@ def _copy_extras(source: LeRobotReader, out: Path) -> None:
             (shutil.copytree if item.is_dir() else shutil.copyfile)(item, out / "meta" / item.name)
 
 
-class LeRobotFormat(base.DatasetFormat):
+class LeRobotFormat(base.DatasetFormat[LeRobotReader]):
     name = "lerobot"
     description = "LeRobot dataset (read v2.1/v3.0, write v3.0: meta/info.json, parquet, mp4)"
     reader_type = LeRobotReader
@@ -516,9 +524,9 @@ def write_dataset(source: LeRobotReader, tmp: Path, annotations: base.Annotation
                     copied_videos.add(rel)
             ep_stats = dict(src_stats.pop(int(ep["episode_index"])))
             ep_stats.update(stats)
-            for key, f in feats.items():  # features the source kept no stats for
-                if key not in ep_stats and f.get("dtype") not in ("image", "video", "string"):
-                    ep_stats[key] = feature_stats(column_to_numpy(tbl.column(key), f.get("shape", [1])))
+            for key, feat in feats.items():  # features the source kept no stats for
+                if key not in ep_stats and feat.get("dtype") not in ("image", "video", "string"):
+                    ep_stats[key] = feature_stats(column_to_numpy(tbl.column(key), feat.get("shape", [1])))
             for key, s in ep_stats.items():
                 if key not in feats:
                     continue

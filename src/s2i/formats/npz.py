@@ -26,6 +26,7 @@ episodes without an annotation are copied byte for byte.
 
 from __future__ import annotations
 
+import functools
 import json
 import re
 import shutil
@@ -112,7 +113,7 @@ class NpzReader(base.DatasetReader):
                 raise DataError(f"{where} has no 'actions' array; keys are {', '.join(sorted(files))}")
             actions = float_actions(z[key], where)
             # Arrays load lazily (NpzFile reads a member on access): only KeyMap keys are read.
-            source = DictSource({k: (lambda k=k: z[k]) for k in files})
+            source = DictSource({k: functools.partial(z.__getitem__, k) for k in files})
             pos, quat, grip, images = load_pose(source, self.keys, where)
         return Episode(name=name, actions=actions, eef_pos=pos, eef_quat=quat, gripper=grip, images=images)
 
@@ -158,7 +159,7 @@ def annotate_arrays(arrays: dict[str, np.ndarray], ann: Annotation, where: str) 
     return out
 
 
-class NpzFormat(base.DatasetFormat):
+class NpzFormat(base.DatasetFormat[NpzReader]):
     name = "npz"
     description = "folder of <episode>.npz archives (actions + per-step observation arrays)"
     reader_type = NpzReader

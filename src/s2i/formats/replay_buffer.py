@@ -119,11 +119,12 @@ class ReplayBufferReader(base.DatasetReader):
         self._starts = np.concatenate([[0], ends[:-1]])
         self._names = [f"episode_{i}" for i in range(len(ends))]
         self._index = {n: i for i, n in enumerate(self._names)}
-        self.action_key = next((k for k in ACTION_KEYS if k in self._arrays), None)
-        if self.action_key is None:
+        action_key = next((k for k in ACTION_KEYS if k in self._arrays), None)
+        if action_key is None:
             raise DataError(
                 f"{self.path}: no data/action array; arrays are {', '.join(sorted(self._arrays)) or 'none'}"
             )
+        self.action_key: str = action_key
         self._meta = meta
         self._check_chunks()
 
@@ -263,7 +264,7 @@ def _copy_v3_as_v2(src_path: Path, dst_path: Path) -> None:
     copy(src, dst)
 
 
-class ReplayBufferFormat(base.DatasetFormat):
+class ReplayBufferFormat(base.DatasetFormat[ReplayBufferReader]):
     name = "zarr"
     description = "Diffusion Policy replay buffer (zarr v2/v3: data/<key>, meta/episode_ends)"
     reader_type = ReplayBufferReader

@@ -19,6 +19,7 @@ source's demos (chosen steps, with actions of their own), as a policy benchmark 
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import re
@@ -168,7 +169,7 @@ class RobomimicReader(base.DatasetReader):
         self._file = small_metadata_cache(h5py.File(self.path, "r"))
         self._data = self._file.get("data")
 
-    def _visit(self, name: str) -> object:
+    def _visit(self, name: str) -> h5py.Group:
         """``data/name``, reopening the file every :data:`REOPEN_EVERY` visits (everything read
         from the file is read eagerly, so no caller holds an object of the old handle)."""
         self._visits += 1
@@ -219,7 +220,7 @@ class RobomimicReader(base.DatasetReader):
 
         # Key specs (slices, dimension names, fk(...)) work as in every other format; obs arrays
         # are read only when a spec asks for them.
-        source = DictSource({key: (lambda ds=ds, key=key: self._values(ds, where, f"obs/{key}"))
+        source = DictSource({key: functools.partial(self._values, ds, where, f"obs/{key}")
                              for key, ds in obs.items()})
         eef_pos, eef_quat, gripper, images = load_pose(source, self.keys, where)
         return Episode(
@@ -415,7 +416,7 @@ def write_pieces(source: Path, out: Path, pieces: Iterable[Piece],
     return len(pieces), total
 
 
-class RobomimicFormat(base.DatasetFormat):
+class RobomimicFormat(base.DatasetFormat[RobomimicReader]):
     name = "robomimic"
     description = "robomimic HDF5 (data/demo_i, mask/)"
     writes_folder = False

@@ -10,11 +10,14 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Literal, Mapping, Sequence, cast
 
 import numpy as np
 
 from s2i.episode import KeyMap
+
+if TYPE_CHECKING:
+    from s2i.formats.lerobot import LeRobotReader
 
 Arrays = dict[str, np.ndarray]
 CAMERA = "agentview_image"
@@ -100,7 +103,7 @@ def write_npz(path: Path, episodes: Sequence[Arrays], masks: Mapping[str, Sequen
     return path
 
 
-def write_zarr(path: Path, episodes: Sequence[Arrays], zarr_format: int = 2, chunk_rows: int = 8) -> Path:
+def write_zarr(path: Path, episodes: Sequence[Arrays], zarr_format: Literal[2, 3] = 2, chunk_rows: int = 8) -> Path:
     """A Diffusion Policy replay buffer: ``data/action``, ``data/<obs key>``, ``meta/episode_ends``."""
     import zarr
 
@@ -150,7 +153,7 @@ def _lerobot_columns(ep: Arrays, index: int, start: int, fps: int, image_feature
 
 
 def _lerobot_features(ep: Arrays, image_feature: str | None, fps: int) -> dict:
-    feats = {
+    feats: dict[str, dict[str, Any]] = {
         "observation.state": {"dtype": "float32", "shape": [9], "names": STATE_NAMES},
         "observation.environment_state": {"dtype": "float32", "shape": [ep["object"].shape[1]], "names": None},
         "action": {"dtype": "float32", "shape": [7], "names": None},
@@ -215,9 +218,9 @@ def write_lerobot(path: Path, episodes: Sequence[Arrays], version: str = "v3.0",
             row.update({f"stats/{k}/{s}": v for k, st in stats.items() for s, v in st.items()})
             row.update({"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0})
         else:
-            f = path / f"data/chunk-000/episode_{i:06d}.parquet"
-            f.parent.mkdir(parents=True, exist_ok=True)
-            pq.write_table(tbl.replace_schema_metadata(parquet_schema(tbl, feats).metadata), f)
+            out = path / f"data/chunk-000/episode_{i:06d}.parquet"
+            out.parent.mkdir(parents=True, exist_ok=True)
+            pq.write_table(tbl.replace_schema_metadata(parquet_schema(tbl, feats).metadata), out)
             if video:
                 v = path / f"videos/chunk-000/observation.images.agentview/episode_{i:06d}.mp4"
                 v.parent.mkdir(parents=True, exist_ok=True)
@@ -272,7 +275,8 @@ def _write_tasks_v3(path: Path) -> None:
 
     tmp = path / "meta" / "tasks.jsonl"
     tmp.write_text(json.dumps({"task_index": 0, "task": "pick the cube"}) + "\n")
-    write_tasks_parquet(SimpleNamespace(version="v2.1", path=path), path)  # reads meta/tasks.jsonl
+    # A stand-in with the two attributes it reads of a v2.1 source.
+    write_tasks_parquet(cast("LeRobotReader", SimpleNamespace(version="v2.1", path=path)), path)  # reads meta/tasks.jsonl
     tmp.unlink()
 
 
