@@ -105,6 +105,7 @@ def inspect_dataset(data: Path | str, format: str | None = None, keys: KeyMap = 
     demo is read once (the first twice); only running statistics are kept.
     """
     with open_dataset(data, format, keys) as r:
+        proposed: dict[str, str]
         pose_error, proposed, proposed_error, first = None, {}, None, None
         try:
             first = r.load(r.names[0])
@@ -125,7 +126,7 @@ def inspect_dataset(data: Path | str, format: str | None = None, keys: KeyMap = 
             else:
                 actions = float_actions(r.original_actions(name), f"{data}: {name}")
                 length = len(actions)
-            if lo is None:
+            if lo is None or hi is None:  # both are None until the first episode
                 lo, hi, width, first_name = actions.min(0), actions.max(0), actions.shape[1], name
             elif actions.shape[1] != width:
                 raise DataError(
@@ -136,6 +137,8 @@ def inspect_dataset(data: Path | str, format: str | None = None, keys: KeyMap = 
             shortest, longest = length if shortest is None else min(shortest, length), max(longest, length)
             lo, hi = np.minimum(lo, actions.min(0)), np.maximum(hi, actions.max(0))
             annotated += r.annotation(name) is not None
+        if shortest is None or lo is None or hi is None:  # r.names[0] was read above: never
+            raise DataError(f"{data}: no episodes")
         if first is not None:
             from s2i.optimization import guess_action_type
 

@@ -27,7 +27,7 @@ from collections import deque
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Iterator, Sequence
+from typing import TYPE_CHECKING, Generator, Iterator, Sequence
 
 from s2i.annotate import EpisodeResult, EpisodeWork, process_episode
 from s2i.errors import ConfigError, WorkerError
@@ -109,7 +109,7 @@ def map_episodes(
     selector: "SegmentSelector | None" = None,
     description: str = "",
     progress: bool = False,
-) -> Iterator[EpisodeResult]:
+) -> Generator[EpisodeResult, None, None]:
     """``process_episode(work, ..., name)`` for each of ``names``, yielded in the order of ``names``.
 
     Args:

@@ -14,8 +14,9 @@ import json
 import shutil
 import textwrap
 import zipfile
+from contextlib import AbstractContextManager
 from pathlib import Path
-from typing import TYPE_CHECKING, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 
@@ -38,7 +39,8 @@ _LEGACY_RUN_ENTRIES = {"summary.json", "demo_scores.csv", "representations.npz",
 _RUN_ENTRIES = _LEGACY_RUN_ENTRIES | {RUN_MARKER, "config.toml", "labels.json", "queries.json", "report/index.html"}
 
 
-def claim_dataset_output(out: Path | str, fmt: DatasetFormat, inputs: Sequence[Path | str], overwrite: bool):
+def claim_dataset_output(out: Path | str, fmt: DatasetFormat, inputs: Sequence[Path | str],
+                         overwrite: bool) -> AbstractContextManager[Path]:
     """Check and lock the output dataset path ``out`` of format ``fmt`` (a context manager
     yielding the resolved path; see :func:`s2i.io.claim_output`).
 
@@ -51,7 +53,7 @@ def claim_dataset_output(out: Path | str, fmt: DatasetFormat, inputs: Sequence[P
                         refuse=fmt.overwrite_refusal)
 
 
-def claim_run_dir(out: Path, inputs: Sequence[Path | str], overwrite: bool):
+def claim_run_dir(out: Path, inputs: Sequence[Path | str], overwrite: bool) -> AbstractContextManager[Path]:
     """Check and lock the run folder of the output dataset ``out`` (a context manager yielding
     its resolved path): ``overwrite`` may replace only a run folder of ``out`` that s2i wrote
     and that holds nothing else (:func:`run_dir_refusal`)."""
@@ -123,7 +125,7 @@ def write_json(path: Path, obj: object) -> None:
 def demo_record(name: str, ann: Annotation, user: np.ndarray | None = None) -> dict:
     """One demo's entry of ``summary.json``'s ``demos``: its scores and its segments; with
     ``user``, (S,) bool (segments a person labeled), each segment's ``source``: user or vote."""
-    segments = [
+    segments: list[dict[str, Any]] = [
         {"start": int(s), "stop": int(e), "score": float(sc), "quality": int(q)}
         for s, e, sc, q in zip(ann.boundaries[:-1], ann.boundaries[1:], ann.score, ann.quality)
     ]

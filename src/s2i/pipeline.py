@@ -17,7 +17,7 @@ import warnings
 from contextlib import ExitStack
 from dataclasses import asdict, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Iterable, Iterator, Sequence
+from typing import TYPE_CHECKING, Generator, Iterable, Iterator, Sequence, cast
 
 from s2i.annotate import (  # noqa: F401  (RunConfig, annotate_episode, ...: the pipeline's public names)
     EpisodeWork, RunConfig, Tally, action_type_of, annotate_episode, expert_segments, optimized_segments,
@@ -88,7 +88,7 @@ def fit_selector(
     state = None if checkpoint is None else training_state_path(checkpoint)
     selector = SegmentSelector(config).fit(segments, checkpoint=state, progress=progress, unlabeled=unlabeled,
                                            labeled=labeled)
-    if checkpoint is not None:
+    if checkpoint is not None and state is not None:  # state is None exactly when checkpoint is
         selector.save(checkpoint)
         state.unlink(missing_ok=True)
         round_two_checkpoint(state).unlink(missing_ok=True)
@@ -153,7 +153,7 @@ def annotate(
     work: EpisodeWork, names: Sequence[str], engine: Engine | int, reader: DatasetReader,
     selector: "SegmentSelector | None" = None, records: RunRecords | None = None,
     timings: dict[str, float] | None = None, description: str = "", progress: bool = False,
-) -> Iterator[tuple[str, Annotation]]:
+) -> Generator[tuple[str, Annotation], None, None]:
     """(name, annotation) of every episode in ``names``, in order, produced as the consumer (a
     writer) asks for them; each is added to ``records`` first. ``timings["annotate"]`` adds up the
     seconds spent producing them."""
@@ -167,6 +167,8 @@ def annotate(
             spent += time.perf_counter() - t0
             if res is None:
                 return
+            if res.annotation is None:  # only ``check`` work annotates nothing
+                raise ConfigError(f"annotate() was given {work.step!r} work, which produces no annotations")
             if records is not None:
                 records.add(res.name, res.annotation, res.z)
             yield res.name, res.annotation
@@ -247,15 +249,16 @@ def run(
     expert_path = Path(expert).resolve() if expert is not None else mixed
     if expert is None and expert_demos is None:
         raise ConfigError("give the expert demos: a separate dataset (--expert) or their names / filter key (--expert-demos)")
+    selection = config.selection if config.selection is not None else SelectionConfig()
     if config.selection is None:
-        config = replace(config, selection=SelectionConfig())
+        config = replace(config, selection=selection)
     fmt = get_format(format, mixed)
     ckpt = Path(checkpoint).expanduser().resolve() if checkpoint is not None else None
     inputs: tuple[Path, ...] = (mixed, expert_path)
     label_file = Path(labels).resolve() if isinstance(labels, (str, Path)) else None
     if label_file is not None:
         inputs += (label_file,)
-    user_labels = read_labels(label_file) if label_file is not None else list(labels or ())  # a bad file fails first
+    user_labels = read_labels(label_file) if label_file is not None else list(cast("Sequence[Label]", labels or ()))  # a bad file fails first
     if ckpt is not None:
         from s2i.selection.selector import round_two_checkpoint
 
@@ -292,11 +295,11 @@ def run(
 
         t0 = time.perf_counter()
         unlabeled = None
-        if config.selection.self_training is not None:
+        if selection.self_training is not None:
             # The expert demos are references already; only the rest are candidates.
             own = set(ex_names) if expert_path == mixed else set()
             unlabeled = DemoSegments(reader, [n for n in names if n not in own], config.segmentation)
-        selector = fit_selector(ex_segments, config.selection, ckpt, progress, unlabeled, labeled)
+        selector = fit_selector(ex_segments, selection, ckpt, progress, unlabeled, labeled)
         del ex_segments, unlabeled
         timings["selection_fit"] = time.perf_counter() - t0
 
@@ -307,7 +310,7 @@ def run(
             by_demo: dict[str, list[Label]] = {}
             for lab in user_labels:
                 by_demo.setdefault(lab.demo, []).append(lab)
-            label_tally = LabelTally(by_demo, config.selection.delta_c, previous_qualities(label_file))
+            label_tally = LabelTally(by_demo, selection.delta_c, previous_qualities(label_file))
             (staged_run / "labels.json").write_text(labels_json(user_labels))
         records = RunRecords(staged_run, selector, names, config.optimize, label_tally)
         stack.callback(records.close)

@@ -7,7 +7,7 @@ Bars go to stderr, so stdout stays for results (``s2i inspect --json``, tables).
 from __future__ import annotations
 
 from contextlib import contextmanager
-from typing import Callable, Iterator, Sequence
+from typing import Iterator, Protocol, Sequence
 
 from rich.console import Console
 from rich.progress import (
@@ -34,8 +34,14 @@ def progress_bar(
     return Progress(*columns, disable=not show, transient=transient, console=console)
 
 
+class Advance(Protocol):
+    """What :func:`ticker` yields: ``advance(k=1)`` moves the bar on by ``k``."""
+
+    def __call__(self, k: int = 1) -> None: ...
+
+
 @contextmanager
-def ticker(total: int | None, description: str, show: bool, remaining: bool = False) -> Iterator[Callable[[int], None]]:
+def ticker(total: int | None, description: str, show: bool, remaining: bool = False) -> Iterator[Advance]:
     """``with ticker(n, ...) as advance: ... advance(k)``: a bar advanced by hand (``n`` None: of
     unknown length).
 
@@ -44,7 +50,11 @@ def ticker(total: int | None, description: str, show: bool, remaining: bool = Fa
     """
     with progress_bar(show, remaining=remaining) as bar:
         task = bar.add_task(description, total=total)
-        yield lambda k=1: bar.advance(task, k)
+
+        def advance(k: int = 1) -> None:
+            bar.advance(task, k)
+
+        yield advance
 
 
 __all__ = ["console", "progress_bar", "ticker"]

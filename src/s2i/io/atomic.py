@@ -19,7 +19,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Callable, Iterator, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 from s2i.errors import OutputError
 from s2i.io.signals import deferred_signals
@@ -242,7 +242,7 @@ def claim_output(
 
     The check is repeated under the lock: another writer may have finished in between.
     """
-    kw = dict(directory=directory, owned=owned, what=what, refuse=refuse)
+    kw: dict[str, Any] = dict(directory=directory, owned=owned, what=what, refuse=refuse)
     path = check_output_path(out, inputs, overwrite, **kw)
     with output_lock(path):
         yield check_output_path(out, inputs, overwrite, **kw)
