@@ -64,7 +64,12 @@ def config_option(cls: type, name: str, *flags: str, **kwargs: Any) -> Any:
     if name not in fields:
         raise ConfigError(f"{cls.__name__} has no field {name!r}")  # a programming error, named
     field = fields[name]
-    default = field.default if field.default is not dataclasses.MISSING else field.default_factory()  # type: ignore[misc]
+    if field.default is not dataclasses.MISSING:
+        default = field.default
+    elif field.default_factory is not dataclasses.MISSING:
+        default = field.default_factory()
+    else:
+        raise ConfigError(f"{cls.__name__}.{name} has no default")  # a programming error, named
     text = field_docs(cls).get(name, "").replace("``", "").rstrip(".")
     help_ = escape(f"{text[:1].upper()}{text[1:]}.") if text else None  # rich would read "[paper: 64]" as markup
     return typer.Option(None, *(flags or ("--" + name.replace("_", "-"),)), help=help_, show_default=_shown(default),

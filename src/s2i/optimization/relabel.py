@@ -195,15 +195,15 @@ def relabel_actions(
     pos, rdims = list(config.pos_dims), list(config.rot_dims)
     dims = pos + rdims
     if action_type == "absolute":
-        out[np.ix_(moved, dims)] = actions[np.ix_(s, dims)]
+        out[np.ix_(moved, dims)] = actions[np.ix_(s, dims)]  # type: ignore[arg-type]  # numpy's ix_ stubs want one kind of index in all arguments; an index array beside a list is valid
         return out
     if action_type != "relative":
         raise ConfigError(f"action_type must be absolute or relative here, got {action_type!r}")
     target, q_target = commanded_targets(actions[s], eef_pos[s], None if eef_quat is None else eef_quat[s], config)
-    out[np.ix_(moved, pos)] = _limit((target - eef_pos[moved]) / config.pos_scale, 1.0)
-    if q_target is not None:
+    out[np.ix_(moved, pos)] = _limit((target - eef_pos[moved]) / config.pos_scale, 1.0)  # type: ignore[arg-type]  # numpy's ix_ stubs want one kind of index in all arguments; an index array beside a list is valid
+    if q_target is not None and eef_quat is not None:  # q_target is None without eef_quat
         delta = rot.to_rotvec(rot.multiply(q_target, rot.conjugate(rot.normalize(eef_quat[moved]))))
-        out[np.ix_(moved, rdims)] = _limit(delta / config.rot_scale, 1.0)
+        out[np.ix_(moved, rdims)] = _limit(delta / config.rot_scale, 1.0)  # type: ignore[arg-type]  # numpy's ix_ stubs want one kind of index in all arguments; an index array beside a list is valid
     return out
 
 
@@ -251,6 +251,8 @@ def to_absolute_actions(
     if not config.rot_dims:
         raise ConfigError("to_absolute_actions needs rot_dims: absolute actions carry a target orientation")
     target, q_target = commanded_targets(actions, eef_pos, eef_quat, config)
+    if q_target is None:  # rot_dims are checked above: eef_quat was None
+        raise ConfigError("to_absolute_actions needs eef_quat: absolute actions carry a target orientation")
     if frame_offset is not None:
         q_target = rot.multiply(q_target, rot.normalize(np.asarray(frame_offset, dtype=np.float64)))
     out = np.array(actions, dtype=np.float64)
@@ -395,19 +397,19 @@ def relabel_actions_speed(
     s = src[moved]
     pos, rdims = list(config.pos_dims), list(config.rot_dims)
     if action_type == "absolute":
-        out[np.ix_(moved, rdims)] = actions[np.ix_(s, rdims)]
+        out[np.ix_(moved, rdims)] = actions[np.ix_(s, rdims)]  # type: ignore[arg-type]  # numpy's ix_ stubs want one kind of index in all arguments; an index array beside a list is valid
         m = _pace(np.linalg.norm(actions[:, pos] - eef_pos, axis=1), moved, config)
-        out[np.ix_(moved, pos)] = eef_pos[moved] + _toward(actions[np.ix_(s, pos)] - eef_pos[moved], m)
+        out[np.ix_(moved, pos)] = eef_pos[moved] + _toward(actions[np.ix_(s, pos)] - eef_pos[moved], m)  # type: ignore[arg-type]  # numpy's ix_ stubs want one kind of index in all arguments; an index array beside a list is valid
         return out
     if action_type != "relative":
         raise ConfigError(f"action_type must be absolute or relative here, got {action_type!r}")
     target, q_target = commanded_targets(actions[s], eef_pos[s], None if eef_quat is None else eef_quat[s], config)
     m = _pace(np.linalg.norm(actions[:, pos], axis=1), moved, config)
-    out[np.ix_(moved, pos)] = _limit(_toward((target - eef_pos[moved]) / config.pos_scale, m), 1.0)
-    if q_target is not None:
+    out[np.ix_(moved, pos)] = _limit(_toward((target - eef_pos[moved]) / config.pos_scale, m), 1.0)  # type: ignore[arg-type]  # numpy's ix_ stubs want one kind of index in all arguments; an index array beside a list is valid
+    if q_target is not None and eef_quat is not None:  # q_target is None without eef_quat
         delta = rot.to_rotvec(rot.multiply(q_target, rot.conjugate(rot.normalize(eef_quat[moved]))))
         m_rot = _pace(np.linalg.norm(actions[:, rdims], axis=1), moved, config)
-        out[np.ix_(moved, rdims)] = _limit(_toward(delta / config.rot_scale, m_rot), 1.0)
+        out[np.ix_(moved, rdims)] = _limit(_toward(delta / config.rot_scale, m_rot), 1.0)  # type: ignore[arg-type]  # numpy's ix_ stubs want one kind of index in all arguments; an index array beside a list is valid
     return out
 
 

@@ -61,7 +61,7 @@ def next_queries(run_dir: Path | str, n: int) -> list[dict]:
     z_mixed = z[mixed][np.array(rows, dtype=np.int64)] if segs else np.zeros((0, z.shape[1]), np.float32)
     labels = read_labels(run_dir / LABELS_FILE) if (run_dir / LABELS_FILE).is_file() else []
     labeled = np.zeros(len(segs), dtype=bool)
-    by_demo: dict[str, list[dict]] = {}
+    by_demo: dict[str, list[int]] = {}
     for i, s in enumerate(segs):
         by_demo.setdefault(s["demo"], []).append(i)
     for demo, idx in by_demo.items():

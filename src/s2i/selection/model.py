@@ -104,6 +104,9 @@ class SegmentEncoder(nn.Module):
     ``end=None`` stands for the shared white end image of state-based data.
     """
 
+    mean: torch.Tensor  # buffers (register_buffer in __init__)
+    std: torch.Tensor
+
     def __init__(self, config: SelectionConfig, start_channels: int, end_channels: int) -> None:
         super().__init__()
         self.start_net, fs = build_backbone(config.backbone, start_channels, config.pretrained_weights)

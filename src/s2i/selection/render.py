@@ -123,7 +123,7 @@ class RenderFrame:
         grip_lo, grip_hi: range of the experts' gripper opening (profile view), 0..1 if absent.
     """
 
-    center: tuple[float, float, float]
+    center: tuple[float, ...]
     half_extent: float
     ref_step: float
     ref_accel: float

@@ -121,6 +121,14 @@ def round_two_checkpoint(checkpoint: str | Path) -> Path:
     return checkpoint.with_name(f"{checkpoint.stem}.round2{checkpoint.suffix}")
 
 
+def _end_image(renderer: SegmentRenderer, end_frames: list[np.ndarray]) -> np.ndarray:
+    """``renderer.render_end(end_frames)`` for data with image keys (never state-based, so never None)."""
+    end = renderer.render_end(end_frames)
+    if end is None:
+        raise ConfigError("the segment renderer is state-based but image keys were given")  # a programming error
+    return end
+
+
 def _window_copy(segment: Segment) -> Segment:
     """``segment`` on a copy of just its steps, so that a kept segment does not hold its whole
     demo (and the demo's camera frames) in memory."""
@@ -209,7 +217,7 @@ class SegmentSelector:
                                    self.frame_, np.random.default_rng([cfg.seed, 1]))
         t1 = time.perf_counter()
         stages = self._learn(samples, segs + user, renderer, checkpoint=checkpoint, progress=progress)
-        self.roughness_ = RoughnessReference.fit(segs)
+        self.roughness_: RoughnessReference | None = RoughnessReference.fit(segs)
         self.timings_ = {"augment_s": t1 - t0, **stages}
         self.references_ = 0
         if cfg.self_training is not None:
@@ -241,7 +249,7 @@ class SegmentSelector:
         with ticker(total, "self-training: score the unlabeled demos", progress) as advance:
             for demo in unlabeled:
                 demo = _check_segments(demo, cfg, "unlabeled segments")
-                chosen = np.flatnonzero(self.score(demo) >= cfg.self_training) if demo else []
+                chosen: np.ndarray | list[int] = np.flatnonzero(self.score(demo) >= cfg.self_training) if demo else []
                 if len(chosen):
                     ref_demo += [n_demos + donors % n_demos] * len(chosen)
                     refs += [_window_copy(context_window(demo[i], cfg.context_length)) for i in chosen]
@@ -291,7 +299,7 @@ class SegmentSelector:
                         renderer: SegmentRenderer) -> tuple[torch.Tensor, torch.Tensor | None]:
         keys = self.config.image_keys
         starts = [[s.image(k, 0) for k in keys] for s in segs] if keys else [None] * len(segs)
-        ends = [renderer.render_end([s.image(k, -1) for k in keys]) for s in segs] if keys else None
+        ends = [_end_image(renderer, [s.image(k, -1) for k in keys]) for s in segs] if keys else None
         start = torch.from_numpy(np.stack([renderer.render_start(x.points, starts[x.source]) for x in samples]))
         end = None if ends is None else torch.from_numpy(np.stack([ends[x.end_source] for x in samples]))
         return start, end
@@ -322,7 +330,7 @@ class SegmentSelector:
                           for s in segs]) if segs else np.zeros((0, cs, size, size), np.uint8)
         end = None
         if keys:
-            end = np.stack([renderer.render_end([s.image(k, -1) for k in keys]) for s in segs]) if segs else \
+            end = np.stack([_end_image(renderer, [s.image(k, -1) for k in keys]) for s in segs]) if segs else \
                 np.zeros((0, renderer.end_channels, size, size), np.uint8)
         return start, end
 
@@ -347,6 +355,9 @@ class SegmentSelector:
         s = knn_vote(z, self.labeled_embeddings_, positive, k=self.config.k)
         w = self.config.smoothness_weight
         if w > 0:
+            if self.roughness_ is None:
+                raise ConfigError("this selection model has no roughness reference (it was saved before the roughness "
+                                  "check), so smoothness_weight must be 0 for it; refit the model to use the check")
             segs = [context_window(x, self.config.context_length) for x in segments]
             s = adjust_scores(s, self.roughness_.ratio(segs), w)
         self.timings_["vote_s"] = time.perf_counter() - t0
@@ -370,6 +381,9 @@ class SegmentSelector:
         """Write config, frame, weights and labeled embeddings to one file (atomically)."""
         self._check_fitted()
         path = Path(path)
+        if self.roughness_ is None:
+            raise ConfigError("this selection model was loaded from a file written before the roughness check and has "
+                              "no roughness reference to save; refit it to save it")
         renderer = SegmentRenderer(self.config, self.frame_)
         state = {
             "format": MODEL_FORMAT,
