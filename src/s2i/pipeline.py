@@ -21,12 +21,12 @@ from typing import TYPE_CHECKING, Generator, Iterable, Iterator, Sequence, cast
 
 from s2i.annotate import (  # noqa: F401  (RunConfig, annotate_episode, ...: the pipeline's public names)
     EpisodeWork, RunConfig, Tally, action_type_of, annotate_episode, expert_segments, optimized_segments,
-    utilization,
+    pose_parts, utilization,
 )
 from s2i.configfile import config_text
 from s2i.engine import Engine, map_episodes
 from s2i.episode import Annotation, KeyMap, Segment
-from s2i.errors import ConfigError, DataError, MissingDependencyError, OutputError, S2IWarning
+from s2i.errors import ConfigError, DataError, MissingDependencyError, OutputError, S2IError, S2IWarning
 from s2i.formats import DatasetReader, get_format, open_dataset
 from s2i.io import check_output_path, commit, deferred_signals, remove
 from s2i.optimization import OptimizationConfig
@@ -48,7 +48,8 @@ def check_inputs(
     """Read and validate every episode in ``names`` before any work, so bad input fails at once.
 
     Each episode is checked on load (:func:`s2i.episode.validate_episode`); the action width must
-    be the same in every episode and hold ``config``'s position/rotation/gripper dimensions.
+    be the same in every episode and hold ``config``'s position/rotation/gripper dimensions, and
+    every episode must have an orientation and a gripper state if and only if the first has.
 
     Returns:
         The action type (``config``'s, or guessed from the first episode) and the action width.
@@ -61,7 +62,8 @@ def check_inputs(
     first = reader.load(names[0])
     width = first.actions.shape[1]
     config.check_action_width(width, f"{reader.path}: {names[0]}")
-    work = EpisodeWork(str(reader.path), format, reader.keys, "check", width=width, first=names[0])
+    work = EpisodeWork(str(reader.path), format, reader.keys, "check", width=width, first=names[0],
+                       pose=pose_parts(first))
     for _ in map_episodes(work, names[1:], engine, reader=reader, description="check inputs", progress=progress):
         pass
     return action_type_of(first, config), width
@@ -200,7 +202,7 @@ def run(
     """Run S2I on ``mixed`` and write the processed dataset to ``out``.
 
     Dataset and run folder are written to a hidden staging folder beside ``out`` and moved
-    into place together at the end (both or neither, SIGINT/SIGTERM held back meanwhile); any
+    into place together at the end (both or neither, SIGINT/SIGTERM/SIGHUP held back meanwhile); any
     failure or interrupt removes the staging folder. Every input demo is loaded (validated)
     before training, so bad data fails at once.
 
@@ -263,6 +265,9 @@ def run(
         from s2i.selection.selector import round_two_checkpoint
 
         inputs += (ckpt, training_state_path(ckpt), round_two_checkpoint(training_state_path(ckpt)))
+    if ckpt is not None and ckpt.is_dir():
+        raise ConfigError(f"--checkpoint {ckpt} is a folder; give the model file's path, e.g. {ckpt / 'model.pt'} "
+                          "(loaded if it exists, else trained and saved there)")
     if ckpt is not None and labels:
         raise ConfigError("give --checkpoint or --labels, not both: a saved segment model does not record the labels "
                           "it was fitted with, so it cannot be reused for a fit with labels")
@@ -286,10 +291,12 @@ def run(
 
         t0 = time.perf_counter()
         ex_reader = stack.enter_context(open_dataset(expert_path, None, keys)) if expert is not None else reader
-        ex_names = ex_reader.resolve_names(expert_demos)
+        ex_names = ex_reader.resolve_names(expert_demos, "--expert-demos")
         if not ex_names:
             raise DataError("the expert set is empty; name at least one expert demo")
         _check_expert_set(ex_names, names, same_file=expert_path == mixed)
+        if expert is not None:
+            _check_expert_task(ex_reader, reader)
         ex_segments = expert_segments(ex_reader.episodes(ex_names), config.segmentation)
         timings["segmentation_expert"] = time.perf_counter() - t0
 
@@ -338,7 +345,7 @@ def run(
                       "expert_demos": list(ex_names), "format": fmt.name,
                       "demos": demos if isinstance(demos, str) or demos is None else list(demos), "optimize": config.optimize}
         # "" keeps a key that is off (None) off when the file is read back, where a missing one means the default.
-        key_table = {k: ("" if v is None else v) for k, v in asdict(keys).items()}
+        key_table = {k: ("" if v is None else v) for k, v in asdict(keys).items() if k != "required"}
         (staged_run / "config.toml").write_text(config_text(
             run_inputs, key_table, {"segmentation": config.segmentation, "selection": config.selection,
                                     "optimization": config.optimization}))
@@ -348,9 +355,7 @@ def run(
 
             write_queries(staged_run, next_queries(staged_run, queries))
         if report:
-            from s2i.report import write_report
-
-            write_report(staged_run, dataset=staged_out)
+            _draw_report(staged_run, staged_out, run_dir)
         # Asked again: a file of the user's may have been put into an old output meanwhile.
         check_output_path(out, inputs, overwrite, directory=fmt.writes_folder, owned=fmt.written_by_s2i,
                           refuse=fmt.overwrite_refusal)
@@ -358,6 +363,23 @@ def run(
                           refuse=lambda path: run_dir_refusal(path, out))
         commit([(staged_out, out), (staged_run, run_dir)])
     return {**summary, **tail}
+
+
+def _draw_report(staged_run: Path, staged_out: Path, run_dir: Path) -> None:
+    """Write the report into the staged run folder. The report comes after all the work: a
+    failure to draw it (a bug, a name a figure cannot show) is a warning, and the dataset and
+    run folder are written without it, for ``s2i report`` to draw once the cause is fixed."""
+    from s2i.report import write_report
+
+    try:
+        write_report(staged_run, dataset=staged_out)
+    except S2IError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - anything else must not lose the run
+        text = " ".join(str(exc).split())
+        warnings.warn(
+            f"the report could not be drawn ({type(exc).__name__}: {text[:200]}); the dataset and the run folder "
+            f"are written without it: draw it later with s2i report {run_dir}", S2IWarning, stacklevel=2)
 
 
 #: More expert demos than this is no longer "a handful" (the paper uses 3).
@@ -376,6 +398,29 @@ def _check_expert_set(ex_names: Sequence[str], names: Sequence[str], same_file: 
         warnings.warn(
             f"the expert set holds {len(ex_names)} demos; S2I is meant to use a handful (paper: 3) of the best "
             "demos as D*: pass fewer with --expert-demos if these are not all expert quality",
+            S2IWarning, stacklevel=3,
+        )
+
+
+def _env_name(reader: DatasetReader) -> str | None:
+    """The task a dataset records (robomimic ``data.attrs["env_args"]["env_name"]``), or None."""
+    try:
+        env = getattr(reader, "env_args", None)
+    except (ValueError, TypeError):  # env_args that are not JSON: nothing to compare
+        return None
+    name = env.get("env_name") if isinstance(env, dict) else None
+    return str(name) if name is not None else None
+
+
+def _check_expert_task(ex_reader: DatasetReader, reader: DatasetReader) -> None:
+    """Warn when the expert file records another task than the mixed one: D* of another task
+    judges every segment of this one by the wrong standard."""
+    ex_env, env = _env_name(ex_reader), _env_name(reader)
+    if ex_env is not None and env is not None and ex_env != env:
+        warnings.warn(
+            f"the expert demos are of another task: {ex_reader.path} has env_args env_name {ex_env!r}, "
+            f"{reader.path} has {env!r}; S2I judges the mixed demos against the experts' segments, so give expert "
+            "demos of the same task (--expert), or ignore this if only the name differs",
             S2IWarning, stacklevel=3,
         )
 

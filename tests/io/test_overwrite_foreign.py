@@ -152,7 +152,7 @@ def test_an_npz_and_a_zarr_output_of_one_stem_never_share_a_run_folder(tmp_path)
     eps = synthetic.synthetic_episodes(lengths=(40, 45, 38, 41))
     npz = synthetic.write_npz(tmp_path / "in_npz", eps)
     zarr = synthetic.write_zarr(tmp_path / "in_zarr", eps)
-    args = ["--expert", "episode_0", *FAST_RUN]
+    args = ["--expert-demos", "episode_0", *FAST_RUN]
     assert invoke("run", npz, "-o", tmp_path / "o.npz", *args).exit_code == 0
     before = tree(tmp_path / "o_s2i")
     _refused(invoke("run", zarr, "-o", tmp_path / "o.zarr", "--overwrite", *args), "o.npz", "o_s2i")

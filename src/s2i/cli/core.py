@@ -14,7 +14,7 @@ from rich.table import Table
 
 from s2i.annotate import RunConfig
 from s2i.cli import options as o
-from s2i.cli.common import handle_errors
+from s2i.cli.common import handle_errors, report_done
 from s2i.commands import inspect_dataset, optimize_dataset, segment_dataset
 from s2i.configfile import stage_config
 from s2i.optimization import OptimizationConfig
@@ -26,9 +26,9 @@ out_console = Console()
 def inspect(
     data: Path = typer.Argument(..., help="Dataset to describe."),
     format: Optional[str] = o.FormatOpt,
-    eef_pos_key: str = o.EefPosOpt,
-    eef_quat_key: str = o.EefQuatOpt,
-    gripper_key: str = o.GripperOpt,
+    eef_pos_key: Optional[str] = o.EefPosOpt,
+    eef_quat_key: Optional[str] = o.EefQuatOpt,
+    gripper_key: Optional[str] = o.GripperOpt,
     as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
 ) -> None:
     """Describe a dataset: demos, lengths, keys, masks, action type and scale.
@@ -54,9 +54,9 @@ def segment(
     out: str = typer.Option(..., "-o", "--out", help="New dataset with segment boundaries."),
     config_file: Optional[Path] = o.ConfigFileOpt,
     format: Optional[str] = o.FormatOpt,
-    eef_pos_key: str = o.EefPosOpt,
-    eef_quat_key: str = o.EefQuatOpt,
-    gripper_key: str = o.GripperOpt,
+    eef_pos_key: Optional[str] = o.EefPosOpt,
+    eef_quat_key: Optional[str] = o.EefQuatOpt,
+    gripper_key: Optional[str] = o.GripperOpt,
     demos: Optional[str] = o.DemosOpt,
     min_gap: Optional[int] = o.MinGapOpt,
     velocity: Optional[bool] = o.VelocityOpt,
@@ -79,7 +79,7 @@ def segment(
         workers=workers, engine=engine, ray_address=ray_address,
         progress=not quiet,
     )
-    typer.echo(f"wrote {report['output']}: {report['demos']} demos, {report['segments']} segments")
+    report_done(f"wrote {report['output']}: {report['demos']} demos, {report['segments']} segments")
 
 
 def optimize(
@@ -90,9 +90,9 @@ def optimize(
     ),
     config_file: Optional[Path] = o.ConfigFileOpt,
     format: Optional[str] = o.FormatOpt,
-    eef_pos_key: str = o.EefPosOpt,
-    eef_quat_key: str = o.EefQuatOpt,
-    gripper_key: str = o.GripperOpt,
+    eef_pos_key: Optional[str] = o.EefPosOpt,
+    eef_quat_key: Optional[str] = o.EefQuatOpt,
+    gripper_key: Optional[str] = o.GripperOpt,
     demos: Optional[str] = o.DemosOpt,
     min_gap: Optional[int] = o.MinGapOpt,
     velocity: Optional[bool] = o.VelocityOpt,
@@ -130,7 +130,7 @@ def optimize(
         only_low=only_low, overwrite=overwrite, workers=workers, engine=engine, ray_address=ray_address,
         progress=not quiet,
     )
-    typer.echo(
+    report_done(
         f"wrote {report['output']}: {report['demos']} demos, {report['optimized_segments']} segments optimized "
         f"({report['action_type']} actions), {report['kept']}/{report['steps']} steps kept as waypoints, "
         f"utilization {report['utilization']:.0%}"

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 import tempfile
 from collections import OrderedDict
 from pathlib import Path
@@ -72,8 +73,20 @@ def import_pyarrow():
     return pa, pq
 
 
-def column_to_numpy(col, shape: Sequence[int]) -> np.ndarray:
-    """A pyarrow (chunked) column of T rows -> (T, *shape) array; shape (1,) gives (T,)."""
+def column_to_numpy(col, shape: Sequence[int], where: str = "a feature") -> np.ndarray:
+    """A pyarrow (chunked) column of T rows -> (T, *shape) array; shape (1,) gives (T,).
+
+    Raises:
+        DataError: the values do not fill ``shape`` (named ``where``), the shape info.json gives.
+    """
+    try:
+        return _column_to_numpy(col, shape)
+    except ValueError as exc:
+        raise DataError(f"{where} does not hold values of shape {list(shape)}, as meta/info.json says ({exc}); "
+                        "fix its shape in info.json") from None
+
+
+def _column_to_numpy(col, shape: Sequence[int]) -> np.ndarray:
     pa, _ = import_pyarrow()
     arr = col.combine_chunks() if isinstance(col, pa.ChunkedArray) else col
     t = len(arr)
@@ -103,9 +116,13 @@ def _episode_rows(f: Path) -> list[dict]:
     row group (a whole-file read of LeRobot's recorder layout, row groups of 10 episodes, holds much
     more; docs/log/scale.md, "2026-12-17, LeRobot: the footer of LeRobot's recorder layout")."""
     _, pq = import_pyarrow()
-    with pq.ParquetFile(f) as pf:
-        cols = [c for c in pf.schema_arrow.names if not c.startswith("stats/")]
-        return [row for g in range(pf.num_row_groups) for row in pf.read_row_group(g, columns=cols).to_pylist()]
+    try:
+        with pq.ParquetFile(f) as pf:
+            cols = [c for c in pf.schema_arrow.names if not c.startswith("stats/")]
+            return [row for g in range(pf.num_row_groups) for row in pf.read_row_group(g, columns=cols).to_pylist()]
+    except (OSError, ValueError) as exc:  # pyarrow's ArrowInvalid is a ValueError
+        raise DataError(f"{f} is not a readable parquet file ({' '.join(str(exc).split())}); it may be truncated: "
+                        "copy it again from the dataset's source") from None
 
 
 def _feature_summary(feature: Mapping) -> str:
@@ -124,6 +141,12 @@ def _check_info(info: object, info_path: Path) -> None:
     features = info["features"]
     if not isinstance(features, dict) or not all(isinstance(f, dict) for f in features.values()):
         raise DataError(f"{info_path}: 'features' must map each feature name to an object with dtype and shape")
+    for name, feature in features.items():
+        shape = feature.get("shape", [1])
+        if (not isinstance(shape, (list, tuple))
+                or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape)):
+            raise DataError(f"{info_path}: features[{name!r}]['shape'] must be a list of sizes such as [7], "
+                            f"got {shape!r}; fix it in info.json")
     fps = info["fps"]
     if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not np.isfinite(fps) or fps <= 0:
         raise DataError(f"{info_path}: 'fps' must be a positive number of frames per second, got {fps!r}")
@@ -166,6 +189,44 @@ class LeRobotReader(base.DatasetReader):
                 loc = (int(ep["data/chunk_index"]), int(ep["data/file_index"]))
                 starts[loc] = min(starts.get(loc, 1 << 62), int(ep["dataset_from_index"]))
             self._file_start = starts
+        self._check_unlisted_rows()
+
+    def _check_unlisted_rows(self) -> None:
+        """Refuse data files that hold rows of episodes the metadata does not list: every reader
+        (and s2i's writer, which copies episode by episode) would drop them without a word."""
+        template = self.info.get("data_path")
+        if not template:
+            return  # refused where the data is read
+        listed: dict[Path, int] = {}
+        for name in self._names:
+            f = self.data_file(name)
+            listed[f] = listed.get(f, 0) + int(self._by_name[name]["length"])
+        meta = "meta/episodes" if self.version == "v3.0" else "meta/episodes.jsonl"
+        _, pq = import_pyarrow()
+        for f in sorted(self.path.glob(re.sub(r"\{[^}]*\}", "*", template))):
+            if not f.is_file():
+                continue
+            if f in listed:
+                if self.version != "v3.0":
+                    continue  # one episode per file: its rows are checked against it when read
+                try:
+                    rows = pq.read_metadata(f).num_rows
+                except (OSError, ValueError):
+                    continue  # an unreadable file is refused, with its reason, where it is read
+                if rows <= listed[f]:
+                    continue  # fewer rows than listed: refused, naming the episode, where it is read
+            try:
+                index = pq.read_table(f, columns=["episode_index"]).column("episode_index").to_numpy()
+            except (OSError, ValueError, KeyError):
+                raise DataError(f"{f} is a data file of {self.path} that {meta} does not account for (and it has no "
+                                "readable episode_index column); remove it or restore its episodes' metadata") from None
+            unlisted = sorted({int(i) for i in np.unique(index)} - {int(ep["episode_index"]) for ep in self.episodes_meta})
+            what = (f"rows of episode {', '.join(map(str, unlisted[:5]))}{' ...' if len(unlisted) > 5 else ''}"
+                    if unlisted else f"{len(index)} rows where {meta} lists {listed.get(f, 0)}")
+            raise DataError(
+                f"{f.relative_to(self.path)} of {self.path} holds {what} that {meta} does not list, so s2i would "
+                f"drop them from the output; restore their rows in {meta} or remove them from the data file"
+            )
 
     # -- metadata ---------------------------------------------------------------------------
     def _load_episodes_meta(self) -> list[dict]:
@@ -189,7 +250,7 @@ class LeRobotReader(base.DatasetReader):
             raise DataError(f"{self.path} has no meta/episodes/*/*.parquet")
         return files
 
-    def iter_episode_stats(self) -> Iterator[tuple[int, dict[str, dict[str, list]]]]:
+    def iter_episode_stats(self, scratch: Path | None = None) -> Iterator[tuple[int, dict[str, dict[str, list]]]]:
         """(episode_index, feature -> stat name -> values) as stored, for the writer.
 
         For v3.0 the stats columns of ``meta/episodes`` are first copied into a temporary Arrow
@@ -198,7 +259,9 @@ class LeRobotReader(base.DatasetReader):
         is open, and LeRobot's recorder writes row groups of 10 episodes: with many episodes that
         footer is large once parsed, and it would stay for the whole write. The copy needs a
         parquet row group in memory at a time, read one column at a time (decoding all columns
-        together needs more memory). It is deleted when the stream ends or is dropped. See
+        together needs more memory). It is deleted when the stream ends or is closed. It lies in
+        a hidden folder inside ``scratch`` (the writer passes its own temporary output folder, so
+        that a killed process leaves nothing elsewhere), or in the system's temporary folder. See
         docs/log/scale.md, "2026-12-17, LeRobot: the footer of LeRobot's recorder layout" and
         "2026-12-17, LeRobot: the source's per-episode stats read one column at a time"."""
         if self.version != "v3.0":
@@ -211,7 +274,8 @@ class LeRobotReader(base.DatasetReader):
                             yield int(row["episode_index"]), row.get("stats", {})
             return
         pa, _ = import_pyarrow()
-        with tempfile.TemporaryDirectory(prefix="s2i-lerobot-stats-") as tmp:
+        prefix = "s2i-lerobot-stats-" if scratch is None else ".s2i-lerobot-stats-"
+        with tempfile.TemporaryDirectory(prefix=prefix, dir=scratch) as tmp:
             copies = [self._copy_stats(f, Path(tmp) / f"{i}.arrow") for i, f in enumerate(self._episodes_files())]
             release_freed_memory()  # the parsed footers
             for copy in copies:
@@ -354,7 +418,7 @@ class LeRobotReader(base.DatasetReader):
         col = self.table(name, [key]).column(key)
         if feat.get("dtype") == "image":
             return _decode_images(col)
-        return column_to_numpy(col, feat.get("shape", (1,)))
+        return column_to_numpy(col, feat.get("shape", (1,)), f"{self.path}: {name}: {key}")
 
     def original_actions(self, name: str) -> np.ndarray:
         # s2i always processes the input's original actions, also when the input is an s2i output.

@@ -25,7 +25,7 @@ from s2i.errors import ConfigError, DataError
 from s2i.io.atomic import atomic_path
 from s2i.progress import ticker
 from s2i.selection.augment import Sample, augment, positive_view
-from s2i.selection.config import SelectionConfig
+from s2i.selection.config import SelectionConfig, torch_load_reason
 from s2i.selection.labels import NEGATIVE_KINDS
 from s2i.selection.model import SegmentEncoder
 from s2i.selection.render import RenderFrame, SegmentRenderer
@@ -410,14 +410,16 @@ class SegmentSelector:
                 the differences).
         """
         path = Path(path)
+        if path.is_dir():
+            raise DataError(f"selection model {path} is a folder; give the model file's path (e.g. {path / 'model.pt'})")
         if not path.is_file():
             raise DataError(f"selection model {path} does not exist")
         try:
             state = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as exc:  # torch raises several types for foreign files
             raise ConfigError(
-                f"{path} is not an s2i selection model ({type(exc).__name__}: {exc}); give a model.pt written by "
-                "s2i run, or a path that does not exist yet to train and save one there"
+                f"{path} is not an s2i selection model (torch cannot load it: {torch_load_reason(exc)}); give a model.pt "
+                "written by s2i run, or a path that does not exist yet to train and save one there"
             ) from None
         if not isinstance(state, dict) or state.get("format") != MODEL_FORMAT:
             raise ConfigError(f"{path} is not an s2i selection model (expected format {MODEL_FORMAT!r})")
