@@ -200,7 +200,7 @@ def process_episode(
     prior = reader.annotation(name)
     if work.only_low and prior is None:
         raise DataError(f"{reader.path}: demo {name} has no s2i quality labels; run `s2i run` first or drop --only-low")
-    if work.only_low and (prior.quality == UNLABELED).all():
+    if work.only_low and prior is not None and (prior.quality == UNLABELED).all():  # prior None: refused above
         raise DataError(
             f"{reader.path}: demo {name} has s2i segments but no quality labels (an `s2i segment` output), so "
             "--only-low would optimize nothing; label the segments with `s2i run` (which also optimizes the "

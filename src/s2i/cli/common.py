@@ -8,7 +8,7 @@ import os
 import signal
 import sys
 import warnings
-from typing import Callable, TypeVar
+from typing import Any, Callable, TypeVar
 
 import typer
 from typer.core import TyperGroup
@@ -99,7 +99,7 @@ def report_done(line: str) -> None:
 
 
 # click's exception classes as typer uses them (recent typer releases vendor click).
-_ClickException = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "ClickException")
+_ClickException: type[Any] = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "ClickException")
 _UsageError = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "UsageError")
 
 
@@ -108,11 +108,14 @@ class OneLineErrors(TyperGroup):
     prints one ``error: <message>`` line and exits 2, like every other error, instead of click's
     usage block and rich's boxed panel. Help and everything else are typer's."""
 
-    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode: bool = True, **extra):
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode: bool = True,
+             windows_expand_args: bool = True, **extra):
         if not standalone_mode:
-            return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+            return super().main(args, prog_name, complete_var, standalone_mode=False,
+                                windows_expand_args=windows_expand_args, **extra)
         try:
-            rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+            rv = super().main(args, prog_name, complete_var, standalone_mode=False,
+                              windows_expand_args=windows_expand_args, **extra)
         except _ClickException as exc:
             if type(exc).__name__ == "NoArgsIsHelpError":  # the help, printed already
                 sys.exit(exc.exit_code)

@@ -90,9 +90,9 @@ _KEYS = KeyMap()
 EefPosOpt = typer.Option(None, "--eef-pos-key", help="Observation key of the end-effector position (T, 3).",
                          show_default=_KEYS.eef_pos)
 EefQuatOpt = typer.Option(None, "--eef-quat-key", help="Observation key of the end-effector quaternion (T, 4), x y z w "
-                          "('' = none: position-only relabeling).", show_default=_KEYS.eef_quat)
+                          "('' = none: position-only relabeling).", show_default=_KEYS.eef_quat or "")
 GripperOpt = typer.Option(None, "--gripper-key", help="Observation key of the gripper joint positions ('' = none).",
-                          show_default=_KEYS.gripper)
+                          show_default=_KEYS.gripper or "")
 ImageOpt = typer.Option(None, "--image-key", help="Camera observation key(s) for selection; none = state-based (empty images).")
 DemosOpt = typer.Option(None, "--demos", help="Process only these demos: a filter key (mask/KEY where a demo is "
                         "called KEY too) or comma-separated names.")

@@ -405,7 +405,7 @@ WRITE_ERRNOS = {errno.ENOSPC, errno.EFBIG, errno.EDQUOT, errno.EROFS}
 
 def write_failure(exc: OSError) -> str:
     """What a failed write (errno in :data:`WRITE_ERRNOS`) means, and what to do."""
-    why = {
+    why: dict[int | None, str] = {
         errno.ENOSPC: "no space left on its disk; free space there or choose an output on another disk with -o",
         errno.EDQUOT: "the disk quota is used up; free space or choose an output elsewhere with -o",
         errno.EFBIG: ("a file grew past the largest size allowed (the shell's ulimit -f, or the filesystem's "

@@ -134,7 +134,8 @@ class Reaper:
         if proc is None:
             return
         with contextlib.suppress(OSError, ValueError):
-            proc.stdin.close()
+            if proc.stdin is not None:  # always a pipe here
+                proc.stdin.close()
         try:
             proc.wait(timeout=10)
         except subprocess.TimeoutExpired:
