@@ -64,7 +64,12 @@ def config_option(cls: type, name: str, *flags: str, **kwargs: Any) -> Any:
     if name not in fields:
         raise ConfigError(f"{cls.__name__} has no field {name!r}")  # a programming error, named
     field = fields[name]
-    default = field.default if field.default is not dataclasses.MISSING else field.default_factory()  # type: ignore[misc]
+    if field.default is not dataclasses.MISSING:
+        default = field.default
+    elif field.default_factory is not dataclasses.MISSING:
+        default = field.default_factory()
+    else:
+        raise ConfigError(f"{cls.__name__}.{name} has no default")  # a programming error, named
     text = field_docs(cls).get(name, "").replace("``", "").rstrip(".")
     help_ = escape(f"{text[:1].upper()}{text[1:]}.") if text else None  # rich would read "[paper: 64]" as markup
     return typer.Option(None, *(flags or ("--" + name.replace("_", "-"),)), help=help_, show_default=_shown(default),
@@ -85,9 +90,9 @@ _KEYS = KeyMap()
 EefPosOpt = typer.Option(None, "--eef-pos-key", help="Observation key of the end-effector position (T, 3).",
                          show_default=_KEYS.eef_pos)
 EefQuatOpt = typer.Option(None, "--eef-quat-key", help="Observation key of the end-effector quaternion (T, 4), x y z w "
-                          "('' = none: position-only relabeling).", show_default=_KEYS.eef_quat)
+                          "('' = none: position-only relabeling).", show_default=_KEYS.eef_quat or "")
 GripperOpt = typer.Option(None, "--gripper-key", help="Observation key of the gripper joint positions ('' = none).",
-                          show_default=_KEYS.gripper)
+                          show_default=_KEYS.gripper or "")
 ImageOpt = typer.Option(None, "--image-key", help="Camera observation key(s) for selection; none = state-based (empty images).")
 DemosOpt = typer.Option(None, "--demos", help="Process only these demos: a filter key (mask/KEY where a demo is "
                         "called KEY too) or comma-separated names.")

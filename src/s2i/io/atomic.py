@@ -22,7 +22,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Callable, Iterator, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 from s2i.errors import OutputError
 from s2i.io.lifetime import boot_id, process_start
@@ -320,7 +320,7 @@ def claim_output(
     The check is repeated under the lock: another writer may have finished in between. A
     refused path still loses what a killed writer left beside it (:func:`output_lock`).
     """
-    kw = dict(directory=directory, owned=owned, what=what, refuse=refuse)
+    kw: dict[str, Any] = dict(directory=directory, owned=owned, what=what, refuse=refuse)
     try:
         path = check_output_path(out, inputs, overwrite, **kw)
     except OutputError:
@@ -405,7 +405,7 @@ WRITE_ERRNOS = {errno.ENOSPC, errno.EFBIG, errno.EDQUOT, errno.EROFS}
 
 def write_failure(exc: OSError) -> str:
     """What a failed write (errno in :data:`WRITE_ERRNOS`) means, and what to do."""
-    why = {
+    why: dict[int | None, str] = {
         errno.ENOSPC: "no space left on its disk; free space there or choose an output on another disk with -o",
         errno.EDQUOT: "the disk quota is used up; free space or choose an output elsewhere with -o",
         errno.EFBIG: ("a file grew past the largest size allowed (the shell's ulimit -f, or the filesystem's "
