@@ -292,7 +292,8 @@ def test_npz_entry_that_is_not_an_archive_is_refused(tmp_path, kind):
     for command in ("inspect", "segment"):
         out = [] if command == "inspect" else ["-o", tmp_path / "out"]
         result = _invoke(command, inp, *out, "-q" if out else "--json")
-        _refused(result, str(odd), "episode_3", "not an .npz archive")
+        # a broken link is refused when the dataset is opened, as in every folder format
+        _refused(result, str(odd), "episode_3", "not an .npz archive" if kind == "folder" else "which does not exist")
     assert not (tmp_path / "out").exists()
     assert_unchanged(before)
 
