@@ -8,8 +8,9 @@ name, and :class:`Tally` adds up what the commands report, episode by episode, i
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field, replace
-from typing import TYPE_CHECKING, Iterable, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -34,7 +35,7 @@ class RunConfig:
     """
 
     segmentation: SegmentationConfig = field(default_factory=SegmentationConfig)
-    selection: "SelectionConfig | None" = None
+    selection: SelectionConfig | None = None
     optimization: OptimizationConfig = field(default_factory=OptimizationConfig)
     optimize: str = "low"
 
@@ -51,9 +52,7 @@ class RunConfig:
         }
 
 
-def expert_segments(
-    episodes: Iterable[Episode], config: SegmentationConfig = SegmentationConfig()
-) -> list[Segment]:
+def expert_segments(episodes: Iterable[Episode], config: SegmentationConfig = SegmentationConfig()) -> list[Segment]:
     """All segments of the expert demos D* (section III-B applied to D*)."""
     segs = [s for ep in episodes for s in segments_of(ep, segment_episode(ep, config))]
     if not segs:
@@ -65,7 +64,7 @@ def annotate_episode(
     episode: Episode,
     config: RunConfig,
     action_type: str,
-    selector: "SegmentSelector | None" = None,
+    selector: SegmentSelector | None = None,
     boundaries: np.ndarray | None = None,
     quality: np.ndarray | None = None,
     labels: Sequence[Label] = (),
@@ -177,7 +176,7 @@ class EpisodeResult:
 
 
 def process_episode(
-    work: EpisodeWork, reader: DatasetReader, name: str, selector: "SegmentSelector | None" = None
+    work: EpisodeWork, reader: DatasetReader, name: str, selector: SegmentSelector | None = None
 ) -> EpisodeResult:
     """Read episode ``name`` (validated on load) and do ``work.step`` with it."""
     ep = reader.load(name)
@@ -194,8 +193,9 @@ def process_episode(
     if work.step == "segment":
         return EpisodeResult(name, annotate_episode(ep, work.config, work.action_type)[0])
     if work.step == "run":
-        ann, z = annotate_episode(ep, work.config, work.action_type, selector,
-                                  labels=[lab for lab in work.labels if lab.demo == name])
+        ann, z = annotate_episode(
+            ep, work.config, work.action_type, selector, labels=[lab for lab in work.labels if lab.demo == name]
+        )
         return EpisodeResult(name, ann, z)
     prior = reader.annotation(name)
     if work.only_low and prior is None:
@@ -206,9 +206,13 @@ def process_episode(
             "--only-low would optimize nothing; label the segments with `s2i run` (which also optimizes the "
             "low ones), or drop --only-low to optimize every segment"
         )
-    ann = annotate_episode(ep, work.config, work.action_type,
-                           boundaries=None if prior is None else prior.boundaries,
-                           quality=None if prior is None else prior.quality)[0]
+    ann = annotate_episode(
+        ep,
+        work.config,
+        work.action_type,
+        boundaries=None if prior is None else prior.boundaries,
+        quality=None if prior is None else prior.quality,
+    )[0]
     if prior is not None:  # keep the earlier run's scores beside the new actions
         ann = Annotation(prior.boundaries, prior.quality, prior.score, ann.actions, ann.kept)
     return EpisodeResult(name, ann)
@@ -223,8 +227,13 @@ def check_pose_parts(ep: Episode, first: tuple[bool, bool], first_name: str, key
     """Refuse an episode that has an orientation or gripper state where the first episode has
     none, or lacks one the first has: its actions would be relabeled (or its segments cut) on
     other grounds than the rest of the dataset's, a mix no option asked for."""
-    for has, had, field_, what, flag in zip(pose_parts(ep), first, ("eef_quat", "gripper"),
-                                              ("orientation", "gripper state"), ("--eef-quat-key", "--gripper-key")):
+    for has, had, field_, what, flag in zip(
+        pose_parts(ep),
+        first,
+        ("eef_quat", "gripper"),
+        ("orientation", "gripper state"),
+        ("--eef-quat-key", "--gripper-key"),
+    ):
         if has == had:
             continue
         key = getattr(keys, field_)
@@ -272,10 +281,29 @@ class Tally:
 
     def counts(self) -> dict[str, int]:
         """The summary's ``counts``."""
-        return {"demos": self.demos, "segments": self.segments, "high": self.high, "low": self.low,
-                "optimized_segments": self.optimized_segments, "steps": self.steps, "high_steps": self.high_steps}
+        return {
+            "demos": self.demos,
+            "segments": self.segments,
+            "high": self.high,
+            "low": self.low,
+            "optimized_segments": self.optimized_segments,
+            "steps": self.steps,
+            "high_steps": self.high_steps,
+        }
 
 
-__all__ = ["RunConfig", "expert_segments", "annotate_episode", "action_type_of", "optimized_segments",
-           "utilization", "EpisodeWork", "EpisodeResult", "process_episode", "Tally", "STEPS", "pose_parts",
-           "check_pose_parts"]
+__all__ = [
+    "RunConfig",
+    "expert_segments",
+    "annotate_episode",
+    "action_type_of",
+    "optimized_segments",
+    "utilization",
+    "EpisodeWork",
+    "EpisodeResult",
+    "process_episode",
+    "Tally",
+    "STEPS",
+    "pose_parts",
+    "check_pose_parts",
+]

@@ -9,8 +9,8 @@ time, :func:`s2i.pipeline.annotate`) into a new dataset that appears atomically.
 from __future__ import annotations
 
 import shlex
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -24,9 +24,17 @@ from s2i.pipeline import annotate
 
 
 def segment_dataset(
-    data: Path | str, out: Path | str, config: RunConfig = RunConfig(optimize="none"), format: str | None = None,
-    keys: KeyMap = KeyMap(), demos: str | Sequence[str] | None = None, overwrite: bool = False,
-    workers: int | None = 1, engine: str = "local", ray_address: str | None = None, progress: bool = False,
+    data: Path | str,
+    out: Path | str,
+    config: RunConfig = RunConfig(optimize="none"),
+    format: str | None = None,
+    keys: KeyMap = KeyMap(),
+    demos: str | Sequence[str] | None = None,
+    overwrite: bool = False,
+    workers: int | None = 1,
+    engine: str = "local",
+    ray_address: str | None = None,
+    progress: bool = False,
 ) -> dict:
     """Split every demo of ``data`` into segments at keyframes (section III-B); write a new
     dataset ``out`` with the boundaries (``config.optimize`` is ignored: nothing is optimized).
@@ -43,8 +51,9 @@ def segment_dataset(
         names = r.resolve_names(demos)
         eng = eng.resolved(len(names))
         pose = pose_parts(r.load(names[0])) if names else None
-        work = EpisodeWork(str(Path(data).resolve()), fmt.name, keys, "segment", config,
-                           first=names[0] if names else "", pose=pose)
+        work = EpisodeWork(
+            str(Path(data).resolve()), fmt.name, keys, "segment", config, first=names[0] if names else "", pose=pose
+        )
         tally = Tally(config.optimize)
         stream = _tallied(annotate(work, names, eng, r, description="segment", progress=progress), tally)
         fmt.write(r, out, stream, {"command": "segment", "config": config.to_dict()})
@@ -52,9 +61,18 @@ def segment_dataset(
 
 
 def optimize_dataset(
-    data: Path | str, out: Path | str, config: RunConfig, format: str | None = None, keys: KeyMap = KeyMap(),
-    demos: str | Sequence[str] | None = None, only_low: bool = False, overwrite: bool = False,
-    workers: int | None = 1, engine: str = "local", ray_address: str | None = None, progress: bool = False,
+    data: Path | str,
+    out: Path | str,
+    config: RunConfig,
+    format: str | None = None,
+    keys: KeyMap = KeyMap(),
+    demos: str | Sequence[str] | None = None,
+    only_low: bool = False,
+    overwrite: bool = False,
+    workers: int | None = 1,
+    engine: str = "local",
+    ray_address: str | None = None,
+    progress: bool = False,
 ) -> dict:
     """Optimize segments with Algorithm 1 and relabel their actions (section III-D).
 
@@ -67,8 +85,9 @@ def optimize_dataset(
         ``{"output", "demos", "optimized_segments", "action_type", "kept", "steps", "utilization",
         "workers"}``.
     """
-    config = RunConfig(segmentation=config.segmentation, optimization=config.optimization,
-                       optimize="low" if only_low else "all")
+    config = RunConfig(
+        segmentation=config.segmentation, optimization=config.optimization, optimize="low" if only_low else "all"
+    )
     eng = Engine(workers, engine, ray_address)
     fmt = get_format(format, data)
     with claim_dataset_output(out, fmt, (data,), overwrite) as out, open_dataset(data, fmt.name, keys) as r:
@@ -82,14 +101,31 @@ def optimize_dataset(
         pose = pose_parts(first)
         del first
         eng = eng.resolved(len(names))
-        work = EpisodeWork(str(Path(data).resolve()), fmt.name, keys, "optimize", config, kind, width, names[0],
-                           only_low=only_low, pose=pose)
+        work = EpisodeWork(
+            str(Path(data).resolve()),
+            fmt.name,
+            keys,
+            "optimize",
+            config,
+            kind,
+            width,
+            names[0],
+            only_low=only_low,
+            pose=pose,
+        )
         tally = Tally(config.optimize)
         stream = _tallied(annotate(work, names, eng, r, description="optimize", progress=progress), tally)
         fmt.write(r, out, stream, {"command": "optimize", "action_type": kind, "config": config.to_dict()})
-    return {"output": str(out), "demos": tally.demos, "optimized_segments": tally.optimized_segments,
-            "action_type": kind, "kept": tally.kept, "steps": tally.steps, "utilization": tally.utilization,
-            "workers": eng.workers}
+    return {
+        "output": str(out),
+        "demos": tally.demos,
+        "optimized_segments": tally.optimized_segments,
+        "action_type": kind,
+        "kept": tally.kept,
+        "steps": tally.steps,
+        "utilization": tally.utilization,
+        "workers": eng.workers,
+    }
 
 
 def _tallied(stream, tally: Tally):
@@ -174,8 +210,9 @@ def inspect_dataset(data: Path | str, format: str | None = None, keys: KeyMap = 
     return info
 
 
-def _proposed_keys(r: DatasetReader, specs: dict[str, str], format: str | None,
-                   keys: KeyMap) -> tuple[dict[str, str], Episode | None, str | None]:
+def _proposed_keys(
+    r: DatasetReader, specs: dict[str, str], format: str | None, keys: KeyMap
+) -> tuple[dict[str, str], Episode | None, str | None]:
     """Key specs guessed from a dataset's feature names (``r.propose_keys()``), tried on its first episode.
 
     Returns the proposed specs (``eef_pos``/``eef_quat``/``gripper``), the first episode loaded
@@ -183,8 +220,11 @@ def _proposed_keys(r: DatasetReader, specs: dict[str, str], format: str | None,
     """
     if "eef_pos" not in specs:
         return specs, None, "no end-effector position among the feature names; name one with --eef-pos-key"
-    trial = KeyMap(eef_pos=specs["eef_pos"], eef_quat=specs.get("eef_quat", keys.eef_quat) or None,
-                   gripper=specs.get("gripper", keys.gripper) or None)
+    trial = KeyMap(
+        eef_pos=specs["eef_pos"],
+        eef_quat=specs.get("eef_quat", keys.eef_quat) or None,
+        gripper=specs.get("gripper", keys.gripper) or None,
+    )
     try:
         with open_dataset(r.path, get_format(format, r.path).name, trial) as guessed:
             return specs, guessed.load(guessed.names[0]), None

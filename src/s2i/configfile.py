@@ -17,8 +17,9 @@ from __future__ import annotations
 
 import dataclasses
 import sys
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from s2i.errors import ConfigError
 from s2i.removed import without_removed
@@ -81,8 +82,10 @@ def read_config(path: Path | str) -> dict[str, dict[str, Any]]:
         removed = getattr(_stage_class(table), "REMOVED", {}) if table in STAGES else {}
         unknown = sorted(set(values) - set(names) - set(removed))
         if unknown:
-            raise ConfigError(f"{path}: unknown key(s) {', '.join(unknown)} in [{table}]; see `s2i run --help` "
-                              "or the fields of the stage's config class")
+            raise ConfigError(
+                f"{path}: unknown key(s) {', '.join(unknown)} in [{table}]; see `s2i run --help` "
+                "or the fields of the stage's config class"
+            )
         out[table] = {k: _tuples(v) for k, v in values.items()}
     return out
 
@@ -115,8 +118,11 @@ def config_text(run: Mapping[str, Any], keys: Mapping[str, Any], stages: Mapping
     for name in STAGES:
         cfg = stages.get(name)
         if cfg is not None:
-            doc[name] = {f.name: _plain(getattr(cfg, f.name)) for f in dataclasses.fields(cfg)
-                         if getattr(cfg, f.name) is not None}
+            doc[name] = {
+                f.name: _plain(getattr(cfg, f.name))
+                for f in dataclasses.fields(cfg)
+                if getattr(cfg, f.name) is not None
+            }
     head = "# The configuration of this run. To run it again: s2i run --config THIS_FILE -o NEW_OUTPUT\n\n"
     return head + tomli_w.dumps(doc)
 

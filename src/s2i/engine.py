@@ -25,10 +25,11 @@ import os
 import signal
 import threading
 from collections import deque
+from collections.abc import Generator, Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Generator, Iterator, Sequence
+from typing import TYPE_CHECKING
 
 from s2i.annotate import EpisodeResult, EpisodeWork, process_episode
 from s2i.errors import ConfigError, WorkerError
@@ -89,7 +90,7 @@ class Engine:
         if self.workers is not None:
             resolve_workers(self.workers, 0)
 
-    def resolved(self, n_episodes: int) -> "Engine":
+    def resolved(self, n_episodes: int) -> Engine:
         """This engine with ``workers`` fixed for a dataset of ``n_episodes`` (local only)."""
         if self.kind == "ray":
             return self
@@ -108,7 +109,7 @@ def map_episodes(
     engine: Engine | int = 1,
     *,
     reader: DatasetReader | None = None,
-    selector: "SegmentSelector | None" = None,
+    selector: SegmentSelector | None = None,
     description: str = "",
     progress: bool = False,
 ) -> Generator[EpisodeResult, None, None]:
@@ -128,8 +129,9 @@ def map_episodes(
         from s2i.engine_ray import ray_map
 
         with ticker(len(names), description, progress) as advance:
-            yield from ray_map(work, shards(names, engine.workers or available_cores()), engine.workers,
-                               engine.address, advance)
+            yield from ray_map(
+                work, shards(names, engine.workers or available_cores()), engine.workers, engine.address, advance
+            )
     elif (engine.workers or 1) <= 1 or len(names) <= 1:
         yield from _in_process(work, names, reader, selector, description, progress)
     else:
@@ -152,14 +154,14 @@ def _in_process(work, names, reader, selector, description, progress) -> Iterato
             reader.close()
 
 
-def _load_selector(path: str) -> "SegmentSelector":
+def _load_selector(path: str) -> SegmentSelector:
     from s2i.selection import SegmentSelector
 
     return SegmentSelector.load(path)
 
 
 # -- the pool ------------------------------------------------------------------------------------
-_STATE: tuple[EpisodeWork, DatasetReader, "SegmentSelector | None"] | None = None
+_STATE: tuple[EpisodeWork, DatasetReader, SegmentSelector | None] | None = None
 
 
 def _init_worker(work: EpisodeWork, parent: int, main_thread: bool = True) -> None:
@@ -192,9 +194,12 @@ def _in_pool(work, names, workers, description, progress) -> Iterator[EpisodeRes
     # and each one set up watches its parent (:mod:`s2i.io.lifetime`).
     reaper = Reaper()
     try:
-        pool = ProcessPoolExecutor(max_workers=min(workers, len(parts)), mp_context=mp.get_context("spawn"),
-                                   initializer=_init_worker,
-                                   initargs=(work, os.getpid(), threading.current_thread() is threading.main_thread()))
+        pool = ProcessPoolExecutor(
+            max_workers=min(workers, len(parts)),
+            mp_context=mp.get_context("spawn"),
+            initializer=_init_worker,
+            initargs=(work, os.getpid(), threading.current_thread() is threading.main_thread()),
+        )
     except BaseException:
         reaper.close()
         raise
@@ -220,8 +225,7 @@ def _in_pool(work, names, workers, description, progress) -> Iterator[EpisodeRes
                 nxt = next(todo, None)
                 if nxt is not None:
                     pending.append((nxt, submit(nxt)))
-                for res in results:
-                    yield res
+                yield from results
                 advance(len(part))
         ok = True
     except BrokenProcessPool:
@@ -251,4 +255,13 @@ def _stop(pool: ProcessPoolExecutor) -> None:
         p.join(timeout=5)
 
 
-__all__ = ["Engine", "ENGINES", "available_cores", "resolve_workers", "shards", "map_episodes", "run_shard", "MIN_EPISODES_PER_WORKER"]
+__all__ = [
+    "Engine",
+    "ENGINES",
+    "available_cores",
+    "resolve_workers",
+    "shards",
+    "map_episodes",
+    "run_shard",
+    "MIN_EPISODES_PER_WORKER",
+]

@@ -19,8 +19,8 @@ import signal
 import tempfile
 import threading
 from collections import deque
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Callable, Iterator, Sequence
 
 from s2i.annotate import EpisodeResult, EpisodeWork, process_episode
 from s2i.errors import MissingDependencyError, S2IError, WorkerError
@@ -66,7 +66,10 @@ def ray_shard(work: EpisodeWork, model: bytes | None, names: list[str]) -> list[
 
 
 def ray_map(
-    work: EpisodeWork, parts: Sequence[list[str]], workers: int | None, address: str | None,
+    work: EpisodeWork,
+    parts: Sequence[list[str]],
+    workers: int | None,
+    address: str | None,
     advance: Callable[[int], None],
 ) -> Iterator[EpisodeResult]:
     """The results of every shard in ``parts``, in order, computed as Ray tasks (at most
@@ -78,8 +81,13 @@ def ray_map(
         # the caller's process, or a process it forks later, ends on SIGTERM.
         sigterm = signal.getsignal(signal.SIGTERM) if threading.current_thread() is threading.main_thread() else None
         try:
-            ray.init(address=address, num_cpus=workers if address is None else None, include_dashboard=False,
-                     log_to_driver=False, configure_logging=False)
+            ray.init(
+                address=address,
+                num_cpus=workers if address is None else None,
+                include_dashboard=False,
+                log_to_driver=False,
+                configure_logging=False,
+            )
         except Exception as exc:  # Ray raises ConnectionError, RuntimeError, ValueError, ...
             raise WorkerError(f"cannot start or reach the Ray cluster {address or '(local)'}: {exc}") from None
         finally:
@@ -104,8 +112,9 @@ def ray_map(
                 cause = getattr(exc, "cause", None)
                 if isinstance(cause, S2IError):  # bad data in that shard: the error it would give here
                     raise cause from None
-                raise WorkerError(f"a Ray task failed on the episodes from {part[0]} on: {cause or exc}; "
-                                  "nothing was written") from None
+                raise WorkerError(
+                    f"a Ray task failed on the episodes from {part[0]} on: {cause or exc}; nothing was written"
+                ) from None
             except ray.exceptions.RayError as exc:  # worker or node died and retries ran out
                 raise WorkerError(
                     f"a Ray worker died while processing the episodes from {part[0]} on ({type(exc).__name__}), "

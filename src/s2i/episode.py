@@ -9,8 +9,8 @@ episodes; format writers consume annotations.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Mapping
 
 import numpy as np
 
@@ -119,7 +119,7 @@ class Annotation:
     kept: np.ndarray | None = None
 
     @classmethod
-    def unlabeled(cls, boundaries: np.ndarray) -> "Annotation":
+    def unlabeled(cls, boundaries: np.ndarray) -> Annotation:
         n = len(boundaries) - 1
         return cls(
             boundaries=np.asarray(boundaries, dtype=np.int64),

@@ -14,9 +14,10 @@ import json
 import shutil
 import textwrap
 import zipfile
+from collections.abc import Mapping, Sequence
 from contextlib import AbstractContextManager
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -60,8 +61,9 @@ def check_output_suffix(out: Path | str, fmt: DatasetFormat) -> None:
     )
 
 
-def claim_dataset_output(out: Path | str, fmt: DatasetFormat, inputs: Sequence[Path | str],
-                         overwrite: bool) -> AbstractContextManager[Path]:
+def claim_dataset_output(
+    out: Path | str, fmt: DatasetFormat, inputs: Sequence[Path | str], overwrite: bool
+) -> AbstractContextManager[Path]:
     """Check and lock the output dataset path ``out`` of format ``fmt`` (a context manager
     yielding the resolved path; see :func:`s2i.io.claim_output`).
 
@@ -71,18 +73,30 @@ def claim_dataset_output(out: Path | str, fmt: DatasetFormat, inputs: Sequence[P
     """
     check_output_suffix(out, fmt)
     article = "an" if fmt.name == "npz" or fmt.name[:1] in "aeiou" else "a"  # "an npz", "a zarr"
-    return claim_output(out, inputs=inputs, overwrite=overwrite, directory=fmt.writes_folder,
-                        owned=fmt.written_by_s2i, what=f"{article} {fmt.name} dataset",
-                        refuse=fmt.overwrite_refusal)
+    return claim_output(
+        out,
+        inputs=inputs,
+        overwrite=overwrite,
+        directory=fmt.writes_folder,
+        owned=fmt.written_by_s2i,
+        what=f"{article} {fmt.name} dataset",
+        refuse=fmt.overwrite_refusal,
+    )
 
 
 def claim_run_dir(out: Path, inputs: Sequence[Path | str], overwrite: bool) -> AbstractContextManager[Path]:
     """Check and lock the run folder of the output dataset ``out`` (a context manager yielding
     its resolved path): ``overwrite`` may replace only a run folder of ``out`` that s2i wrote
     and that holds nothing else (:func:`run_dir_refusal`)."""
-    return claim_output(run_dir_for(out), inputs, overwrite, directory=True, owned=is_run_dir,
-                        what=f"a run folder (one holding {RUN_MARKER})",
-                        refuse=lambda path: run_dir_refusal(path, out))
+    return claim_output(
+        run_dir_for(out),
+        inputs,
+        overwrite,
+        directory=True,
+        owned=is_run_dir,
+        what=f"a run folder (one holding {RUN_MARKER})",
+        refuse=lambda path: run_dir_refusal(path, out),
+    )
 
 
 def run_dir_for(out: Path) -> Path:
@@ -128,9 +142,11 @@ def run_dir_refusal(path: Path, out: Path) -> str | None:
     folder ``x_s2i``), or it holds entries s2i did not write."""
     owner = run_dir_owner(path)
     if owner is not None and Path(owner).name != Path(out).name:
-        return (f"is the run folder of the output {owner} (its {RUN_MARKER} says so), not of {Path(out).name}; "
-                f"choose an -o with another name, or remove {path} yourself if {Path(owner).name} no longer "
-                "needs it")
+        return (
+            f"is the run folder of the output {owner} (its {RUN_MARKER} says so), not of {Path(out).name}; "
+            f"choose an -o with another name, or remove {path} yourself if {Path(owner).name} no longer "
+            "needs it"
+        )
     return foreign_refusal(path, _RUN_ENTRIES.__contains__)
 
 
@@ -155,8 +171,13 @@ def demo_record(name: str, ann: Annotation, user: np.ndarray | None = None) -> d
     if user is not None:
         for seg, u in zip(segments, user):
             seg["source"] = "user" if u else "vote"
-    return {"name": name, "length": ann.length, "demo_score": ann.demo_score(),
-            "mean_segment_score": _mean_score(ann), "segments": segments}
+    return {
+        "name": name,
+        "length": ann.length,
+        "demo_score": ann.demo_score(),
+        "mean_segment_score": _mean_score(ann),
+        "segments": segments,
+    }
 
 
 class LabelTally:
@@ -169,8 +190,12 @@ class LabelTally:
             the votes on unlabeled segments that the labels changed (None: not known).
     """
 
-    def __init__(self, labels: Mapping[str, Sequence[Label]], delta_c: float,
-                 previous: Mapping[tuple[str, int, int], int] | None = None) -> None:
+    def __init__(
+        self,
+        labels: Mapping[str, Sequence[Label]],
+        delta_c: float,
+        previous: Mapping[tuple[str, int, int], int] | None = None,
+    ) -> None:
         self.labels, self.delta_c, self.previous = labels, delta_c, previous
         self.entries = sum(len(v) for v in labels.values())
         self.segments = self.corrected = self.compared = self.changed = 0
@@ -190,9 +215,13 @@ class LabelTally:
         return user
 
     def summary(self) -> dict:
-        return {"entries": self.entries, "labeled_segments": self.segments, "vote_overruled": self.corrected,
-                "unlabeled_compared_with_previous_run": self.compared if self.previous is not None else None,
-                "unlabeled_votes_changed": self.changed if self.previous is not None else None}
+        return {
+            "entries": self.entries,
+            "labeled_segments": self.segments,
+            "vote_overruled": self.corrected,
+            "unlabeled_compared_with_previous_run": self.compared if self.previous is not None else None,
+            "unlabeled_votes_changed": self.changed if self.previous is not None else None,
+        }
 
 
 def _mean_score(ann: Annotation) -> float:
@@ -210,8 +239,14 @@ class RunRecords:
         names: every demo that will be added (for the width of the stored demo names).
     """
 
-    def __init__(self, run_dir: Path, selector: "SegmentSelector", names: Sequence[str], optimize: str,
-                 labels: LabelTally | None = None) -> None:
+    def __init__(
+        self,
+        run_dir: Path,
+        selector: SegmentSelector,
+        names: Sequence[str],
+        optimize: str,
+        labels: LabelTally | None = None,
+    ) -> None:
         self.dir = Path(run_dir)
         self.tally = Tally(optimize)
         self.labels = labels
@@ -233,8 +268,16 @@ class RunRecords:
         text = json.dumps(demo_record(name, ann, user), indent=1, allow_nan=True)
         self._demos.write((",\n" if self._n_demos else "") + textwrap.indent(text, "  ", lambda _: True))
         self._n_demos += 1
-        self._csv.writerow([name, ann.length, ann.num_segments, int((ann.quality == HIGH).sum()),
-                            f"{ann.demo_score():.4f}", f"{_mean_score(ann):.4f}"])
+        self._csv.writerow(
+            [
+                name,
+                ann.length,
+                ann.num_segments,
+                int((ann.quality == HIGH).sum()),
+                f"{ann.demo_score():.4f}",
+                f"{_mean_score(ann):.4f}",
+            ]
+        )
         if z is not None and len(z):
             self._rows["z"].write(np.ascontiguousarray(z, dtype=np.float32).tobytes())
             self._rows["episode"].write(np.full(len(z), name, dtype=self._name_dtype).tobytes())
@@ -260,18 +303,42 @@ class RunRecords:
         n_lab, m = len(self._labeled), self._n_rows
         kind_dtype = np.result_type(self._kinds.dtype, np.dtype("<U5"))
         with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, allowZip64=True) as zf:
-            _npy_member(zf, "z", np.dtype(np.float32), (n_lab + m, self._labeled.shape[1]),
-                        [self._labeled.tobytes()], self.dir / ".z.part")
-            _npy_member(zf, "kind", kind_dtype, (n_lab + m,),
-                        [self._kinds.astype(kind_dtype).tobytes(), np.full(m, "mixed", kind_dtype).tobytes()])
-            _npy_member(zf, "episode", self._name_dtype, (n_lab + m,),
-                        [np.full(n_lab, "", self._name_dtype).tobytes()], self.dir / ".episode.part")
-            _npy_member(zf, "segment", np.dtype(np.int64), (n_lab + m,),
-                        [np.full(n_lab, -1, np.int64).tobytes()], self.dir / ".segment.part")
+            _npy_member(
+                zf,
+                "z",
+                np.dtype(np.float32),
+                (n_lab + m, self._labeled.shape[1]),
+                [self._labeled.tobytes()],
+                self.dir / ".z.part",
+            )
+            _npy_member(
+                zf,
+                "kind",
+                kind_dtype,
+                (n_lab + m,),
+                [self._kinds.astype(kind_dtype).tobytes(), np.full(m, "mixed", kind_dtype).tobytes()],
+            )
+            _npy_member(
+                zf,
+                "episode",
+                self._name_dtype,
+                (n_lab + m,),
+                [np.full(n_lab, "", self._name_dtype).tobytes()],
+                self.dir / ".episode.part",
+            )
+            _npy_member(
+                zf,
+                "segment",
+                np.dtype(np.int64),
+                (n_lab + m,),
+                [np.full(n_lab, -1, np.int64).tobytes()],
+                self.dir / ".segment.part",
+            )
 
 
-def _npy_member(zf: zipfile.ZipFile, key: str, dtype: np.dtype, shape: tuple, chunks: list[bytes],
-                rest: Path | None = None) -> None:
+def _npy_member(
+    zf: zipfile.ZipFile, key: str, dtype: np.dtype, shape: tuple, chunks: list[bytes], rest: Path | None = None
+) -> None:
     """Add ``key.npy`` to an open npz archive: the ``.npy`` header, ``chunks``, then the bytes of
     ``rest`` copied in blocks (what ``np.savez_compressed`` writes, without the array in memory)."""
     header = {"descr": np.lib.format.dtype_to_descr(dtype), "fortran_order": False, "shape": shape}
@@ -287,6 +354,7 @@ def _npy_member(zf: zipfile.ZipFile, key: str, dtype: np.dtype, shape: tuple, ch
 def _dump_with_list(path: Path, head: dict, key: str, items: Path, n_items: int, tail: dict) -> None:
     """Write ``json.dumps({**head, key: [...], **tail}, indent=1)`` where the list's items are
     already dumped (indent 1, two-space prefix, comma-separated) in the file ``items``."""
+
     def inner(d: dict) -> str:  # the entries of a dict's indent-1 dump, without its braces
         return json.dumps(d, indent=1, allow_nan=True)[2:-2] if d else ""
 
@@ -305,6 +373,16 @@ def _dump_with_list(path: Path, head: dict, key: str, items: Path, n_items: int,
         f.write(",\n" + inner(tail) + "\n}" if tail else "\n}")
 
 
-__all__ = ["RUN_MARKER", "claim_dataset_output", "claim_run_dir", "run_dir_for", "is_run_dir", "run_dir_owner",
-           "run_dir_refusal", "training_state_path", "write_json",
-           "demo_record", "RunRecords"]
+__all__ = [
+    "RUN_MARKER",
+    "claim_dataset_output",
+    "claim_run_dir",
+    "run_dir_for",
+    "is_run_dir",
+    "run_dir_owner",
+    "run_dir_refusal",
+    "training_state_path",
+    "write_json",
+    "demo_record",
+    "RunRecords",
+]

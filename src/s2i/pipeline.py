@@ -14,14 +14,22 @@ import json
 import tempfile
 import time
 import warnings
+from collections.abc import Generator, Iterable, Iterator, Sequence
 from contextlib import ExitStack
 from dataclasses import asdict, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Generator, Iterable, Iterator, Sequence, cast
+from typing import TYPE_CHECKING, cast
 
 from s2i.annotate import (  # noqa: F401  (RunConfig, annotate_episode, ...: the pipeline's public names)
-    EpisodeWork, RunConfig, Tally, action_type_of, annotate_episode, expert_segments, optimized_segments,
-    pose_parts, utilization,
+    EpisodeWork,
+    RunConfig,
+    Tally,
+    action_type_of,
+    annotate_episode,
+    expert_segments,
+    optimized_segments,
+    pose_parts,
+    utilization,
 )
 from s2i.configfile import config_text
 from s2i.engine import Engine, map_episodes
@@ -31,8 +39,16 @@ from s2i.formats import DatasetReader, get_format, open_dataset
 from s2i.io import check_output_path, commit, deferred_signals, remove
 from s2i.optimization import OptimizationConfig
 from s2i.outputs import (  # noqa: F401  (re-exported: the run folder's helpers)
-    RUN_MARKER, LabelTally, RunRecords, claim_dataset_output, claim_run_dir, is_run_dir, run_dir_for, run_dir_refusal,
-    training_state_path, write_json,
+    RUN_MARKER,
+    LabelTally,
+    RunRecords,
+    claim_dataset_output,
+    claim_run_dir,
+    is_run_dir,
+    run_dir_for,
+    run_dir_refusal,
+    training_state_path,
+    write_json,
 )
 from s2i.segmentation import SegmentationConfig, segment_episode, segments_of
 from s2i.selection.labels import NO_LABEL, Label, check_labels, labels_json, read_labels, segment_labels
@@ -42,8 +58,12 @@ if TYPE_CHECKING:  # torch is an optional dependency, imported only when selecti
 
 
 def check_inputs(
-    reader: DatasetReader, format: str, names: Sequence[str], config: OptimizationConfig,
-    engine: Engine | int = 1, progress: bool = False,
+    reader: DatasetReader,
+    format: str,
+    names: Sequence[str],
+    config: OptimizationConfig,
+    engine: Engine | int = 1,
+    progress: bool = False,
 ) -> tuple[str, int]:
     """Read and validate every episode in ``names`` before any work, so bad input fails at once.
 
@@ -62,17 +82,22 @@ def check_inputs(
     first = reader.load(names[0])
     width = first.actions.shape[1]
     config.check_action_width(width, f"{reader.path}: {names[0]}")
-    work = EpisodeWork(str(reader.path), format, reader.keys, "check", width=width, first=names[0],
-                       pose=pose_parts(first))
+    work = EpisodeWork(
+        str(reader.path), format, reader.keys, "check", width=width, first=names[0], pose=pose_parts(first)
+    )
     for _ in map_episodes(work, names[1:], engine, reader=reader, description="check inputs", progress=progress):
         pass
     return action_type_of(first, config), width
 
 
 def fit_selector(
-    segments: Sequence[Segment], config: "SelectionConfig", checkpoint: Path | None = None, progress: bool = False,
-    unlabeled: Iterable[Sequence[Segment]] | None = None, labeled: Sequence[tuple[Segment, int]] = (),
-) -> "SegmentSelector":
+    segments: Sequence[Segment],
+    config: SelectionConfig,
+    checkpoint: Path | None = None,
+    progress: bool = False,
+    unlabeled: Iterable[Sequence[Segment]] | None = None,
+    labeled: Sequence[tuple[Segment, int]] = (),
+) -> SegmentSelector:
     """The segment model fitted on the expert segments D*_s (section III-C), and on the segments
     a person labeled (``labeled``, see :meth:`SegmentSelector.fit`).
 
@@ -88,8 +113,9 @@ def fit_selector(
     # Resumable training only where the user asked for it (--checkpoint): its state sits beside
     # that path; otherwise nothing of training outlives the run.
     state = None if checkpoint is None else training_state_path(checkpoint)
-    selector = SegmentSelector(config).fit(segments, checkpoint=state, progress=progress, unlabeled=unlabeled,
-                                           labeled=labeled)
+    selector = SegmentSelector(config).fit(
+        segments, checkpoint=state, progress=progress, unlabeled=unlabeled, labeled=labeled
+    )
     if checkpoint is not None and state is not None:  # state is None exactly when checkpoint is
         selector.save(checkpoint)
         state.unlink(missing_ok=True)
@@ -97,16 +123,19 @@ def fit_selector(
     return selector
 
 
-def labeled_segments(reader: DatasetReader, labels: Sequence[Label], names: Sequence[str],
-                     config: SegmentationConfig, where: str) -> list[tuple[Segment, int]]:
+def labeled_segments(
+    reader: DatasetReader, labels: Sequence[Label], names: Sequence[str], config: SegmentationConfig, where: str
+) -> list[tuple[Segment, int]]:
     """The segments (III-B) that a person's ``labels`` mark, with their label, read from the
     labeled demos of ``names``; refuses a label of another demo or past its demo's end, and
     warns about an entry that marks no segment (it holds no segment's majority of steps)."""
     known = set(names)
     for i, lab in enumerate(labels):
         if lab.demo not in known:
-            raise DataError(f"{where}: labels[{i}] names demo {lab.demo!r}, which this run does not process "
-                            "(a demo of MIXED, inside --demos if given)")
+            raise DataError(
+                f"{where}: labels[{i}] names demo {lab.demo!r}, which this run does not process "
+                "(a demo of MIXED, inside --demos if given)"
+            )
     out: list[tuple[Segment, int]] = []
     for demo in dict.fromkeys(lab.demo for lab in labels):
         ep = reader.load(demo)
@@ -117,9 +146,12 @@ def labeled_segments(reader: DatasetReader, labels: Sequence[Label], names: Sequ
         out += [(s, int(q)) for s, q in zip(segments_of(ep, b), marked) if q != NO_LABEL]
         for lab in mine:
             if (segment_labels(b, [lab]) == NO_LABEL).all():
-                warnings.warn(f"{where}: the label of steps [{lab.start}, {lab.end}) of {demo} holds more than half "
-                              "of no segment, so it marks none; widen it to cover the segment you mean", S2IWarning,
-                              stacklevel=3)
+                warnings.warn(
+                    f"{where}: the label of steps [{lab.start}, {lab.end}) of {demo} holds more than half "
+                    "of no segment, so it marks none; widen it to cover the segment you mean",
+                    S2IWarning,
+                    stacklevel=3,
+                )
     return out
 
 
@@ -152,15 +184,22 @@ class DemoSegments:
 
 
 def annotate(
-    work: EpisodeWork, names: Sequence[str], engine: Engine | int, reader: DatasetReader,
-    selector: "SegmentSelector | None" = None, records: RunRecords | None = None,
-    timings: dict[str, float] | None = None, description: str = "", progress: bool = False,
+    work: EpisodeWork,
+    names: Sequence[str],
+    engine: Engine | int,
+    reader: DatasetReader,
+    selector: SegmentSelector | None = None,
+    records: RunRecords | None = None,
+    timings: dict[str, float] | None = None,
+    description: str = "",
+    progress: bool = False,
 ) -> Generator[tuple[str, Annotation], None, None]:
     """(name, annotation) of every episode in ``names``, in order, produced as the consumer (a
     writer) asks for them; each is added to ``records`` first. ``timings["annotate"]`` adds up the
     seconds spent producing them."""
-    results = map_episodes(work, names, engine, reader=reader, selector=selector, description=description,
-                           progress=progress)
+    results = map_episodes(
+        work, names, engine, reader=reader, selector=selector, description=description, progress=progress
+    )
     spent = 0.0
     try:
         while True:
@@ -250,7 +289,9 @@ def run(
     mixed = Path(mixed).resolve()
     expert_path = Path(expert).resolve() if expert is not None else mixed
     if expert is None and expert_demos is None:
-        raise ConfigError("give the expert demos: a separate dataset (--expert) or their names / filter key (--expert-demos)")
+        raise ConfigError(
+            "give the expert demos: a separate dataset (--expert) or their names / filter key (--expert-demos)"
+        )
     selection = config.selection if config.selection is not None else SelectionConfig()
     if config.selection is None:
         config = replace(config, selection=selection)
@@ -260,17 +301,23 @@ def run(
     label_file = Path(labels).resolve() if isinstance(labels, (str, Path)) else None
     if label_file is not None:
         inputs += (label_file,)
-    user_labels = read_labels(label_file) if label_file is not None else list(cast("Sequence[Label]", labels or ()))  # a bad file fails first
+    user_labels = (
+        read_labels(label_file) if label_file is not None else list(cast("Sequence[Label]", labels or ()))
+    )  # a bad file fails first
     if ckpt is not None:
         from s2i.selection.selector import round_two_checkpoint
 
         inputs += (ckpt, training_state_path(ckpt), round_two_checkpoint(training_state_path(ckpt)))
     if ckpt is not None and ckpt.is_dir():
-        raise ConfigError(f"--checkpoint {ckpt} is a folder; give the model file's path, e.g. {ckpt / 'model.pt'} "
-                          "(loaded if it exists, else trained and saved there)")
+        raise ConfigError(
+            f"--checkpoint {ckpt} is a folder; give the model file's path, e.g. {ckpt / 'model.pt'} "
+            "(loaded if it exists, else trained and saved there)"
+        )
     if ckpt is not None and labels:
-        raise ConfigError("give --checkpoint or --labels, not both: a saved segment model does not record the labels "
-                          "it was fitted with, so it cannot be reused for a fit with labels")
+        raise ConfigError(
+            "give --checkpoint or --labels, not both: a saved segment model does not record the labels "
+            "it was fitted with, so it cannot be reused for a fit with labels"
+        )
     if ckpt is not None and not ckpt.exists() and not ckpt.parent.is_dir():
         raise OutputError(f"checkpoint folder {ckpt.parent} does not exist; create it first")
     timings: dict[str, float] = {}
@@ -321,10 +368,19 @@ def run(
             (staged_run / "labels.json").write_text(labels_json(user_labels))
         records = RunRecords(staged_run, selector, names, config.optimize, label_tally)
         stack.callback(records.close)
-        work = EpisodeWork(str(mixed), fmt.name, keys, "run", config, action_type, width, names[0], model=str(model),
-                           labels=tuple(user_labels))
-        stream = annotate(work, names, eng, reader, selector, records, timings, "segment, select, optimize",
-                          progress)
+        work = EpisodeWork(
+            str(mixed),
+            fmt.name,
+            keys,
+            "run",
+            config,
+            action_type,
+            width,
+            names[0],
+            model=str(model),
+            labels=tuple(user_labels),
+        )
+        stream = annotate(work, names, eng, reader, selector, records, timings, "segment, select, optimize", progress)
         metadata = {"s2i_version": _version(), "config": config.to_dict(), "action_type": action_type}
         if user_labels:  # the segments they mark are the summary's segments with source "user"
             metadata["labels"] = [lab.to_dict() for lab in user_labels]
@@ -340,15 +396,29 @@ def run(
         summary["self_training_references"] = selector.references_
         tail = {"keys": asdict(keys)}
         write_json(staged_run / RUN_MARKER, {"s2i_version": _version(), "output": str(out)})
-        run_inputs = {"mixed": mixed, "out": out, "expert": expert_path if expert is not None else None,
-                      "labels": run_dir / "labels.json" if user_labels else None,
-                      "expert_demos": list(ex_names), "format": fmt.name,
-                      "demos": demos if isinstance(demos, str) or demos is None else list(demos), "optimize": config.optimize}
+        run_inputs = {
+            "mixed": mixed,
+            "out": out,
+            "expert": expert_path if expert is not None else None,
+            "labels": run_dir / "labels.json" if user_labels else None,
+            "expert_demos": list(ex_names),
+            "format": fmt.name,
+            "demos": demos if isinstance(demos, str) or demos is None else list(demos),
+            "optimize": config.optimize,
+        }
         # "" keeps a key that is off (None) off when the file is read back, where a missing one means the default.
         key_table = {k: ("" if v is None else v) for k, v in asdict(keys).items() if k != "required"}
-        (staged_run / "config.toml").write_text(config_text(
-            run_inputs, key_table, {"segmentation": config.segmentation, "selection": config.selection,
-                                    "optimization": config.optimization}))
+        (staged_run / "config.toml").write_text(
+            config_text(
+                run_inputs,
+                key_table,
+                {
+                    "segmentation": config.segmentation,
+                    "selection": config.selection,
+                    "optimization": config.optimization,
+                },
+            )
+        )
         records.finish(summary, tail)
         if queries:
             from s2i.review.queries import next_queries, write_queries
@@ -357,10 +427,12 @@ def run(
         if report:
             _draw_report(staged_run, staged_out, run_dir)
         # Asked again: a file of the user's may have been put into an old output meanwhile.
-        check_output_path(out, inputs, overwrite, directory=fmt.writes_folder, owned=fmt.written_by_s2i,
-                          refuse=fmt.overwrite_refusal)
-        check_output_path(run_dir, inputs, overwrite, directory=True, owned=is_run_dir,
-                          refuse=lambda path: run_dir_refusal(path, out))
+        check_output_path(
+            out, inputs, overwrite, directory=fmt.writes_folder, owned=fmt.written_by_s2i, refuse=fmt.overwrite_refusal
+        )
+        check_output_path(
+            run_dir, inputs, overwrite, directory=True, owned=is_run_dir, refuse=lambda path: run_dir_refusal(path, out)
+        )
         commit([(staged_out, out), (staged_run, run_dir)])
     return {**summary, **tail}
 
@@ -379,7 +451,10 @@ def _draw_report(staged_run: Path, staged_out: Path, run_dir: Path) -> None:
         text = " ".join(str(exc).split())
         warnings.warn(
             f"the report could not be drawn ({type(exc).__name__}: {text[:200]}); the dataset and the run folder "
-            f"are written without it: draw it later with s2i report {run_dir}", S2IWarning, stacklevel=2)
+            f"are written without it: draw it later with s2i report {run_dir}",
+            S2IWarning,
+            stacklevel=2,
+        )
 
 
 #: More expert demos than this is no longer "a handful" (the paper uses 3).
@@ -392,13 +467,16 @@ def _check_expert_set(ex_names: Sequence[str], names: Sequence[str], same_file: 
         warnings.warn(
             f"every demo being processed ({len(names)}) is also an expert demo, so S2I judges the data against "
             "itself and will call most of it high quality; give a handful (paper: 3) of your best demos with "
-            "--expert-demos (names or a filter key) or --expert (a separate file)", S2IWarning, stacklevel=3,
+            "--expert-demos (names or a filter key) or --expert (a separate file)",
+            S2IWarning,
+            stacklevel=3,
         )
     elif len(ex_names) > MAX_EXPERTS:
         warnings.warn(
             f"the expert set holds {len(ex_names)} demos; S2I is meant to use a handful (paper: 3) of the best "
             "demos as D*: pass fewer with --expert-demos if these are not all expert quality",
-            S2IWarning, stacklevel=3,
+            S2IWarning,
+            stacklevel=3,
         )
 
 
@@ -421,7 +499,8 @@ def _check_expert_task(ex_reader: DatasetReader, reader: DatasetReader) -> None:
             f"the expert demos are of another task: {ex_reader.path} has env_args env_name {ex_env!r}, "
             f"{reader.path} has {env!r}; S2I judges the mixed demos against the experts' segments, so give expert "
             "demos of the same task (--expert), or ignore this if only the name differs",
-            S2IWarning, stacklevel=3,
+            S2IWarning,
+            stacklevel=3,
         )
 
 

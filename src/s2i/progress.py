@@ -6,19 +6,30 @@ Bars go to stderr, so stdout stays for results (``s2i inspect --json``, tables).
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from typing import Iterator, Protocol, Sequence
+from typing import Protocol
 
 from rich.console import Console
 from rich.progress import (
-    BarColumn, MofNCompleteColumn, Progress, ProgressColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn,
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    ProgressColumn,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
 )
 
 console = Console(stderr=True)
 
 
 def progress_bar(
-    show: bool = True, *, fields: Sequence[str] = (), elapsed: bool = True, remaining: bool = False,
+    show: bool = True,
+    *,
+    fields: Sequence[str] = (),
+    elapsed: bool = True,
+    remaining: bool = False,
     transient: bool = False,
 ) -> Progress:
     """A rich progress bar on stderr: description, bar, done/total, then optional columns.

@@ -5,7 +5,8 @@ value that had them switched off (each class's ``REMOVED``)."""
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 from s2i.errors import ConfigError
 
@@ -17,8 +18,10 @@ def without_removed(cls: Any, data: Mapping[str, Any], what: str) -> dict[str, A
     removed = getattr(cls, "REMOVED", {})
     active = sorted(k for k in set(data) - known if k in removed and data[k] != removed[k])
     if active:
-        raise ConfigError(f"{what} options {active} were set in a file written by an earlier s2i version, which "
-                          "this version no longer has; refit with this version")
+        raise ConfigError(
+            f"{what} options {active} were set in a file written by an earlier s2i version, which "
+            "this version no longer has; refit with this version"
+        )
     unknown = sorted(set(data) - known - set(removed))
     if unknown:
         raise ConfigError(f"unknown {what} options {unknown}; the file was written by another s2i version")

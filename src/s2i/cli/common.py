@@ -8,7 +8,8 @@ import os
 import signal
 import sys
 import warnings
-from typing import Any, Callable, TypeVar
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import typer
 from typer.core import TyperGroup
@@ -29,8 +30,11 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
     if issubclass(category, S2IWarning):
         typer.echo(f"warning: {one_line(message)}", err=True)
     elif issubclass(category, RuntimeWarning):  # numpy's "overflow encountered in ...": one line, in words
-        typer.echo(f"warning: a computation met an extreme value ({one_line(message)}, in {os.path.basename(filename)}:"
-                   f"{lineno}); the input may hold values far out of range: check them with s2i inspect", err=True)
+        typer.echo(
+            f"warning: a computation met an extreme value ({one_line(message)}, in {os.path.basename(filename)}:"
+            f"{lineno}); the input may hold values far out of range: check them with s2i inspect",
+            err=True,
+        )
     else:
         _default_showwarning(message, category, filename, lineno, file, line)
 
@@ -58,8 +62,11 @@ def handle_errors(fn: F) -> F:
             except KeyboardInterrupt as exc:
                 signum = exc.signum if isinstance(exc, Terminated) else signal.SIGINT
                 with contextlib.suppress(OSError):  # after SIGHUP the terminal may be gone
-                    typer.echo(f"error: interrupted by {signal.Signals(signum).name}; s2i stopped and removed its "
-                               "temporary files", err=True)
+                    typer.echo(
+                        f"error: interrupted by {signal.Signals(signum).name}; s2i stopped and removed its "
+                        "temporary files",
+                        err=True,
+                    )
                 raise typer.Exit(code=128 + int(signum)) from None
             except S2IError as exc:
                 typer.echo(f"error: {one_line(exc)}", err=True)
@@ -69,8 +76,10 @@ def handle_errors(fn: F) -> F:
 
                 if exc.errno in WRITE_ERRNOS:  # a write failed: name the file written (filename2 of a copy)
                     where = getattr(exc, "filename2", None) or getattr(exc, "filename", "") or ""
-                    typer.echo(f"error: cannot write {where}: {one_line(write_failure(exc))}".replace("write :", "write:"),
-                               err=True)
+                    typer.echo(
+                        f"error: cannot write {where}: {one_line(write_failure(exc))}".replace("write :", "write:"),
+                        err=True,
+                    )
                     raise typer.Exit(code=2) from None
                 where = getattr(exc, "filename", "") or ""
                 typer.echo(f"error: {one_line(exc.strerror or exc)}: {where}".rstrip(": "), err=True)
@@ -90,8 +99,11 @@ def report_done(line: str) -> None:
         typer.echo(line)
     except OSError as exc:
         with contextlib.suppress(OSError):
-            typer.echo(f"warning: the outputs are written, but stdout refused the closing line "
-                       f"({one_line(exc.strerror or exc)})", err=True)
+            typer.echo(
+                f"warning: the outputs are written, but stdout refused the closing line "
+                f"({one_line(exc.strerror or exc)})",
+                err=True,
+            )
         with contextlib.suppress(OSError, ValueError, AttributeError):
             devnull = os.open(os.devnull, os.O_WRONLY)
             os.dup2(devnull, sys.stdout.fileno())
@@ -108,14 +120,23 @@ class OneLineErrors(TyperGroup):
     prints one ``error: <message>`` line and exits 2, like every other error, instead of click's
     usage block and rich's boxed panel. Help and everything else are typer's."""
 
-    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode: bool = True,
-             windows_expand_args: bool = True, **extra):
+    def main(
+        self,
+        args=None,
+        prog_name=None,
+        complete_var=None,
+        standalone_mode: bool = True,
+        windows_expand_args: bool = True,
+        **extra,
+    ):
         if not standalone_mode:
-            return super().main(args, prog_name, complete_var, standalone_mode=False,
-                                windows_expand_args=windows_expand_args, **extra)
+            return super().main(
+                args, prog_name, complete_var, standalone_mode=False, windows_expand_args=windows_expand_args, **extra
+            )
         try:
-            rv = super().main(args, prog_name, complete_var, standalone_mode=False,
-                              windows_expand_args=windows_expand_args, **extra)
+            rv = super().main(
+                args, prog_name, complete_var, standalone_mode=False, windows_expand_args=windows_expand_args, **extra
+            )
         except _ClickException as exc:
             if type(exc).__name__ == "NoArgsIsHelpError":  # the help, printed already
                 sys.exit(exc.exit_code)

@@ -46,7 +46,9 @@ def inspect(
         table.add_row(k, escape(str(v)))  # key specs hold [..], which rich would read as markup
     out_console.print(table)
     if info.get("proposed_options"):
-        typer.echo(f"the pose keys were not found; try: s2i inspect {shlex.quote(str(data))} {info['proposed_options']}")
+        typer.echo(
+            f"the pose keys were not found; try: s2i inspect {shlex.quote(str(data))} {info['proposed_options']}"
+        )
 
 
 def segment(
@@ -70,13 +72,28 @@ def segment(
 ) -> None:
     """Split every demo into segments at keyframes (section III-B) and write the boundaries."""
     file = o.read_stage_file(config_file)
-    segmentation = stage_config(SegmentationConfig, file.get("segmentation"), o.stage_values(
-        min_gap=min_gap, velocity_keyframes=velocity, velocity_threshold=velocity_threshold,
-        gripper_source=gripper_source), "segmentation")
+    segmentation = stage_config(
+        SegmentationConfig,
+        file.get("segmentation"),
+        o.stage_values(
+            min_gap=min_gap,
+            velocity_keyframes=velocity,
+            velocity_threshold=velocity_threshold,
+            gripper_source=gripper_source,
+        ),
+        "segmentation",
+    )
     report = segment_dataset(
-        data, out, RunConfig(segmentation=segmentation, optimize="none"),
-        format=format, keys=o.keys_of(eef_pos_key, eef_quat_key, gripper_key), demos=demos, overwrite=overwrite,
-        workers=workers, engine=engine, ray_address=ray_address,
+        data,
+        out,
+        RunConfig(segmentation=segmentation, optimize="none"),
+        format=format,
+        keys=o.keys_of(eef_pos_key, eef_quat_key, gripper_key),
+        demos=demos,
+        overwrite=overwrite,
+        workers=workers,
+        engine=engine,
+        ray_address=ray_address,
         progress=not quiet,
     )
     report_done(f"wrote {report['output']}: {report['demos']} demos, {report['segments']} segments")
@@ -117,17 +134,44 @@ def optimize(
     """
     file = o.read_stage_file(config_file)
     config = RunConfig(
-        segmentation=stage_config(SegmentationConfig, file.get("segmentation"), o.stage_values(
-            min_gap=min_gap, velocity_keyframes=velocity, velocity_threshold=velocity_threshold,
-            gripper_source=gripper_source), "segmentation"),
-        optimization=stage_config(OptimizationConfig, file.get("optimization"), o.stage_values(
-            delta_theta=delta_theta, action_type=action_type, pos_scale=pos_scale, rot_scale=rot_scale,
-            relabel_mode=o.relabel_mode(relabel_mode), gripper_hold=gripper_hold), "optimization"),
+        segmentation=stage_config(
+            SegmentationConfig,
+            file.get("segmentation"),
+            o.stage_values(
+                min_gap=min_gap,
+                velocity_keyframes=velocity,
+                velocity_threshold=velocity_threshold,
+                gripper_source=gripper_source,
+            ),
+            "segmentation",
+        ),
+        optimization=stage_config(
+            OptimizationConfig,
+            file.get("optimization"),
+            o.stage_values(
+                delta_theta=delta_theta,
+                action_type=action_type,
+                pos_scale=pos_scale,
+                rot_scale=rot_scale,
+                relabel_mode=o.relabel_mode(relabel_mode),
+                gripper_hold=gripper_hold,
+            ),
+            "optimization",
+        ),
         optimize="low" if only_low else "all",
     )
     report = optimize_dataset(
-        data, out, config, format=format, keys=o.keys_of(eef_pos_key, eef_quat_key, gripper_key), demos=demos,
-        only_low=only_low, overwrite=overwrite, workers=workers, engine=engine, ray_address=ray_address,
+        data,
+        out,
+        config,
+        format=format,
+        keys=o.keys_of(eef_pos_key, eef_quat_key, gripper_key),
+        demos=demos,
+        only_low=only_low,
+        overwrite=overwrite,
+        workers=workers,
+        engine=engine,
+        ray_address=ray_address,
         progress=not quiet,
     )
     report_done(

@@ -25,7 +25,7 @@ from s2i.optimization import RELABEL_MODES, OptimizationConfig
 from s2i.segmentation import SegmentationConfig
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def field_docs(cls: type) -> dict[str, str]:
     """``{field: text}`` from the ``Attributes:`` section of ``cls``'s docstring (Google style; an
     entry may name several fields, ``a, b:`` or ``a / b:``), whitespace folded."""
@@ -72,8 +72,9 @@ def config_option(cls: type, name: str, *flags: str, **kwargs: Any) -> Any:
         raise ConfigError(f"{cls.__name__}.{name} has no default")  # a programming error, named
     text = field_docs(cls).get(name, "").replace("``", "").rstrip(".")
     help_ = escape(f"{text[:1].upper()}{text[1:]}.") if text else None  # rich would read "[paper: 64]" as markup
-    return typer.Option(None, *(flags or ("--" + name.replace("_", "-"),)), help=help_, show_default=_shown(default),
-                        **kwargs)
+    return typer.Option(
+        None, *(flags or ("--" + name.replace("_", "-"),)), help=help_, show_default=_shown(default), **kwargs
+    )
 
 
 def stage_values(**given: Any) -> dict[str, Any]:
@@ -87,39 +88,64 @@ FormatOpt = typer.Option(None, "--format", help="Dataset format (default: detect
 # The key options default to None (not given), so that a key the user names is known: one that
 # an episode lacks is an error, where a default missing from the data only switches its use off.
 _KEYS = KeyMap()
-EefPosOpt = typer.Option(None, "--eef-pos-key", help="Observation key of the end-effector position (T, 3).",
-                         show_default=_KEYS.eef_pos)
-EefQuatOpt = typer.Option(None, "--eef-quat-key", help="Observation key of the end-effector quaternion (T, 4), x y z w "
-                          "('' = none: position-only relabeling).", show_default=_KEYS.eef_quat or "")
-GripperOpt = typer.Option(None, "--gripper-key", help="Observation key of the gripper joint positions ('' = none).",
-                          show_default=_KEYS.gripper or "")
-ImageOpt = typer.Option(None, "--image-key", help="Camera observation key(s) for selection; none = state-based (empty images).")
-DemosOpt = typer.Option(None, "--demos", help="Process only these demos: a filter key (mask/KEY where a demo is "
-                        "called KEY too) or comma-separated names.")
+EefPosOpt = typer.Option(
+    None, "--eef-pos-key", help="Observation key of the end-effector position (T, 3).", show_default=_KEYS.eef_pos
+)
+EefQuatOpt = typer.Option(
+    None,
+    "--eef-quat-key",
+    help="Observation key of the end-effector quaternion (T, 4), x y z w ('' = none: position-only relabeling).",
+    show_default=_KEYS.eef_quat or "",
+)
+GripperOpt = typer.Option(
+    None,
+    "--gripper-key",
+    help="Observation key of the gripper joint positions ('' = none).",
+    show_default=_KEYS.gripper or "",
+)
+ImageOpt = typer.Option(
+    None, "--image-key", help="Camera observation key(s) for selection; none = state-based (empty images)."
+)
+DemosOpt = typer.Option(
+    None,
+    "--demos",
+    help="Process only these demos: a filter key (mask/KEY where a demo is called KEY too) or comma-separated names.",
+)
 OverwriteOpt = typer.Option(
     False, "--overwrite", help="Replace an existing output that s2i wrote (never anything else, never an input)."
 )
 QuietOpt = typer.Option(False, "--quiet", "-q", help="No progress bars.")
 EngineOpt = typer.Option(
-    "local", "--engine", help="Where per-episode work runs: local, or ray (Ray tasks; needs the [ray] extra: "
-    "pip install 's2i[ray]')."
+    "local",
+    "--engine",
+    help="Where per-episode work runs: local, or ray (Ray tasks; needs the [ray] extra: pip install 's2i[ray]').",
 )
 RayAddressOpt = typer.Option(
     None, "--ray-address", help="With --engine ray: the Ray cluster to join (default: start a local one)."
 )
 WorkersOpt = typer.Option(
-    None, "--workers",
+    None,
+    "--workers",
     help="Worker processes over episode shards (default: the machine's cores, one per 100 demos at most; "
-         "1 = this process). The output is the same for any count.",
+    "1 = this process). The output is the same for any count.",
 )
 ConfigFileOpt = typer.Option(
-    None, "--config", help=escape("A TOML file of options ([segmentation], [selection], [optimization], and for s2i "
-    "run [run] and [keys]), e.g. a run folder's config.toml; options given here win over it."),
+    None,
+    "--config",
+    help=escape(
+        "A TOML file of options ([segmentation], [selection], [optimization], and for s2i "
+        "run [run] and [keys]), e.g. a run folder's config.toml; options given here win over it."
+    ),
 )
 
 
-def keys_of(eef_pos: Optional[str], eef_quat: Optional[str], gripper: Optional[str],
-            images: Optional[list[str]] = None, file: Optional[dict[str, Any]] = None) -> KeyMap:
+def keys_of(
+    eef_pos: Optional[str],
+    eef_quat: Optional[str],
+    gripper: Optional[str],
+    images: Optional[list[str]] = None,
+    file: Optional[dict[str, Any]] = None,
+) -> KeyMap:
     """The KeyMap of the key options (None: not given), over a ``--config`` file's ``[keys]`` and
     the defaults; '' switches an optional key off.
 
@@ -166,8 +192,10 @@ def relabel_mode(mode: Optional[str]) -> Optional[str]:
     """``mode`` if the command line can write it (None: not given)."""
     if mode is not None and mode not in CLI_RELABEL_MODES:
         names = f"{', '.join(CLI_RELABEL_MODES[:-1])} or {CLI_RELABEL_MODES[-1]}"
-        raise ConfigError(f"--relabel-mode must be {names}, got {mode!r}; to train on tau' alone, "
-                          "keep the steps whose s2i_kept is true")
+        raise ConfigError(
+            f"--relabel-mode must be {names}, got {mode!r}; to train on tau' alone, "
+            "keep the steps whose s2i_kept is true"
+        )
     return mode
 
 

@@ -10,7 +10,9 @@ from s2i.cli.common import handle_errors, report_done
 
 
 def report(
-    run_dir: Path = typer.Argument(..., metavar="RUN_DIR", help="Run folder written by `s2i run` (<OUT stem>_s2i/, holds summary.json)."),
+    run_dir: Path = typer.Argument(
+        ..., metavar="RUN_DIR", help="Run folder written by `s2i run` (<OUT stem>_s2i/, holds summary.json)."
+    ),
 ) -> None:
     """Render RUN_DIR/report/index.html: segment timelines, low-quality paths before/after
     optimization, a t-SNE of segment representations, and per-demo scores against the dataset's labels."""

@@ -22,21 +22,33 @@ _S = SelectionConfig
 
 
 def run(
-    mixed: Optional[Path] = typer.Argument(None, help="Mixed-quality dataset D (never modified); or mixed of --config."),
-    out: Optional[str] = typer.Option(None, "-o", "--out", help="New, processed dataset (same format); or out of --config."),
+    mixed: Optional[Path] = typer.Argument(
+        None, help="Mixed-quality dataset D (never modified); or mixed of --config."
+    ),
+    out: Optional[str] = typer.Option(
+        None, "-o", "--out", help="New, processed dataset (same format); or out of --config."
+    ),
     expert: Optional[Path] = typer.Option(
         None, "--expert", help="A separate dataset holding the expert demos D* (an existing path)."
     ),
     expert_demos: Optional[str] = typer.Option(
-        None, "--expert-demos",
+        None,
+        "--expert-demos",
         help="Expert demos by name (comma-separated) or filter key: inside --expert if given, else inside MIXED.",
     ),
     labels: Optional[Path] = typer.Option(
-        None, "--labels", help="A labels file (JSON) of segments you judged, e.g. RUN_DIR/labels.json written by "
-        "`s2i review`: the segments it marks keep their label, and the vote learns from them."),
+        None,
+        "--labels",
+        help="A labels file (JSON) of segments you judged, e.g. RUN_DIR/labels.json written by "
+        "`s2i review`: the segments it marks keep their label, and the vote learns from them.",
+    ),
     queries: int = typer.Option(
-        0, "--queries", help="Also write OUT_s2i/queries.json: the N segments whose labels the vote needs most "
-        "(`s2i review OUT_s2i` asks them).", min=0),
+        0,
+        "--queries",
+        help="Also write OUT_s2i/queries.json: the N segments whose labels the vote needs most "
+        "(`s2i review OUT_s2i` asks them).",
+        min=0,
+    ),
     config_file: Optional[Path] = o.ConfigFileOpt,
     format: Optional[str] = o.FormatOpt,
     eef_pos_key: Optional[str] = o.EefPosOpt,
@@ -61,8 +73,9 @@ def run(
     seed: Optional[int] = o.config_option(_S, "seed"),
     train_threads: Optional[int] = o.config_option(_S, "train_threads"),
     checkpoint: Optional[Path] = typer.Option(
-        None, help="Segment model file: loaded if it exists (its configuration must match), else trained and saved "
-        "there; until training ends its resumable state sits beside it (PATH model.pt -> model.training.pt)."
+        None,
+        help="Segment model file: loaded if it exists (its configuration must match), else trained and saved "
+        "there; until training ends its resumable state sits beside it (PATH model.pt -> model.training.pt).",
     ),
     optimize: Optional[str] = o.config_option(RunConfig, "optimize"),
     delta_theta: Optional[float] = o.DeltaThetaOpt,
@@ -92,51 +105,108 @@ def run(
     mixed = mixed if mixed is not None else (Path(inputs["mixed"]) if "mixed" in inputs else None)
     out = out if out is not None else inputs.get("out")
     if mixed is None or out is None:
-        raise ConfigError("give the mixed dataset (MIXED) and the output (-o OUT), on the command line or in "
-                          "the [run] table of --config")
+        raise ConfigError(
+            "give the mixed dataset (MIXED) and the output (-o OUT), on the command line or in "
+            "the [run] table of --config"
+        )
     if expert is None and expert_demos is None:  # the file's experts only where the command line names none
         expert = Path(inputs["expert"]) if "expert" in inputs else None
         expert_demos = inputs.get("expert_demos")
     if expert is not None and not expert.exists():
-        hint = f"; to name demos of MIXED, use --expert-demos {expert}" if not (expert.suffix or "/" in str(expert)) else ""
+        hint = (
+            f"; to name demos of MIXED, use --expert-demos {expert}"
+            if not (expert.suffix or "/" in str(expert))
+            else ""
+        )
         raise FormatError(f"expert dataset {expert} does not exist{hint}")
     config = RunConfig(
-        segmentation=stage_config(SegmentationConfig, file.get("segmentation"), o.stage_values(
-            min_gap=min_gap, velocity_keyframes=velocity, velocity_threshold=velocity_threshold,
-            gripper_source=gripper_source), "segmentation"),
-        selection=stage_config(SelectionConfig, file.get("selection"), o.stage_values(
-            backbone=backbone, epochs=epochs, image_size=image_size, k=k, delta_c=delta_c,
-            smoothness_weight=smoothness_weight, self_training=self_training, n_positive_per_demo=num_positive,
-            n_negative_per_demo=num_negative, seed=seed, train_threads=train_threads,
-            pretrained_weights=None if pretrained_weights is None else str(pretrained_weights),
-            image_keys=image_key or None), "selection"),
-        optimization=stage_config(OptimizationConfig, file.get("optimization"), o.stage_values(
-            delta_theta=delta_theta, action_type=action_type, pos_scale=pos_scale, rot_scale=rot_scale,
-            relabel_mode=o.relabel_mode(relabel_mode), gripper_hold=gripper_hold), "optimization"),
+        segmentation=stage_config(
+            SegmentationConfig,
+            file.get("segmentation"),
+            o.stage_values(
+                min_gap=min_gap,
+                velocity_keyframes=velocity,
+                velocity_threshold=velocity_threshold,
+                gripper_source=gripper_source,
+            ),
+            "segmentation",
+        ),
+        selection=stage_config(
+            SelectionConfig,
+            file.get("selection"),
+            o.stage_values(
+                backbone=backbone,
+                epochs=epochs,
+                image_size=image_size,
+                k=k,
+                delta_c=delta_c,
+                smoothness_weight=smoothness_weight,
+                self_training=self_training,
+                n_positive_per_demo=num_positive,
+                n_negative_per_demo=num_negative,
+                seed=seed,
+                train_threads=train_threads,
+                pretrained_weights=None if pretrained_weights is None else str(pretrained_weights),
+                image_keys=image_key or None,
+            ),
+            "selection",
+        ),
+        optimization=stage_config(
+            OptimizationConfig,
+            file.get("optimization"),
+            o.stage_values(
+                delta_theta=delta_theta,
+                action_type=action_type,
+                pos_scale=pos_scale,
+                rot_scale=rot_scale,
+                relabel_mode=o.relabel_mode(relabel_mode),
+                gripper_hold=gripper_hold,
+            ),
+            "optimization",
+        ),
         optimize=optimize or inputs.get("optimize", "low"),
     )
     images = image_key or list(keyspec.get("images", ()))
     keys = o.keys_of(eef_pos_key, eef_quat_key, gripper_key, images, keyspec)
     summary = run_pipeline(
-        mixed, out, expert=expert, expert_demos=expert_demos, config=config,
-        format=format or inputs.get("format"), keys=keys, demos=demos or inputs.get("demos"),
-        overwrite=overwrite, report=report, checkpoint=checkpoint, progress=not quiet,
+        mixed,
+        out,
+        expert=expert,
+        expert_demos=expert_demos,
+        config=config,
+        format=format or inputs.get("format"),
+        keys=keys,
+        demos=demos or inputs.get("demos"),
+        overwrite=overwrite,
+        report=report,
+        checkpoint=checkpoint,
+        progress=not quiet,
         labels=labels if labels is not None else (Path(inputs["labels"]) if "labels" in inputs else None),
         queries=queries,
-        workers=workers, engine=engine, ray_address=ray_address,
+        workers=workers,
+        engine=engine,
+        ray_address=ray_address,
     )
     n = summary["counts"]
     run_dir = run_dir_for(Path(summary["output"]))
-    lines = [f"wrote {summary['output']}: {n['demos']} demos, {n['segments']} segments, {n['high']} high / "
-             f"{n['low']} low ({summary['high_share']:.0%} high), {n['optimized_segments']} optimized, "
-             f"utilization {summary['utilization']:.0%}; run folder {run_dir}"]
+    lines = [
+        f"wrote {summary['output']}: {n['demos']} demos, {n['segments']} segments, {n['high']} high / "
+        f"{n['low']} low ({summary['high_share']:.0%} high), {n['optimized_segments']} optimized, "
+        f"utilization {summary['utilization']:.0%}; run folder {run_dir}"
+    ]
     if "labels" in summary:
         lab = summary["labels"]
         changed = lab["unlabeled_votes_changed"]
-        lines.append(f"labels: {lab['entries']} entries marked {lab['labeled_segments']} segments "
-                     f"({lab['vote_overruled']} against the vote)"
-                     + ("" if changed is None else f"; {changed} of {lab['unlabeled_compared_with_previous_run']} "
-                        "other votes changed since the labeled run"))
+        lines.append(
+            f"labels: {lab['entries']} entries marked {lab['labeled_segments']} segments "
+            f"({lab['vote_overruled']} against the vote)"
+            + (
+                ""
+                if changed is None
+                else f"; {changed} of {lab['unlabeled_compared_with_previous_run']} "
+                "other votes changed since the labeled run"
+            )
+        )
     if queries:
         lines.append(f"next: s2i review {run_dir}")
     report_done("\n".join(lines))

@@ -3,6 +3,12 @@
 Importing this package registers every built-in format.
 """
 
+from s2i.formats import (
+    lerobot_write,  # noqa: F401,E402  (registers the LeRobot format)
+    npz,  # noqa: F401,E402  (registers the format)
+    replay_buffer,  # noqa: F401,E402  (registers the format)
+    robomimic,  # noqa: F401  (registers the format)
+)
 from s2i.formats.base import (
     BOUNDARIES,
     KEPT,
@@ -20,13 +26,21 @@ from s2i.formats.base import (
     open_dataset,
     register,
 )
-from s2i.formats import robomimic  # noqa: F401  (registers the format)
-from s2i.formats import lerobot_write  # noqa: F401,E402  (registers the LeRobot format)
-from s2i.formats import replay_buffer  # noqa: F401,E402  (registers the format)
-from s2i.formats import npz  # noqa: F401,E402  (registers the format)
 
 __all__ = [
-    "BOUNDARIES", "KEPT", "MASK_HIGH", "MASK_LOW", "ORIGINAL_ACTIONS", "QUALITY", "SCORE",
-    "SEGMENT_INDEX", "WEIGHT", "DatasetFormat", "DatasetReader", "formats", "get_format",
-    "open_dataset", "register",
+    "BOUNDARIES",
+    "KEPT",
+    "MASK_HIGH",
+    "MASK_LOW",
+    "ORIGINAL_ACTIONS",
+    "QUALITY",
+    "SCORE",
+    "SEGMENT_INDEX",
+    "WEIGHT",
+    "DatasetFormat",
+    "DatasetReader",
+    "formats",
+    "get_format",
+    "open_dataset",
+    "register",
 ]

@@ -12,8 +12,9 @@ import abc
 import json
 import os
 import warnings
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Generic, Iterable, Iterator, Mapping, Sequence, TypeVar, Union
+from typing import Generic, TypeVar, Union
 
 import numpy as np
 
@@ -56,16 +57,23 @@ def stored_annotation(where: str, present: Iterable[str], get, actions=None, kep
     or None. An incomplete or inconsistent one (a key missing, boundaries that do not run
     strictly from 0 to the episode's length) is refused, naming ``where``."""
     present = set(present)
-    fix = ("remove s2i's additions (the s2i_* keys) from a copy to process it as unannotated, or annotate the "
-           "original input again with s2i segment")
+    fix = (
+        "remove s2i's additions (the s2i_* keys) from a copy to process it as unannotated, or annotate the "
+        "original input again with s2i segment"
+    )
     missing = [k for k in (QUALITY, SCORE) if k not in present]
     if missing:
         raise DataError(f"{where} has {BOUNDARIES} but no {' or '.join(missing)}: an incomplete s2i annotation; {fix}")
     quality, score = np.asarray(get(QUALITY)), np.asarray(get(SCORE))
     raw = np.asarray(get(BOUNDARIES))
     t = quality.shape[0] if quality.ndim == 1 else -1
-    ok = (raw.ndim == 1 and raw.size >= 2 and raw.dtype.kind in "iuf" and np.isfinite(raw).all()
-          and (raw == np.round(raw)).all())
+    ok = (
+        raw.ndim == 1
+        and raw.size >= 2
+        and raw.dtype.kind in "iuf"
+        and np.isfinite(raw).all()
+        and (raw == np.round(raw)).all()
+    )
     b = raw.astype(np.int64) if ok else raw
     if not ok or b[0] != 0 or (np.diff(b) <= 0).any() or b[-1] != t or score.shape != quality.shape:
         shown = np.array2string(raw.ravel()[:8], separator=", ") if raw.size else "[]"
@@ -74,8 +82,13 @@ def stored_annotation(where: str, present: Iterable[str], get, actions=None, kep
             f"episode's {t} steps (as {QUALITY} and {SCORE} count them); {fix}"
         )
     starts = b[:-1]
-    return Annotation(boundaries=b, quality=quality[starts].astype(np.int8), score=loaded_score(score[starts]),
-                      actions=None if actions is None else actions(), kept=None if kept is None else kept())
+    return Annotation(
+        boundaries=b,
+        quality=quality[starts].astype(np.int8),
+        score=loaded_score(score[starts]),
+        actions=None if actions is None else actions(),
+        kept=None if kept is None else kept(),
+    )
 
 
 _Reader = TypeVar("_Reader", bound="DatasetReader")
@@ -142,8 +155,8 @@ class DatasetReader(abc.ABC):
             return list(self.names)
         what = f"{option} {spec!r}"
         if isinstance(spec, str):
-            if spec.startswith(MASK_PREFIX) and spec[len(MASK_PREFIX):] in self.masks:
-                return list(self.masks[spec[len(MASK_PREFIX):]])
+            if spec.startswith(MASK_PREFIX) and spec[len(MASK_PREFIX) :] in self.masks:
+                return list(self.masks[spec[len(MASK_PREFIX) :]])
             if spec in self.masks:
                 if spec in set(self.names):
                     raise ConfigError(
@@ -156,7 +169,9 @@ class DatasetReader(abc.ABC):
                 given = spec
                 spec = [s.strip() for s in spec.split(",") if s.strip()]
                 if not spec:
-                    raise FormatError(f"{option} {given!r} names no demo; give a filter key or comma-separated demo names")
+                    raise FormatError(
+                        f"{option} {given!r} names no demo; give a filter key or comma-separated demo names"
+                    )
         missing = [n for n in spec if n not in set(self.names)]
         if missing:
             raise FormatError(
@@ -166,12 +181,15 @@ class DatasetReader(abc.ABC):
         unique = list(dict.fromkeys(spec))
         if len(unique) < len(spec):
             twice = sorted({n for n in spec if spec.count(n) > 1}, key=spec.index)
-            warnings.warn(f"{what} lists {', '.join(twice[:5])} more than once; each demo is processed once",
-                          S2IWarning, stacklevel=2)
+            warnings.warn(
+                f"{what} lists {', '.join(twice[:5])} more than once; each demo is processed once",
+                S2IWarning,
+                stacklevel=2,
+            )
         return unique
 
-    def close(self) -> None:
-        pass
+    def close(self) -> None:  # noqa: B027  (a reader that holds no open file has nothing to release)
+        """Release the reader's open files."""
 
     def __enter__(self: _Reader) -> _Reader:  # ``with RobomimicReader(...) as r``: r is a RobomimicReader
         return self
@@ -203,7 +221,7 @@ class AnnotationStream:
     int each.
     """
 
-    def __init__(self, source: "DatasetReader", annotations: AnnotationsIn) -> None:
+    def __init__(self, source: DatasetReader, annotations: AnnotationsIn) -> None:
         self._source = source
         self._names = set(source.names)
         self._items = iter(annotations.items() if isinstance(annotations, Mapping) else annotations)
@@ -248,8 +266,10 @@ class AnnotationStream:
     def masks(self) -> dict[str, list[str]]:
         """Demo-level filter keys of the annotations read so far (call after the last episode):
         ``s2i_high`` where the length-weighted share of high segments is at least 0.5."""
-        return {MASK_HIGH: [n for n, q in self._seen.items() if q == 1],
-                MASK_LOW: [n for n, q in self._seen.items() if q == 0]}
+        return {
+            MASK_HIGH: [n for n, q in self._seen.items() if q == 1],
+            MASK_LOW: [n for n, q in self._seen.items() if q == 0],
+        }
 
 
 class DatasetFormat(abc.ABC, Generic[_Reader]):  # _Reader: the reader whose dataset it writes a copy of
@@ -309,12 +329,18 @@ class DatasetFormat(abc.ABC, Generic[_Reader]):  # _Reader: the reader whose dat
                 format's s2i marker (``{}`` when None: the marker is always written).
         """
         if not isinstance(source, self.reader_type):
-            raise FormatError(f"the {self.name} writer writes an annotated copy of {self.source_kind}; "
-                              "open one with this format")
+            raise FormatError(
+                f"the {self.name} writer writes an annotated copy of {self.source_kind}; open one with this format"
+            )
         stream = AnnotationStream(source, annotations)
         meta = json.loads(json.dumps({} if metadata is None else dict(metadata), default=str))
-        with atomic_path(Path(out), directory=self.writes_folder, inputs=(source.path,),
-                         owned=self.written_by_s2i, refuse=self.overwrite_refusal) as tmp:
+        with atomic_path(
+            Path(out),
+            directory=self.writes_folder,
+            inputs=(source.path,),
+            owned=self.written_by_s2i,
+            refuse=self.overwrite_refusal,
+        ) as tmp:
             self.write_into(source, tmp, stream, meta)
             if self.writes_folder:
                 write_manifest(tmp)
@@ -375,6 +401,8 @@ def open_dataset(path: Path | str, format: str | None = None, keys: KeyMap = Key
     if path.is_dir():
         link = next(dangling_links(path), None)
         if link is not None:
-            raise DataError(f"{link} is a symbolic link to {os.readlink(link)}, which does not exist; restore its "
-                            "target, or remove the link if the dataset does not need it")
+            raise DataError(
+                f"{link} is a symbolic link to {os.readlink(link)}, which does not exist; restore its "
+                "target, or remove the link if the dataset does not need it"
+            )
     return fmt.open(path, keys)

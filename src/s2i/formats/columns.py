@@ -103,5 +103,13 @@ def output_actions(original: np.ndarray, ann: Annotation | None) -> np.ndarray:
     return np.asarray(ann.actions).astype(original.dtype, copy=False).reshape(original.shape)
 
 
-__all__ = ["DTYPES", "NOT_ANNOTATED", "check_annotation", "step_weights", "step_columns", "annotation_from_columns",
-           "output_actions", "demo_quality"]
+__all__ = [
+    "DTYPES",
+    "NOT_ANNOTATED",
+    "check_annotation",
+    "step_weights",
+    "step_columns",
+    "annotation_from_columns",
+    "output_actions",
+    "demo_quality",
+]

@@ -29,9 +29,10 @@ format that supports specs.
 from __future__ import annotations
 
 import re
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Protocol, Sequence
+from typing import Protocol
 
 import numpy as np
 
@@ -263,6 +264,14 @@ class DictSource:
 
 
 __all__ = [
-    "KeySpec", "FKSpec", "parse_key", "select", "ArraySource", "DictSource", "read_spec", "has_key",
-    "load_pose", "SYNTAX_HELP",
+    "KeySpec",
+    "FKSpec",
+    "parse_key",
+    "select",
+    "ArraySource",
+    "DictSource",
+    "read_spec",
+    "has_key",
+    "load_pose",
+    "SYNTAX_HELP",
 ]

@@ -10,8 +10,8 @@ by ``mujoco.MjModel.from_xml_path``. Reach it from a dataset with the key spec
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -143,14 +143,22 @@ def matrix_to_quat_xyzw(r: np.ndarray) -> np.ndarray:
     q = np.empty((r.shape[0], 4))  # x, y, z, w
     # case 0: trace dominates
     s = np.sqrt(np.maximum(1.0 + tr, 1e-12)) * 2
-    w0 = np.stack([(r[:, 2, 1] - r[:, 1, 2]) / s, (r[:, 0, 2] - r[:, 2, 0]) / s, (r[:, 1, 0] - r[:, 0, 1]) / s, s / 4], 1)
+    w0 = np.stack(
+        [(r[:, 2, 1] - r[:, 1, 2]) / s, (r[:, 0, 2] - r[:, 2, 0]) / s, (r[:, 1, 0] - r[:, 0, 1]) / s, s / 4], 1
+    )
     # cases 1-3: a diagonal entry dominates
     sx = np.sqrt(np.maximum(1.0 + r[:, 0, 0] - r[:, 1, 1] - r[:, 2, 2], 1e-12)) * 2
-    w1 = np.stack([sx / 4, (r[:, 0, 1] + r[:, 1, 0]) / sx, (r[:, 0, 2] + r[:, 2, 0]) / sx, (r[:, 2, 1] - r[:, 1, 2]) / sx], 1)
+    w1 = np.stack(
+        [sx / 4, (r[:, 0, 1] + r[:, 1, 0]) / sx, (r[:, 0, 2] + r[:, 2, 0]) / sx, (r[:, 2, 1] - r[:, 1, 2]) / sx], 1
+    )
     sy = np.sqrt(np.maximum(1.0 + r[:, 1, 1] - r[:, 0, 0] - r[:, 2, 2], 1e-12)) * 2
-    w2 = np.stack([(r[:, 0, 1] + r[:, 1, 0]) / sy, sy / 4, (r[:, 1, 2] + r[:, 2, 1]) / sy, (r[:, 0, 2] - r[:, 2, 0]) / sy], 1)
+    w2 = np.stack(
+        [(r[:, 0, 1] + r[:, 1, 0]) / sy, sy / 4, (r[:, 1, 2] + r[:, 2, 1]) / sy, (r[:, 0, 2] - r[:, 2, 0]) / sy], 1
+    )
     sz = np.sqrt(np.maximum(1.0 + r[:, 2, 2] - r[:, 0, 0] - r[:, 1, 1], 1e-12)) * 2
-    w3 = np.stack([(r[:, 0, 2] + r[:, 2, 0]) / sz, (r[:, 1, 2] + r[:, 2, 1]) / sz, sz / 4, (r[:, 1, 0] - r[:, 0, 1]) / sz], 1)
+    w3 = np.stack(
+        [(r[:, 0, 2] + r[:, 2, 0]) / sz, (r[:, 1, 2] + r[:, 2, 1]) / sz, sz / 4, (r[:, 1, 0] - r[:, 0, 1]) / sz], 1
+    )
     for k, cand in enumerate((w0, w1, w2, w3)):
         q[case == k] = cand[case == k]
     q *= np.where(q[:, 3:] < 0, -1.0, 1.0)  # one hemisphere, so equal rotations compare equal

@@ -37,8 +37,9 @@ import json
 import re
 import tempfile
 from collections import OrderedDict
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Iterator, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -82,8 +83,10 @@ def column_to_numpy(col, shape: Sequence[int], where: str = "a feature") -> np.n
     try:
         return _column_to_numpy(col, shape)
     except ValueError as exc:
-        raise DataError(f"{where} does not hold values of shape {list(shape)}, as meta/info.json says ({exc}); "
-                        "fix its shape in info.json") from None
+        raise DataError(
+            f"{where} does not hold values of shape {list(shape)}, as meta/info.json says ({exc}); "
+            "fix its shape in info.json"
+        ) from None
 
 
 def _column_to_numpy(col, shape: Sequence[int]) -> np.ndarray:
@@ -121,8 +124,10 @@ def _episode_rows(f: Path) -> list[dict]:
             cols = [c for c in pf.schema_arrow.names if not c.startswith("stats/")]
             return [row for g in range(pf.num_row_groups) for row in pf.read_row_group(g, columns=cols).to_pylist()]
     except (OSError, ValueError) as exc:  # pyarrow's ArrowInvalid is a ValueError
-        raise DataError(f"{f} is not a readable parquet file ({' '.join(str(exc).split())}); it may be truncated: "
-                        "copy it again from the dataset's source") from None
+        raise DataError(
+            f"{f} is not a readable parquet file ({' '.join(str(exc).split())}); it may be truncated: "
+            "copy it again from the dataset's source"
+        ) from None
 
 
 def _feature_summary(feature: Mapping) -> str:
@@ -143,10 +148,13 @@ def _check_info(info: object, info_path: Path) -> None:
         raise DataError(f"{info_path}: 'features' must map each feature name to an object with dtype and shape")
     for name, feature in features.items():
         shape = feature.get("shape", [1])
-        if (not isinstance(shape, (list, tuple))
-                or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape)):
-            raise DataError(f"{info_path}: features[{name!r}]['shape'] must be a list of sizes such as [7], "
-                            f"got {shape!r}; fix it in info.json")
+        if not isinstance(shape, (list, tuple)) or not all(
+            isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape
+        ):
+            raise DataError(
+                f"{info_path}: features[{name!r}]['shape'] must be a list of sizes such as [7], "
+                f"got {shape!r}; fix it in info.json"
+            )
     fps = info["fps"]
     if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not np.isfinite(fps) or fps <= 0:
         raise DataError(f"{info_path}: 'fps' must be a positive number of frames per second, got {fps!r}")
@@ -218,11 +226,18 @@ class LeRobotReader(base.DatasetReader):
             try:
                 index = pq.read_table(f, columns=["episode_index"]).column("episode_index").to_numpy()
             except (OSError, ValueError, KeyError):
-                raise DataError(f"{f} is a data file of {self.path} that {meta} does not account for (and it has no "
-                                "readable episode_index column); remove it or restore its episodes' metadata") from None
-            unlisted = sorted({int(i) for i in np.unique(index)} - {int(ep["episode_index"]) for ep in self.episodes_meta})
-            what = (f"rows of episode {', '.join(map(str, unlisted[:5]))}{' ...' if len(unlisted) > 5 else ''}"
-                    if unlisted else f"{len(index)} rows where {meta} lists {listed.get(f, 0)}")
+                raise DataError(
+                    f"{f} is a data file of {self.path} that {meta} does not account for (and it has no "
+                    "readable episode_index column); remove it or restore its episodes' metadata"
+                ) from None
+            unlisted = sorted(
+                {int(i) for i in np.unique(index)} - {int(ep["episode_index"]) for ep in self.episodes_meta}
+            )
+            what = (
+                f"rows of episode {', '.join(map(str, unlisted[:5]))}{' ...' if len(unlisted) > 5 else ''}"
+                if unlisted
+                else f"{len(index)} rows where {meta} lists {listed.get(f, 0)}"
+            )
             raise DataError(
                 f"{f.relative_to(self.path)} of {self.path} holds {what} that {meta} does not list, so s2i would "
                 f"drop them from the output; restore their rows in {meta} or remove them from the data file"
@@ -281,7 +296,7 @@ class LeRobotReader(base.DatasetReader):
             for copy in copies:
                 with pa.OSFile(str(copy)) as src:
                     batches = pa.ipc.open_file(src)
-                    keys = [tuple(c[len("stats/"):].rsplit("/", 1)) for c in batches.schema.names[1:]]
+                    keys = [tuple(c[len("stats/") :].rsplit("/", 1)) for c in batches.schema.names[1:]]
                     for b in range(batches.num_record_batches):
                         batch = batches.get_batch(b)
                         values = [col.to_pylist() for col in batch.columns[1:]]
@@ -360,7 +375,9 @@ class LeRobotReader(base.DatasetReader):
         try:
             self._open_files[path] = pq.ParquetFile(path)
         except (OSError, ValueError) as exc:  # pyarrow's ArrowInvalid is a ValueError
-            raise DataError(f"{path} is not a readable parquet file ({exc}); it may be truncated: copy it again") from None
+            raise DataError(
+                f"{path} is not a readable parquet file ({exc}); it may be truncated: copy it again"
+            ) from None
         while len(self._open_files) > 4:
             self._open_files.popitem(last=False)[1].close()
         return self._open_files[path]
@@ -391,8 +408,10 @@ class LeRobotReader(base.DatasetReader):
             raise DataError(f"{where}: {tbl.num_rows} frames in {self.data_file(name).name}, meta says {length}")
         idx = tbl.column("episode_index").to_numpy()
         if (idx != int(ep["episode_index"])).any():
-            raise DataError(f"{where}: rows of other episodes in its range of {self.data_file(name).name}; "
-                            "meta/episodes and the data files disagree")
+            raise DataError(
+                f"{where}: rows of other episodes in its range of {self.data_file(name).name}; "
+                "meta/episodes and the data files disagree"
+            )
         return tbl if columns is None or "episode_index" in columns else tbl.drop_columns(["episode_index"])
 
     def video_location(self, name: str, key: str) -> tuple[Path, float]:
@@ -402,8 +421,11 @@ class LeRobotReader(base.DatasetReader):
         if not template:
             raise DataError(f"{self.path}/meta/info.json has no video_path but {key} is a video feature")
         if self.version == "v3.0":
-            rel = template.format(video_key=key, chunk_index=int(ep[f"videos/{key}/chunk_index"]),
-                                  file_index=int(ep[f"videos/{key}/file_index"]))
+            rel = template.format(
+                video_key=key,
+                chunk_index=int(ep[f"videos/{key}/chunk_index"]),
+                file_index=int(ep[f"videos/{key}/file_index"]),
+            )
             return self.path / rel, float(ep[f"videos/{key}/from_timestamp"])
         i = int(ep["episode_index"])
         chunk = i // int(self.info.get("chunks_size", DEFAULT_CHUNK_SIZE))
@@ -433,8 +455,8 @@ class LeRobotReader(base.DatasetReader):
         names: dict[str, Sequence[str] | None] = {k: dim_names(f) for k, f in self.features.items()}
         # Bare robomimic-style names (the KeyMap defaults) also match LeRobot's observation.<name>.
         for k in list(arrays):
-            if k.startswith("observation.") and k[len("observation."):] not in arrays:
-                short = k[len("observation."):]
+            if k.startswith("observation.") and k[len("observation.") :] not in arrays:
+                short = k[len("observation.") :]
                 arrays[short], names[short] = arrays[k], names[k]
         return DictSource(arrays, names)
 
@@ -442,8 +464,15 @@ class LeRobotReader(base.DatasetReader):
         ep = self.meta(name)
         actions = float_actions(self.original_actions(name), f"{self.path}: {name}")
         pos, quat, grip, images = load_pose(self._source(name), self.keys, f"{self.path}: {name}")
-        return Episode(name=name, actions=actions, eef_pos=pos, eef_quat=quat, gripper=grip, images=images,
-                       attrs={"episode_index": int(ep["episode_index"]), "tasks": list(ep.get("tasks") or [])})
+        return Episode(
+            name=name,
+            actions=actions,
+            eef_pos=pos,
+            eef_quat=quat,
+            gripper=grip,
+            images=images,
+            attrs={"episode_index": int(ep["episode_index"]), "tasks": list(ep.get("tasks") or [])},
+        )
 
     def annotation(self, name: str) -> Annotation | None:
         if base.SEGMENT_INDEX not in self.features:
@@ -452,13 +481,22 @@ class LeRobotReader(base.DatasetReader):
         tbl = self.table(name, keys)
         cols = [column_to_numpy(tbl.column(k), (1,)) for k in keys]
         relabeled = bool(self.meta(name).get(EP_RELABELED))
-        return columns.annotation_from_columns(cols[0], cols[1], cols[2], cols[3],
-                                               self.column(name, ACTION) if relabeled else None)
+        return columns.annotation_from_columns(
+            cols[0], cols[1], cols[2], cols[3], self.column(name, ACTION) if relabeled else None
+        )
 
     def close(self) -> None:
         while self._open_files:
             self._open_files.popitem()[1].close()
 
 
-__all__ = ["LeRobotReader", "ACTION", "ACTION_ORIGINAL", "EP_DEMO_QUALITY", "EP_RELABELED",
-           "column_to_numpy", "dim_names", "import_pyarrow"]
+__all__ = [
+    "LeRobotReader",
+    "ACTION",
+    "ACTION_ORIGINAL",
+    "EP_DEMO_QUALITY",
+    "EP_RELABELED",
+    "column_to_numpy",
+    "dim_names",
+    "import_pyarrow",
+]

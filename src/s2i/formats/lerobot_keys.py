@@ -23,12 +23,14 @@ Rules, in order of preference (the first that matches wins for each field):
 from __future__ import annotations
 
 import re
-from typing import Mapping
+from collections.abc import Mapping
 
 _SEP = r"[._\-\s]"
 # Words in the common part of a column group that mean the group is not the end-effector position.
-_NOT_POSITION = re.compile(r"vel|acc|force|torque|effort|rot|ori|ang|euler|axis|quat|target|goal|obj|cube|"
-                           r"delta|cmd|command|joint")
+_NOT_POSITION = re.compile(
+    r"vel|acc|force|torque|effort|rot|ori|ang|euler|axis|quat|target|goal|obj|cube|"
+    r"delta|cmd|command|joint"
+)
 _POSITION_NAMES = re.compile(r"(^|[._])(eef|ee|tcp|end_effector|endeffector)[._]?(pos|position|xyz)$")
 _QUAT_NAMES = re.compile(r"(^|[._])(eef|ee|tcp|end_effector|endeffector)[._]?(quat|quaternion|orientation)$")
 # A dimension name usable inside ``name[a,b]``: no separators of the spec syntax, not an integer.
@@ -43,7 +45,9 @@ def _axis_groups(names: list[str], axes: str) -> dict[tuple[str, str], dict[str,
     groups: dict[tuple[str, str], dict[str, int]] = {}
     for i, raw in enumerate(names):
         n = raw.lower()
-        m = re.fullmatch(rf"(?P<pre>.*{_SEP}|)(?P<ax>[{axes}])", n) or re.fullmatch(rf"(?P<ax>[{axes}])(?P<post>{_SEP}.*)", n)
+        m = re.fullmatch(rf"(?P<pre>.*{_SEP}|)(?P<ax>[{axes}])", n) or re.fullmatch(
+            rf"(?P<ax>[{axes}])(?P<post>{_SEP}.*)", n
+        )
         if m:
             key = (m.groupdict().get("pre") or "", m.groupdict().get("post") or "")
             groups.setdefault(key, {}).setdefault(m.group("ax"), i)

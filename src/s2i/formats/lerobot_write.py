@@ -26,8 +26,9 @@ import copy
 import json
 import shutil
 import warnings
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
-from typing import Any, Callable, Iterator, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -35,8 +36,15 @@ from s2i.episode import Annotation, KeyMap
 from s2i.errors import DataError
 from s2i.formats import base, columns
 from s2i.formats.lerobot import (
-    ACTION, ACTION_ORIGINAL, DEFAULT_CHUNK_SIZE, EP_DEMO_QUALITY, EP_RELABELED, WRITE_VERSION, LeRobotReader,
-    column_to_numpy, import_pyarrow,
+    ACTION,
+    ACTION_ORIGINAL,
+    DEFAULT_CHUNK_SIZE,
+    EP_DEMO_QUALITY,
+    EP_RELABELED,
+    WRITE_VERSION,
+    LeRobotReader,
+    column_to_numpy,
+    import_pyarrow,
 )
 
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
@@ -44,7 +52,11 @@ VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.m
 EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 QUANTILES = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
 SCALAR_FEATURES = {
-    base.SEGMENT_INDEX: "int32", base.QUALITY: "int8", base.SCORE: "float32", base.KEPT: "bool", base.WEIGHT: "float32",
+    base.SEGMENT_INDEX: "int32",
+    base.QUALITY: "int8",
+    base.SCORE: "float32",
+    base.KEPT: "bool",
+    base.WEIGHT: "float32",
 }
 
 
@@ -60,14 +72,23 @@ def feature_stats(values: np.ndarray) -> dict[str, list]:
     finite = np.isfinite(v)
     qs = list(QUANTILES.values())
     if finite.all():  # the usual case, and much faster: nanquantile loops over the columns in Python
-        stats = {"min": v.min(axis=0), "max": v.max(axis=0), "mean": v.mean(axis=0), "std": v.std(axis=0),
-                 **dict(zip(QUANTILES, np.quantile(v, qs, axis=0)))}
+        stats = {
+            "min": v.min(axis=0),
+            "max": v.max(axis=0),
+            "mean": v.mean(axis=0),
+            "std": v.std(axis=0),
+            **dict(zip(QUANTILES, np.quantile(v, qs, axis=0))),
+        }
     else:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns: replaced by 0 below
-            stats = {"min": np.nanmin(v, axis=0), "max": np.nanmax(v, axis=0),
-                     "mean": np.nanmean(v, axis=0), "std": np.nanstd(v, axis=0),
-                     **dict(zip(QUANTILES, np.nanquantile(v, qs, axis=0)))}
+            stats = {
+                "min": np.nanmin(v, axis=0),
+                "max": np.nanmax(v, axis=0),
+                "mean": np.nanmean(v, axis=0),
+                "std": np.nanstd(v, axis=0),
+                **dict(zip(QUANTILES, np.nanquantile(v, qs, axis=0))),
+            }
     out: dict[str, list] = {}
     for k, s in stats.items():
         out[k] = np.where(finite.any(axis=0), s, 0.0).astype(float).tolist()
@@ -81,6 +102,7 @@ def aggregate_stats(per_episode: list[dict[str, list]]) -> dict[str, list]:
     Quantiles are the count-weighted mean of the episodes' quantiles (an approximation, the one
     LeRobot's own aggregation makes), so no episode's frames need to be held in memory.
     """
+
     def arr(key: str) -> np.ndarray | None:
         if not all(key in s for s in per_episode):
             return None
@@ -92,6 +114,7 @@ def aggregate_stats(per_episode: list[dict[str, list]]) -> dict[str, list]:
 def _aggregate(counts: np.ndarray, arr: Callable[[str], np.ndarray | None]) -> dict[str, list]:
     """:func:`aggregate_stats` from (E,) episode frame counts and ``arr(stat)``: the (E, ...)
     values of one stat of every episode (None if some episode lacks it)."""
+
     def need(stat: str) -> np.ndarray:
         v = arr(stat)
         if v is None:
@@ -101,8 +124,13 @@ def _aggregate(counts: np.ndarray, arr: Callable[[str], np.ndarray | None]) -> d
     w = counts / counts.sum()
     mean = np.tensordot(w, need("mean"), axes=1)
     var = np.tensordot(w, need("std") ** 2 + (need("mean") - mean) ** 2, axes=1)
-    out = {"min": need("min").min(axis=0).tolist(), "max": need("max").max(axis=0).tolist(),
-           "mean": mean.tolist(), "std": np.sqrt(var).tolist(), "count": [int(counts.sum())]}
+    out = {
+        "min": need("min").min(axis=0).tolist(),
+        "max": need("max").max(axis=0).tolist(),
+        "mean": mean.tolist(),
+        "std": np.sqrt(var).tolist(),
+        "count": [int(counts.sum())],
+    }
     for k in QUANTILES:
         q = arr(k)
         if q is not None:
@@ -148,8 +176,13 @@ class _RunningStats:
         """The dataset stats, or None unless all ``episodes`` gave complete stats."""
         if not self.complete or self.episodes != episodes or self.n == 0:
             return None
-        out = {"min": self.min.tolist(), "max": self.max.tolist(), "mean": self.mean.tolist(),
-               "std": np.sqrt(self.m2 / self.n).tolist(), "count": [int(self.n)]}
+        out = {
+            "min": self.min.tolist(),
+            "max": self.max.tolist(),
+            "mean": self.mean.tolist(),
+            "std": np.sqrt(self.m2 / self.n).tolist(),
+            "count": [int(self.n)],
+        }
         out.update({k: (v / self.n).tolist() for k, v in self.sums.items()})
         return out
 
@@ -200,11 +233,18 @@ class _EpisodeFiles:
             try:
                 if extra:
                     raise ValueError(f"new columns {extra[:3]}")
-                tbl = pa.table({f.name: tbl.column(f.name).cast(f.type) if f.name in keys else pa.nulls(tbl.num_rows, f.type)
-                                for f in self._schema}, schema=self._schema)
+                tbl = pa.table(
+                    {
+                        f.name: tbl.column(f.name).cast(f.type) if f.name in keys else pa.nulls(tbl.num_rows, f.type)
+                        for f in self._schema
+                    },
+                    schema=self._schema,
+                )
             except (ValueError, pa.ArrowInvalid, pa.ArrowNotImplementedError) as exc:
-                raise DataError(f"the source's episodes {self.n - len(self._batch)}.. carry other metadata or stats than "
-                                f"the episodes before them ({exc}); s2i cannot write them as one meta/episodes table") from exc
+                raise DataError(
+                    f"the source's episodes {self.n - len(self._batch)}.. carry other metadata or stats than "
+                    f"the episodes before them ({exc}); s2i cannot write them as one meta/episodes table"
+                ) from exc
         if self._writer is None:
             chunk, file = self.location(self.n - 1)
             path = self.root / EPISODES_PATH.format(chunk_index=chunk, file_index=file)
@@ -430,25 +470,56 @@ def write_tasks_parquet(source: LeRobotReader, out: Path) -> None:
     # pandas does (an index column named in the schema's pandas metadata).
     pandas_meta = {
         "index_columns": ["__index_level_0__"],
-        "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode", "numpy_type": "object",
-                            "metadata": {"encoding": "UTF-8"}}],
+        "column_indexes": [
+            {
+                "name": None,
+                "field_name": None,
+                "pandas_type": "unicode",
+                "numpy_type": "object",
+                "metadata": {"encoding": "UTF-8"},
+            }
+        ],
         "columns": [
-            {"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64", "metadata": None},
-            {"name": None, "field_name": "__index_level_0__", "pandas_type": "unicode", "numpy_type": "object", "metadata": None},
+            {
+                "name": "task_index",
+                "field_name": "task_index",
+                "pandas_type": "int64",
+                "numpy_type": "int64",
+                "metadata": None,
+            },
+            {
+                "name": None,
+                "field_name": "__index_level_0__",
+                "pandas_type": "unicode",
+                "numpy_type": "object",
+                "metadata": None,
+            },
         ],
         "creator": {"library": "pyarrow", "version": pa.__version__},
         "pandas_version": "2.0.0",
     }
-    tbl = pa.table({"task_index": pa.array([int(r["task_index"]) for r in rows], pa.int64()),
-                    "__index_level_0__": pa.array([str(r["task"]) for r in rows], pa.string())})
+    tbl = pa.table(
+        {
+            "task_index": pa.array([int(r["task_index"]) for r in rows], pa.int64()),
+            "__index_level_0__": pa.array([str(r["task"]) for r in rows], pa.string()),
+        }
+    )
     pq.write_table(tbl.replace_schema_metadata({b"pandas": json.dumps(pandas_meta).encode()}), dst)
 
 
 def _copy_extras(source: LeRobotReader, out: Path) -> None:
     """Files s2i does not rewrite (README, meta/subtasks.parquet, ...) are copied unchanged."""
     skip_root = {"data", "videos", "meta", "images"}
-    skip_meta = {"info.json", "stats.json", "episodes", "tasks.parquet", "tasks.jsonl", "episodes.jsonl",
-                 "episodes_stats.jsonl", "s2i.json"}
+    skip_meta = {
+        "info.json",
+        "stats.json",
+        "episodes",
+        "tasks.parquet",
+        "tasks.jsonl",
+        "episodes.jsonl",
+        "episodes_stats.jsonl",
+        "s2i.json",
+    }
     for item in source.path.iterdir():
         if item.name not in skip_root:
             (shutil.copytree if item.is_dir() else shutil.copyfile)(item, out / item.name)
@@ -471,7 +542,9 @@ class LeRobotFormat(base.DatasetFormat[LeRobotReader]):
 
     def written_by_s2i(self, path: Path) -> bool:
         path = Path(path)
-        return not path.is_symlink() and (path / "meta" / "info.json").is_file() and (path / "meta" / "s2i.json").is_file()
+        return (
+            not path.is_symlink() and (path / "meta" / "info.json").is_file() and (path / "meta" / "s2i.json").is_file()
+        )
 
     def write_into(self, source: LeRobotReader, tmp: Path, annotations: base.AnnotationStream, metadata: dict) -> None:
         write_dataset(source, tmp, annotations, metadata)
@@ -482,8 +555,14 @@ def write_dataset(source: LeRobotReader, tmp: Path, annotations: base.Annotation
     feats = output_features(source)
     info = copy.deepcopy(source.info)
     chunks_size = int(info.get("chunks_size", DEFAULT_CHUNK_SIZE))
-    info.update(codebase_version=WRITE_VERSION, features=feats, data_path=DATA_PATH, fps=int(source.info["fps"]),
-                video_path=VIDEO_PATH if source.video_keys else None, chunks_size=chunks_size)
+    info.update(
+        codebase_version=WRITE_VERSION,
+        features=feats,
+        data_path=DATA_PATH,
+        fps=int(source.info["fps"]),
+        video_path=VIDEO_PATH if source.video_keys else None,
+        chunks_size=chunks_size,
+    )
     info.setdefault("data_files_size_in_mb", 100)
     info.setdefault("video_files_size_in_mb", 200)
     for legacy in ("total_chunks", "total_videos"):
@@ -509,9 +588,15 @@ def write_dataset(source: LeRobotReader, tmp: Path, annotations: base.Annotation
             tbl = tbl.select(schema.names).cast(schema)
             chunk, file = files.write(tbl)
             t = tbl.num_rows
-            row = {"episode_index": int(ep["episode_index"]), "tasks": list(ep.get("tasks") or []), "length": t,
-                   "data/chunk_index": chunk, "data/file_index": file,
-                   "dataset_from_index": frame, "dataset_to_index": frame + t}
+            row = {
+                "episode_index": int(ep["episode_index"]),
+                "tasks": list(ep.get("tasks") or []),
+                "length": t,
+                "data/chunk_index": chunk,
+                "data/file_index": file,
+                "dataset_from_index": frame,
+                "dataset_to_index": frame + t,
+            }
             frame += t
             for key in source.video_keys:
                 src, start = source.video_location(name, key)
@@ -523,8 +608,14 @@ def write_dataset(source: LeRobotReader, tmp: Path, annotations: base.Annotation
                 else:  # v2.x: one file per episode, each starting at t = 0
                     c, f = divmod(n, chunks_size)
                     rel = Path(VIDEO_PATH.format(video_key=key, chunk_index=c, file_index=f))
-                    row.update({f"videos/{key}/chunk_index": c, f"videos/{key}/file_index": f,
-                                f"videos/{key}/from_timestamp": 0.0, f"videos/{key}/to_timestamp": t / source.fps})
+                    row.update(
+                        {
+                            f"videos/{key}/chunk_index": c,
+                            f"videos/{key}/file_index": f,
+                            f"videos/{key}/from_timestamp": 0.0,
+                            f"videos/{key}/to_timestamp": t / source.fps,
+                        }
+                    )
                 if rel not in copied_videos:
                     _copy_video(src, tmp / rel)
                     copied_videos.add(rel)
@@ -540,9 +631,14 @@ def write_dataset(source: LeRobotReader, tmp: Path, annotations: base.Annotation
                 for stat, value in s.items():
                     row[f"stats/{key}/{stat}"] = [int(c) for c in value] if stat == "count" else _floats(value)
             meta_chunk, meta_file = rows.location(rows.n)
-            row.update({"meta/episodes/chunk_index": meta_chunk, "meta/episodes/file_index": meta_file,
-                        EP_DEMO_QUALITY: columns.demo_quality(ann),
-                        EP_RELABELED: bool(ann is not None and ann.actions is not None)})
+            row.update(
+                {
+                    "meta/episodes/chunk_index": meta_chunk,
+                    "meta/episodes/file_index": meta_file,
+                    EP_DEMO_QUALITY: columns.demo_quality(ann),
+                    EP_RELABELED: bool(ann is not None and ann.actions is not None),
+                }
+            )
             rows.append(row)
         rows.close()
         files.close()
@@ -568,5 +664,14 @@ def write_dataset(source: LeRobotReader, tmp: Path, annotations: base.Annotation
 
 base.register(LeRobotFormat())
 
-__all__ = ["LeRobotFormat", "write_dataset", "feature_stats", "aggregate_stats", "hf_feature", "output_features",
-           "SCALAR_FEATURES", "parquet_schema", "write_tasks_parquet"]
+__all__ = [
+    "LeRobotFormat",
+    "write_dataset",
+    "feature_stats",
+    "aggregate_stats",
+    "hf_feature",
+    "output_features",
+    "SCALAR_FEATURES",
+    "parquet_schema",
+    "write_tasks_parquet",
+]

@@ -33,6 +33,7 @@ import shutil
 import zipfile
 import zlib
 from pathlib import Path
+
 import numpy as np
 
 from s2i.episode import Annotation, Episode, KeyMap, float_actions
@@ -52,8 +53,9 @@ def _open_npz(path: Path):
     try:
         return np.load(path, allow_pickle=False)
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-        raise DataError(f"{path} is not a readable .npz archive ({exc}); it may be truncated: write or copy it "
-                        "again") from None
+        raise DataError(
+            f"{path} is not a readable .npz archive ({exc}); it may be truncated: write or copy it again"
+        ) from None
 
 
 def _member(z, key: str, path: Path) -> np.ndarray:
@@ -66,10 +68,13 @@ def _member(z, key: str, path: Path) -> np.ndarray:
                 f"{path}: array {key!r} holds Python objects (dtype object), which s2i does not load: unpickling "
                 "can run code; store it as a numeric or string array (e.g. np.asarray(values, dtype=float))"
             ) from None
-        raise DataError(f"{path}: array {key!r} cannot be read ({exc}); the archive is damaged: write it again") from None
+        raise DataError(
+            f"{path}: array {key!r} cannot be read ({exc}); the archive is damaged: write it again"
+        ) from None
     except (OSError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
-        raise DataError(f"{path}: array {key!r} cannot be read ({exc}); the archive is damaged or truncated: "
-                        "write it again") from None
+        raise DataError(
+            f"{path}: array {key!r} cannot be read ({exc}); the archive is damaged or truncated: write it again"
+        ) from None
 
 
 class NpzReader(base.DatasetReader):
@@ -136,7 +141,11 @@ class NpzReader(base.DatasetReader):
         where = f"{path}"
         with _open_npz(path) as z:
             files = set(z.files)
-            key = base.ORIGINAL_ACTIONS if base.ORIGINAL_ACTIONS in files else next((k for k in ACTION_KEYS if k in files), None)
+            key = (
+                base.ORIGINAL_ACTIONS
+                if base.ORIGINAL_ACTIONS in files
+                else next((k for k in ACTION_KEYS if k in files), None)
+            )
             if key is None:
                 raise DataError(f"{where} has no 'actions' array; keys are {', '.join(sorted(files))}")
             actions = float_actions(_member(z, key, path), where)
@@ -151,7 +160,9 @@ class NpzReader(base.DatasetReader):
             if base.BOUNDARIES not in z.files:
                 return None
             return base.stored_annotation(
-                str(path), z.files, lambda k: _member(z, k, path),
+                str(path),
+                z.files,
+                lambda k: _member(z, k, path),
                 actions=(lambda: _member(z, "actions", path)) if base.ORIGINAL_ACTIONS in z.files else None,
                 kept=(lambda: _member(z, base.KEPT, path).astype(bool)) if base.KEPT in z.files else None,
             )
@@ -168,8 +179,9 @@ def _savez(path: Path, arrays: dict[str, np.ndarray], compressed: bool) -> None:
     """``np.savez``/``np.savez_compressed`` of ``arrays`` to ``path``, closing the archive also
     when a write fails (a full disk), so that the error is raised once and no half-closed archive
     reports it again when garbage-collected ("Exception ignored in ZipFile.__del__")."""
-    zf = zipfile.ZipFile(path, mode="w", compression=zipfile.ZIP_DEFLATED if compressed else zipfile.ZIP_STORED,
-                         allowZip64=True)
+    zf = zipfile.ZipFile(
+        path, mode="w", compression=zipfile.ZIP_DEFLATED if compressed else zipfile.ZIP_STORED, allowZip64=True
+    )
     try:
         for key, value in arrays.items():
             with zf.open(f"{key}.npy", "w", force_zip64=True) as member:
@@ -219,8 +231,12 @@ class NpzFormat(base.DatasetFormat[NpzReader]):
 
     def written_by_s2i(self, path: Path) -> bool:
         path = Path(path)
-        return (not path.is_symlink() and path.is_dir() and (path / "s2i.json").is_file()
-                and (path / "format.json").is_file())
+        return (
+            not path.is_symlink()
+            and path.is_dir()
+            and (path / "s2i.json").is_file()
+            and (path / "format.json").is_file()
+        )
 
     def write_into(self, source: NpzReader, tmp: Path, annotations: base.AnnotationStream, metadata: dict) -> None:
         masks = source.masks

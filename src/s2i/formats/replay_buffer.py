@@ -32,8 +32,8 @@ from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -54,7 +54,9 @@ def _zarr():
     except ImportError as exc:  # pragma: no cover - depends on the environment
         raise MissingDependencyError("the zarr replay-buffer format needs zarr 3: pip install 's2i[zarr]'") from exc
     if int(zarr.__version__.split(".")[0]) < 3:
-        raise MissingDependencyError(f"s2i's zarr format needs zarr >= 3 (found {zarr.__version__}): pip install 'zarr>=3'")
+        raise MissingDependencyError(
+            f"s2i's zarr format needs zarr >= 3 (found {zarr.__version__}): pip install 'zarr>=3'"
+        )
     return zarr
 
 
@@ -111,7 +113,9 @@ class ReplayBufferReader(base.DatasetReader):
         self._root = zarr.open_group(str(self.path), mode="r")
         for group in ("data", "meta"):
             if group not in self._root:
-                raise DataError(f"{self.path} has no '{group}' group; a replay buffer has data/<key> and meta/episode_ends")
+                raise DataError(
+                    f"{self.path} has no '{group}' group; a replay buffer has data/<key> and meta/episode_ends"
+                )
         self._data = self._root["data"]
         meta = self._root["meta"]
         if "episode_ends" not in meta:
@@ -194,7 +198,9 @@ class ReplayBufferReader(base.DatasetReader):
     def bounds(self, name: str) -> tuple[int, int]:
         """Rows ``[start, stop)`` of episode ``name`` in the concatenated arrays."""
         if name not in self._index:
-            raise DataError(f"{self.path}: no episode named {name!r}; episodes are episode_0 .. episode_{len(self._names) - 1}")
+            raise DataError(
+                f"{self.path}: no episode named {name!r}; episodes are episode_0 .. episode_{len(self._names) - 1}"
+            )
         i = self._index[name]
         return int(self._starts[i]), int(self._ends[i])
 
@@ -214,8 +220,15 @@ class ReplayBufferReader(base.DatasetReader):
         actions = float_actions(self.original_actions(name), f"{self.path}: {name}")
         source = _LazySource({k: v for k, v in self._arrays.items()}, s, e, self.path)
         pos, quat, grip, images = load_pose(source, self.keys, f"{self.path}: {name}")
-        return Episode(name=name, actions=actions, eef_pos=pos, eef_quat=quat, gripper=grip, images=images,
-                       attrs={"episode_index": self._index[name]})
+        return Episode(
+            name=name,
+            actions=actions,
+            eef_pos=pos,
+            eef_quat=quat,
+            gripper=grip,
+            images=images,
+            attrs={"episode_index": self._index[name]},
+        )
 
     def annotation(self, name: str) -> Annotation | None:
         if base.SEGMENT_INDEX not in self._arrays:
@@ -223,8 +236,11 @@ class ReplayBufferReader(base.DatasetReader):
         i = self._index.get(name)
         relabeled = META_RELABELED in self._meta and bool(self._meta[META_RELABELED][i])
         return columns.annotation_from_columns(
-            self.raw(name, base.SEGMENT_INDEX), self.raw(name, base.QUALITY), self.raw(name, base.SCORE),
-            self.raw(name, base.KEPT), self.raw(name, self.action_key) if relabeled else None,
+            self.raw(name, base.SEGMENT_INDEX),
+            self.raw(name, base.QUALITY),
+            self.raw(name, base.SCORE),
+            self.raw(name, base.KEPT),
+            self.raw(name, self.action_key) if relabeled else None,
         )
 
 
@@ -284,8 +300,13 @@ def _copy_v3_as_v2(src_path: Path, dst_path: Path) -> None:
     def copy(sg, dg) -> None:
         for name, arr in sg.arrays():
             out = dg.create_array(
-                name, shape=arr.shape, dtype=arr.dtype, chunks=arr.chunks,
-                compressors=Blosc(cname="lz4", clevel=5), fill_value=arr.fill_value, config=_EVERY_CHUNK,
+                name,
+                shape=arr.shape,
+                dtype=arr.dtype,
+                chunks=arr.chunks,
+                compressors=Blosc(cname="lz4", clevel=5),
+                fill_value=arr.fill_value,
+                config=_EVERY_CHUNK,
             )
             out.attrs.update(dict(arr.attrs))
             if arr.ndim == 0:
@@ -328,8 +349,9 @@ class ReplayBufferFormat(base.DatasetFormat[ReplayBufferReader]):
         except (OSError, ValueError, TypeError):
             return False
 
-    def write_into(self, source: ReplayBufferReader, tmp: Path, annotations: base.AnnotationStream,
-                   metadata: dict) -> None:
+    def write_into(
+        self, source: ReplayBufferReader, tmp: Path, annotations: base.AnnotationStream, metadata: dict
+    ) -> None:
         zarr = _zarr()
         if source.zarr_format == 2:
             shutil.rmtree(tmp)
@@ -350,15 +372,20 @@ def _annotate(root, source: ReplayBufferReader, annotations: base.AnnotationStre
     has_originals = base.ORIGINAL_ACTIONS in data
     if not has_originals:
         originals = data.create_array(
-            base.ORIGINAL_ACTIONS, shape=action.shape, dtype=action.dtype, chunks=action.chunks,
-            compressors=action.compressors, config=_EVERY_CHUNK,
+            base.ORIGINAL_ACTIONS,
+            shape=action.shape,
+            dtype=action.dtype,
+            chunks=action.chunks,
+            compressors=action.compressors,
+            config=_EVERY_CHUNK,
         )
     chunk = (max(1, min(total, _COLUMN_CHUNK)),)
     cols = {}
     neutral = columns.step_columns(None, 1)
     for key, dtype in columns.DTYPES.items():
-        cols[key] = data.create_array(key, shape=(total,), dtype=dtype, chunks=chunk, fill_value=neutral[key][0],
-                                      overwrite=True)
+        cols[key] = data.create_array(
+            key, shape=(total,), dtype=dtype, chunks=chunk, fill_value=neutral[key][0], overwrite=True
+        )
     n = len(source.names)
     demo_q = np.full(n, -1, np.int8)
     relabeled = np.zeros(n, bool)

@@ -27,6 +27,7 @@ import shutil
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+
 import h5py
 import numpy as np
 
@@ -35,7 +36,6 @@ from s2i.errors import DataError, FormatError
 from s2i.formats import base, columns
 from s2i.formats.keys import DictSource, load_pose
 from s2i.io import atomic_path
-
 
 #: Bytes of HDF5 metadata cache per open file. HDF5's adaptive default grows to 32 MiB per file
 #: as groups are visited; s2i visits each demo once, so a large cache only holds demos already
@@ -148,8 +148,11 @@ class RobomimicReader(base.DatasetReader):
             return {}
         # Filter keys are datasets of names; anything else under mask/ (a group) is not one.
         masks = {k: self._file["mask"].get(k) for k in self._file["mask"]}
-        return {k: [n.decode() if isinstance(n, bytes) else str(n) for n in np.atleast_1d(v[()])]
-                for k, v in masks.items() if isinstance(v, h5py.Dataset)}
+        return {
+            k: [n.decode() if isinstance(n, bytes) else str(n) for n in np.atleast_1d(v[()])]
+            for k, v in masks.items()
+            if isinstance(v, h5py.Dataset)
+        }
 
     @property
     def env_args(self) -> dict:
@@ -269,12 +272,16 @@ class RobomimicReader(base.DatasetReader):
 
         # Key specs (slices, dimension names, fk(...)) work as in every other format; obs arrays
         # are read only when a spec asks for them.
-        source = DictSource({key: functools.partial(self._values, ds, where, f"obs/{key}")
-                             for key, ds in obs.items()})
+        source = DictSource({key: functools.partial(self._values, ds, where, f"obs/{key}") for key, ds in obs.items()})
         eef_pos, eef_quat, gripper, images = load_pose(source, self.keys, where)
         return Episode(
-            name=name, actions=actions, eef_pos=eef_pos, eef_quat=eef_quat, gripper=gripper,
-            images=images, attrs=dict(demo.attrs),
+            name=name,
+            actions=actions,
+            eef_pos=eef_pos,
+            eef_quat=eef_quat,
+            gripper=gripper,
+            images=images,
+            attrs=dict(demo.attrs),
         )
 
     def annotation(self, name: str) -> Annotation | None:
@@ -287,7 +294,9 @@ class RobomimicReader(base.DatasetReader):
             return self._values(demo[key], where, key)
 
         return base.stored_annotation(
-            where, [k for k in (base.QUALITY, base.SCORE) if k in demo], values,
+            where,
+            [k for k in (base.QUALITY, base.SCORE) if k in demo],
+            values,
             actions=(lambda: values("actions")) if base.ORIGINAL_ACTIONS in demo else None,
             kept=(lambda: values(base.KEPT).astype(bool)) if base.KEPT in demo else None,
         )
@@ -365,8 +374,10 @@ def _own(src: h5py.File, dst: h5py.File, path: str, where: str) -> None:
             return
     obj = src.get(path)
     if obj is None:
-        raise DataError(f"{where}: {path} is a link to a missing object or file; repair the file "
-                        "(an HDF5 external link to a missing file?) or leave the demo out with --demos")
+        raise DataError(
+            f"{where}: {path} is a link to a missing object or file; repair the file "
+            "(an HDF5 external link to a missing file?) or leave the demo out with --demos"
+        )
     del group[name]
     if isinstance(obj, h5py.Dataset) and obj.is_virtual:
         copy = group.create_dataset(name, data=obj[()], dtype=obj.dtype)
@@ -416,8 +427,9 @@ def _low_dim(group: h5py.Group) -> list[str]:
     return [k for k, ds in group.items() if isinstance(ds, h5py.Dataset) and ds.ndim <= 2]
 
 
-def write_pieces(source: Path, out: Path, pieces: Iterable[Piece],
-                 attrs: Mapping[str, object] | None = None) -> tuple[int, int]:
+def write_pieces(
+    source: Path, out: Path, pieces: Iterable[Piece], attrs: Mapping[str, object] | None = None
+) -> tuple[int, int]:
     """Write ``pieces`` as ``demo_0 .. demo_{n-1}`` of a new robomimic file at ``out`` (atomically).
 
     Per-step datasets (``obs/*`` and ``next_obs/*`` of at most two dimensions, ``states``,
@@ -486,7 +498,9 @@ class RobomimicFormat(base.DatasetFormat[RobomimicReader]):
         except OSError:
             return False
 
-    def write_into(self, source: RobomimicReader, tmp: Path, annotations: base.AnnotationStream, metadata: dict) -> None:
+    def write_into(
+        self, source: RobomimicReader, tmp: Path, annotations: base.AnnotationStream, metadata: dict
+    ) -> None:
         shutil.copyfile(source.path, tmp)
         src = small_metadata_cache(open_h5(source.path))  # resolves links as the reader did
         f = small_metadata_cache(h5py.File(tmp, "r+"))

@@ -21,8 +21,9 @@ import socket
 import sys
 import tempfile
 import time
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any, Callable, Iterator, Sequence
+from typing import Any
 
 from s2i.errors import OutputError
 from s2i.io.lifetime import boot_id, process_start
@@ -101,15 +102,19 @@ def foreign_refusal(folder: Path, known: Callable[[str], bool] | None = None) ->
     it holds entries s2i did not write, which replacing it would delete."""
     extra = foreign_entries(folder, known)
     if extra is None:
-        return (f"has no list of the files s2i wrote in it ({MANIFEST}; an older s2i wrote it), so s2i cannot "
-                "tell whether it holds files of yours; remove it yourself or choose another output path")
+        return (
+            f"has no list of the files s2i wrote in it ({MANIFEST}; an older s2i wrote it), so s2i cannot "
+            "tell whether it holds files of yours; remove it yourself or choose another output path"
+        )
     if not extra:
         return None
     # Name files, not the folders around them; a folder only where it is empty of files.
     files = [e for e in extra if (folder / e).is_symlink() or not (folder / e).is_dir()] or extra
     more = f" and {len(files) - 1} other entr{'y' if len(files) == 2 else 'ies'}" if len(files) > 1 else ""
-    return (f"holds {files[0]}{more} that s2i did not write, which replacing it would delete; move "
-            f"{'it' if not more else 'them'} out of {folder} or choose another output path")
+    return (
+        f"holds {files[0]}{more} that s2i did not write, which replacing it would delete; move "
+        f"{'it' if not more else 'them'} out of {folder} or choose another output path"
+    )
 
 
 def check_output_path(
@@ -169,8 +174,9 @@ def check_output_path(
     return out
 
 
-def _check_refusal(out: Path, directory: bool, owned: Callable[[Path], bool] | None,
-                   refuse: Callable[[Path], str | None] | None) -> None:
+def _check_refusal(
+    out: Path, directory: bool, owned: Callable[[Path], bool] | None, refuse: Callable[[Path], str | None] | None
+) -> None:
     """Raise OutputError with ``refuse``'s reason where the existing ``out`` is s2i's own output
     (of the expected kind) that must still not be replaced."""
     if refuse is None or out.is_symlink() or out.is_dir() != directory or (owned is not None and not owned(out)):
@@ -267,7 +273,9 @@ def output_lock(out: Path) -> Iterator[Path]:
         try:
             fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
         except OSError as exc:
-            raise OutputError(f"cannot create the lock file {lock}: {exc.strerror}; choose another output path") from exc
+            raise OutputError(
+                f"cannot create the lock file {lock}: {exc.strerror}; choose another output path"
+            ) from exc
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -408,8 +416,10 @@ def write_failure(exc: OSError) -> str:
     why: dict[int | None, str] = {
         errno.ENOSPC: "no space left on its disk; free space there or choose an output on another disk with -o",
         errno.EDQUOT: "the disk quota is used up; free space or choose an output elsewhere with -o",
-        errno.EFBIG: ("a file grew past the largest size allowed (the shell's ulimit -f, or the filesystem's "
-                      "maximum file size); raise the limit or choose an output on another filesystem with -o"),
+        errno.EFBIG: (
+            "a file grew past the largest size allowed (the shell's ulimit -f, or the filesystem's "
+            "maximum file size); raise the limit or choose an output on another filesystem with -o"
+        ),
         errno.EROFS: "its filesystem is read-only; choose an output elsewhere with -o",
     }
     return f"{exc.strerror or exc} ({why.get(exc.errno, 'choose another output path')})"

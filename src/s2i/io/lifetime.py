@@ -105,8 +105,11 @@ class Reaper:
         self._told: set[int] = set()
         try:
             self._proc = subprocess.Popen(
-                [sys.executable, "-I", "-S", "-c", _REAPER], stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL, close_fds=True,
+                [sys.executable, "-I", "-S", "-c", _REAPER],
+                stdin=subprocess.PIPE,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+                close_fds=True,
             )
         except OSError:  # no reaper: the workers still end by themselves, once set up
             self._proc = None
@@ -142,7 +145,7 @@ class Reaper:
             proc.kill()
             proc.wait()
 
-    def __enter__(self) -> "Reaper":
+    def __enter__(self) -> Reaper:
         return self
 
     def __exit__(self, *exc: object) -> None:

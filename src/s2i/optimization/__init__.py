@@ -14,6 +14,15 @@ from s2i.optimization.relabel import (
 )
 
 __all__ = [
-    "RELABEL_MODES", "OptimizationConfig", "greedy_waypoints", "guess_action_type", "optimize_episode", "relabel_actions",
-    "relabel_actions_speed", "relabel_segment", "relabel_sources", "resequenced", "to_absolute_actions",
+    "RELABEL_MODES",
+    "OptimizationConfig",
+    "greedy_waypoints",
+    "guess_action_type",
+    "optimize_episode",
+    "relabel_actions",
+    "relabel_actions_speed",
+    "relabel_segment",
+    "relabel_sources",
+    "resequenced",
+    "to_absolute_actions",
 ]

@@ -49,8 +49,9 @@ docs/results.md, "Policy benchmark, decisive grid: the account by component"):
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, ClassVar, Mapping
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -58,7 +59,6 @@ from s2i.episode import Episode
 from s2i.errors import ConfigError, DataError
 from s2i.optimization import rotations as rot
 from s2i.optimization.greedy import greedy_waypoints, relabel_sources
-
 
 #: Accepted range of pos_scale / rot_scale (units per full-scale action).
 MIN_SCALE, MAX_SCALE = 1e-6, 1e3
@@ -208,7 +208,10 @@ def relabel_actions(
 
 
 def commanded_targets(
-    actions: np.ndarray, eef_pos: np.ndarray, eef_quat: np.ndarray | None, config: OptimizationConfig = OptimizationConfig()
+    actions: np.ndarray,
+    eef_pos: np.ndarray,
+    eef_quat: np.ndarray | None,
+    config: OptimizationConfig = OptimizationConfig(),
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """The absolute targets that relative actions command: ``p* = p + s_p a[pos]``, ``R* = exp(s_r a[rot]) R``.
 

@@ -26,8 +26,10 @@ def render(run: Run, max_paths: int = 12, seed: int = 0) -> str:
 
     demos = run.demos
     sections = [html.summary_section(run.summary)]
-    parts = ["<h2>Segments per demo</h2>",
-             '<p class="muted">each bar is a demo in time; segments colored by their label</p>']
+    parts = [
+        "<h2>Segments per demo</h2>",
+        '<p class="muted">each bar is a demo in time; segments colored by their label</p>',
+    ]
     if demos:
         for i in range(0, len(demos), TIMELINE_ROWS):
             parts.append(html.img(figures.timeline(demos[i : i + TIMELINE_ROWS]), f"segment timeline, demos {i + 1}+"))
@@ -36,9 +38,11 @@ def render(run: Run, max_paths: int = 12, seed: int = 0) -> str:
     sections.append("".join(parts))
 
     lows = list(low_segments(run, max_paths))
-    parts = ["<h2>Low-quality segments: end-effector paths</h2>",
-             '<p class="muted">grey: every step of the segment as recorded; red: the steps kept on the optimized '
-             "path (their actions are relabeled to follow it)</p>"]
+    parts = [
+        "<h2>Low-quality segments: end-effector paths</h2>",
+        '<p class="muted">grey: every step of the segment as recorded; red: the steps kept on the optimized '
+        "path (their actions are relabeled to follow it)</p>",
+    ]
     if lows:
         parts.append(html.img(figures.paths(lows), "end-effector paths of low-quality segments"))
     else:
@@ -47,8 +51,10 @@ def render(run: Run, max_paths: int = 12, seed: int = 0) -> str:
 
     if run.representations is not None and len(run.representations.z):
         quality = {(d["name"], i): int(s["quality"]) for d in demos for i, s in enumerate(d["segments"])}
-        sections.append("<h2>Segment representations</h2>"
-                        + html.img(figures.tsne(run.representations, quality, seed=seed), "t-SNE of segment representations"))
+        sections.append(
+            "<h2>Segment representations</h2>"
+            + html.img(figures.tsne(run.representations, quality, seed=seed), "t-SNE of segment representations")
+        )
 
     labels = dataset_labels(run)
     scores = {d["name"]: float("nan") if d.get("demo_score") is None else float(d["demo_score"]) for d in demos}

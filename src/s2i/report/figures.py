@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import io
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -67,8 +67,15 @@ def timeline(demos: Sequence[dict]) -> bytes:
     ax.set_xlim(0, max([d["length"] for d in demos] + [1]))
     ax.set_xlabel("step")
     handles = [_patch(COLORS[q], QUALITY_NAMES[q]) for q in (HIGH, LOW, -1)]
-    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, 1.0), ncol=3, frameon=False,
-              fontsize=8, borderaxespad=-1.6)
+    ax.legend(
+        handles=handles,
+        loc="upper center",
+        bbox_to_anchor=(0.5, 1.0),
+        ncol=3,
+        frameon=False,
+        fontsize=8,
+        borderaxespad=-1.6,
+    )
     ax.spines[["top", "right"]].set_visible(False)
     fig.tight_layout()
     return png(fig)
@@ -92,8 +99,11 @@ def paths(segments: Sequence[LowSegment], columns: int = 3) -> bytes:
         ax.plot(q[:, 0], q[:, 1], q[:, 2], color=COLORS[LOW], lw=2.0, marker="o", ms=4, label="after (kept steps)")
         ax.scatter(*p[0], color="black", s=20, marker="^", label="start")
         score = "" if np.isnan(seg.score) else f", score {seg.score:.2f}"
-        ax.set_title(f"{plain(seg.demo)} seg {seg.index} [{seg.start}, {seg.stop}){score}\n"
-                     f"{int(seg.kept.sum())}/{len(seg.kept)} steps kept", fontsize=8)
+        ax.set_title(
+            f"{plain(seg.demo)} seg {seg.index} [{seg.start}, {seg.stop}){score}\n"
+            f"{int(seg.kept.sum())}/{len(seg.kept)} steps kept",
+            fontsize=8,
+        )
         ax.tick_params(labelsize=6)
         # True proportions: a detour that looks small must be small.
         ext = np.ptp(p, axis=0)
@@ -105,8 +115,9 @@ def paths(segments: Sequence[LowSegment], columns: int = 3) -> bytes:
     return png(fig)
 
 
-def tsne(reps: Representations, mixed_quality: dict[tuple[str, int], int], seed: int = 0,
-         max_per_kind: int = 400) -> bytes:
+def tsne(
+    reps: Representations, mixed_quality: dict[tuple[str, int], int], seed: int = 0, max_per_kind: int = 400
+) -> bytes:
     """2-D t-SNE of segment representations: expert, positive, negative and mixed segments.
 
     Args:
@@ -125,7 +136,9 @@ def tsne(reps: Representations, mixed_quality: dict[tuple[str, int], int], seed:
     idx = []
     for g in KIND_STYLE:
         members = np.flatnonzero(groups == g)
-        idx.append(members if len(members) <= max_per_kind else np.sort(rng.choice(members, max_per_kind, replace=False)))
+        idx.append(
+            members if len(members) <= max_per_kind else np.sort(rng.choice(members, max_per_kind, replace=False))
+        )
     sel = np.concatenate(idx)
     z = reps.z[sel].astype(np.float64)
     fig = _figure(8, 6.5)
@@ -141,8 +154,17 @@ def tsne(reps: Representations, mixed_quality: dict[tuple[str, int], int], seed:
         for g, (label, color, marker, size, zorder) in KIND_STYLE.items():
             m = groups[sel] == g
             if m.any():
-                ax.scatter(xy[m, 0], xy[m, 1], s=size, c=color, marker=marker, label=f"{label} ({int(m.sum())})",
-                           zorder=zorder, alpha=0.85, linewidths=0.8 if marker == "x" else 0)
+                ax.scatter(
+                    xy[m, 0],
+                    xy[m, 1],
+                    s=size,
+                    c=color,
+                    marker=marker,
+                    label=f"{label} ({int(m.sum())})",
+                    zorder=zorder,
+                    alpha=0.85,
+                    linewidths=0.8 if marker == "x" else 0,
+                )
         ax.legend(fontsize=8, markerscale=1.5, loc="best")
     else:
         ax.text(0.5, 0.5, "too few representations for t-SNE", ha="center", va="center", transform=ax.transAxes)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import base64
 import json
 import math
+from collections.abc import Sequence
 from html import escape
-from typing import Sequence
 
 from s2i.report.agreement import Agreement
 
@@ -45,8 +45,12 @@ def kv_table(rows: Sequence[tuple[str, object]], style: str = "") -> str:
 
 def summary_section(summary: dict) -> str:
     counts = summary.get("counts", {})
-    rows = [("input", summary.get("input")), ("output", summary.get("output")), ("format", summary.get("format")),
-            ("expert", summary.get("expert"))]
+    rows = [
+        ("input", summary.get("input")),
+        ("output", summary.get("output")),
+        ("format", summary.get("format")),
+        ("expert", summary.get("expert")),
+    ]
     rows += [(f"{k}", v) for k, v in counts.items()]
     rows += [("high share (segments)", summary.get("high_share")), ("utilization", summary.get("utilization"))]
     timings = summary.get("timings_s", {})
@@ -63,17 +67,23 @@ def summary_section(summary: dict) -> str:
 def demo_table(demos: Sequence[dict], labels: dict[str, str], agree: Agreement | None, threshold: float = 0.5) -> str:
     """Per-demo scores beside the dataset's own labels, with their agreement."""
     has_labels = bool(labels)
-    head = ["demo", "length", "segments", "high", "low", "demo score", "s2i label"] + (["dataset label"] if has_labels else [])
+    head = ["demo", "length", "segments", "high", "low", "demo score", "s2i label"] + (
+        ["dataset label"] if has_labels else []
+    )
     out = ["<h2>Demos</h2>"]
     if agree is not None:
         means = ", ".join(f"{k} {v:.3f}" for k, v in agree.mean_score.items())
-        out.append(kv_table([
-            ("demos with a dataset label", agree.n),
-            ("Spearman (score vs better > okay > worse)", agree.spearman),
-            ("AUC (better outscores worse)", agree.auc),
-            (f"accuracy (score >= {threshold} means better; okay left out)", agree.accuracy),
-            ("mean demo score per label", means),
-        ]))
+        out.append(
+            kv_table(
+                [
+                    ("demos with a dataset label", agree.n),
+                    ("Spearman (score vs better > okay > worse)", agree.spearman),
+                    ("AUC (better outscores worse)", agree.auc),
+                    (f"accuracy (score >= {threshold} means better; okay left out)", agree.accuracy),
+                    ("mean demo score per label", means),
+                ]
+            )
+        )
     elif has_labels:
         out.append('<p class="muted">too few labeled demos to measure agreement</p>')
     else:
@@ -86,8 +96,15 @@ def demo_table(demos: Sequence[dict], labels: dict[str, str], agree: Agreement |
         score = d.get("demo_score")
         score = float("nan") if score is None else float(score)
         label = "&mdash;" if math.isnan(score) else ("high" if score >= threshold else "low")
-        cells = [f'<td class="l">{escape(d["name"])}</td>', f"<td>{d['length']}</td>", f"<td>{len(segs)}</td>",
-                 f"<td>{high}</td>", f"<td>{low}</td>", f"<td>{fmt(score)}</td>", f'<td class="{label}">{label}</td>']
+        cells = [
+            f'<td class="l">{escape(d["name"])}</td>',
+            f"<td>{d['length']}</td>",
+            f"<td>{len(segs)}</td>",
+            f"<td>{high}</td>",
+            f"<td>{low}</td>",
+            f"<td>{fmt(score)}</td>",
+            f'<td class="{label}">{label}</td>',
+        ]
         if has_labels:
             cells.append(f'<td class="l">{escape(labels.get(d["name"], "")) or "&mdash;"}</td>')
         rows.append("<tr>" + "".join(cells) + "</tr>")

@@ -17,9 +17,9 @@ whose output dataset was moved still gets a report of its scores.
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
@@ -159,8 +159,12 @@ def low_segments(run: Run, max_segments: int = 12) -> Iterator[LowSegment]:
     Demos are read one at a time, and only those holding a chosen segment.
     """
     chosen: dict[str, list[tuple[int, dict]]] = {}
-    lows = [(s.get("score", np.nan), d["name"], i, s) for d in run.demos
-            for i, s in enumerate(d["segments"]) if s["quality"] == LOW]
+    lows = [
+        (s.get("score", np.nan), d["name"], i, s)
+        for d in run.demos
+        for i, s in enumerate(d["segments"])
+        if s["quality"] == LOW
+    ]
     lows.sort(key=lambda x: (np.inf if x[0] is None or np.isnan(x[0]) else x[0], x[1], x[2]))
     for _, name, i, seg in lows[:max_segments]:
         chosen.setdefault(name, []).append((i, seg))
@@ -181,8 +185,9 @@ def low_segments(run: Run, max_segments: int = 12) -> Iterator[LowSegment]:
             for i, seg in chosen[name]:
                 s, e = int(seg["start"]), int(seg["stop"])
                 score = seg.get("score")
-                yield LowSegment(name, i, s, e, float("nan") if score is None else float(score),
-                                 ep.eef_pos[s:e], kept[s:e])
+                yield LowSegment(
+                    name, i, s, e, float("nan") if score is None else float(score), ep.eef_pos[s:e], kept[s:e]
+                )
 
 
 def dataset_labels(run: Run) -> dict[str, str]:
@@ -199,5 +204,15 @@ def dataset_labels(run: Run) -> dict[str, str]:
     return labels
 
 
-__all__ = ["Run", "Representations", "LowSegment", "load_run", "load_summary", "load_representations",
-           "open_output", "low_segments", "dataset_labels", "LABEL_RANKS"]
+__all__ = [
+    "Run",
+    "Representations",
+    "LowSegment",
+    "load_run",
+    "load_summary",
+    "load_representations",
+    "open_output",
+    "low_segments",
+    "dataset_labels",
+    "LABEL_RANKS",
+]

@@ -37,9 +37,14 @@ def create_app(session: ReviewSession):
 
     def state() -> dict:
         queue = session.queue()
-        return {"current": session.context(queue[0]) if queue else None, "left": len(queue),
-                "answered": len(session.labels), "can_undo": bool(session.history),
-                "refit": session.refit_command(), "images": bool(session.image_keys())}
+        return {
+            "current": session.context(queue[0]) if queue else None,
+            "left": len(queue),
+            "answered": len(session.labels),
+            "can_undo": bool(session.history),
+            "refit": session.refit_command(),
+            "images": bool(session.image_keys()),
+        }
 
     @app.errorhandler(DataError)
     def refused(exc):

@@ -35,10 +35,21 @@ def run_segments(run_dir: Path) -> list[dict]:
     except FileNotFoundError:
         raise DataError(f"{run_dir} has no summary.json; give the run folder of a finished `s2i run`") from None
     except (ValueError, KeyError) as exc:
-        raise DataError(f"{path} is not an s2i run summary ({exc}); give the run folder of a finished `s2i run`") from None
-    return [{"demo": d["name"], "start": int(s["start"]), "end": int(s["stop"]), "score": float(s["score"]),
-             "quality": int(s["quality"]), "index": i}
-            for d in demos for i, s in enumerate(d["segments"])]
+        raise DataError(
+            f"{path} is not an s2i run summary ({exc}); give the run folder of a finished `s2i run`"
+        ) from None
+    return [
+        {
+            "demo": d["name"],
+            "start": int(s["start"]),
+            "end": int(s["stop"]),
+            "score": float(s["score"]),
+            "quality": int(s["quality"]),
+            "index": i,
+        }
+        for d in demos
+        for i, s in enumerate(d["segments"])
+    ]
 
 
 def next_queries(run_dir: Path | str, n: int) -> list[dict]:
@@ -75,9 +86,16 @@ def next_queries(run_dir: Path | str, n: int) -> list[dict]:
     out = []
     for i, d, m in zip(picks, dist, dens):
         s = segs[i]
-        out.append({"demo": s["demo"], "start": s["start"], "end": s["end"], "score": s["score"],
-                    "reason": f"far from every reference and label (distance {d:.2f}), and like {m:.1f} other "
-                              "segments (density)"})
+        out.append(
+            {
+                "demo": s["demo"],
+                "start": s["start"],
+                "end": s["end"],
+                "score": s["score"],
+                "reason": f"far from every reference and label (distance {d:.2f}), and like {m:.1f} other "
+                "segments (density)",
+            }
+        )
     return out
 
 

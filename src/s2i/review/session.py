@@ -55,8 +55,10 @@ class ReviewSession:
     def __init__(self, run_dir: Path | str) -> None:
         self.run_dir = Path(run_dir)
         if not (self.run_dir / "summary.json").is_file():
-            raise DataError(f"{self.run_dir} is not a finished run folder (no summary.json); give the <OUT stem>_s2i/ "
-                            "folder that `s2i run` wrote")
+            raise DataError(
+                f"{self.run_dir} is not a finished run folder (no summary.json); give the <OUT stem>_s2i/ "
+                "folder that `s2i run` wrote"
+            )
         if not (self.run_dir / QUERIES_FILE).is_file():
             write_queries(self.run_dir, next_queries(self.run_dir, DEFAULT_QUERIES))
         self.queries = json.loads((self.run_dir / QUERIES_FILE).read_text())["queries"]
@@ -130,17 +132,27 @@ class ReviewSession:
         run = self._config.get("run", {})
         out = Path(str(run.get("out", "OUT.hdf5")))
         nxt = out.with_name(f"{out.stem}_next{out.suffix}")
-        return (f"s2i run --config {self.run_dir / 'config.toml'} --labels {self.run_dir / LABELS_FILE} "
-                f"-o {nxt} --queries {len(self.queries)}")
+        return (
+            f"s2i run --config {self.run_dir / 'config.toml'} --labels {self.run_dir / LABELS_FILE} "
+            f"-o {nxt} --queries {len(self.queries)}"
+        )
 
     def context(self, query: int) -> dict:
         """Where query ``query`` lies in its demo, and its vote."""
         q = self._query(query)
         mine = [s for s in self.segments if s["demo"] == q["demo"]]
         index = next((s["index"] for s in mine if s["start"] == q["start"] and s["end"] == q["end"]), None)
-        return {"id": query, "demo": q["demo"], "start": q["start"], "end": q["end"], "score": q["score"],
-                "reason": q["reason"], "segment": index, "segments": len(mine),
-                "demo_length": max((s["end"] for s in mine), default=q["end"])}
+        return {
+            "id": query,
+            "demo": q["demo"],
+            "start": q["start"],
+            "end": q["end"],
+            "score": q["score"],
+            "reason": q["reason"],
+            "segment": index,
+            "segments": len(mine),
+            "demo_length": max((s["end"] for s in mine), default=q["end"]),
+        }
 
     def episode(self, which: str, name: str) -> Episode:
         """A demo of the run's mixed (``which`` = ``mixed``) or expert dataset, read once."""
@@ -150,10 +162,15 @@ class ReviewSession:
             path = run.get("expert") if which == "expert" and run.get("expert") else run.get("mixed")
             if path is None:
                 raise DataError(f"{self.run_dir}/config.toml does not name the run's datasets; rerun `s2i run`")
-            keymap = KeyMap(eef_pos=keys.get("eef_pos", "robot0_eef_pos"), eef_quat=keys.get("eef_quat") or None,
-                            gripper=keys.get("gripper") or None, images=tuple(keys.get("images", ())))
-            with open_dataset(Path(path), run.get("format") if which == "mixed" or not run.get("expert") else None,
-                              keymap) as reader:
+            keymap = KeyMap(
+                eef_pos=keys.get("eef_pos", "robot0_eef_pos"),
+                eef_quat=keys.get("eef_quat") or None,
+                gripper=keys.get("gripper") or None,
+                images=tuple(keys.get("images", ())),
+            )
+            with open_dataset(
+                Path(path), run.get("format") if which == "mixed" or not run.get("expert") else None, keymap
+            ) as reader:
                 self._episodes[key] = reader.load(name)
         return self._episodes[key]
 

@@ -10,6 +10,10 @@ from s2i.segmentation.keyframes import (
 )
 
 __all__ = [
-    "SegmentationConfig", "gripper_keyframes", "merge_keyframes", "segment_episode", "segments_of",
+    "SegmentationConfig",
+    "gripper_keyframes",
+    "merge_keyframes",
+    "segment_episode",
+    "segments_of",
     "velocity_keyframes",
 ]

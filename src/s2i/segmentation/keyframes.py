@@ -78,7 +78,9 @@ class SegmentationConfig:
                 raise ConfigError(f"{name} must be a finite number >= 0, got {v}")
 
 
-def gripper_keyframes(actions: np.ndarray | None, gripper_qpos: np.ndarray | None, config: SegmentationConfig) -> np.ndarray:
+def gripper_keyframes(
+    actions: np.ndarray | None, gripper_qpos: np.ndarray | None, config: SegmentationConfig
+) -> np.ndarray:
     """Steps where the gripper command or state flips.
 
     Args:
@@ -145,8 +147,9 @@ def velocity_keyframes(eef_pos: np.ndarray, config: SegmentationConfig) -> np.nd
     return ((starts + stops) // 2)[long_enough].astype(np.int64)
 
 
-def merge_keyframes(keyframes: np.ndarray, length: int, min_gap: int, min_length: int,
-                    secondary: np.ndarray | None = None) -> np.ndarray:
+def merge_keyframes(
+    keyframes: np.ndarray, length: int, min_gap: int, min_length: int, secondary: np.ndarray | None = None
+) -> np.ndarray:
     """Turn raw keyframes into boundaries ``(S+1,)``: merged, away from the ends, sorted.
 
     Keyframes are merged greedily in time: a keyframe closer than ``min_gap`` (or ``min_length``)

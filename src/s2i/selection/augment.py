@@ -24,8 +24,8 @@ and is deterministic given it.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -41,7 +41,7 @@ class Scale:
     length: float
 
     @classmethod
-    def of(cls, frame: RenderFrame, noise_scale: float = 1.0) -> "Scale":
+    def of(cls, frame: RenderFrame, noise_scale: float = 1.0) -> Scale:
         return cls(frame.ref_step * noise_scale, frame.ref_length * noise_scale)
 
 
@@ -131,7 +131,9 @@ def _hold(row: np.ndarray, positions: np.ndarray) -> np.ndarray:
 # Positives
 
 
-def positive_view(points: np.ndarray, rng: np.random.Generator, config: SelectionConfig, frame: RenderFrame) -> np.ndarray:
+def positive_view(
+    points: np.ndarray, rng: np.random.Generator, config: SelectionConfig, frame: RenderFrame
+) -> np.ndarray:
     """The path as seen from a nearby perspective (one positive).
 
     Args:
@@ -398,8 +400,9 @@ def split_budget(total: int, parts: int) -> np.ndarray:
     return base
 
 
-def augment(paths: list[np.ndarray], demo_of: np.ndarray, config: SelectionConfig, frame: RenderFrame,
-            rng: np.random.Generator) -> list[Sample]:
+def augment(
+    paths: list[np.ndarray], demo_of: np.ndarray, config: SelectionConfig, frame: RenderFrame, rng: np.random.Generator
+) -> list[Sample]:
     """The labeled training set: the experts, then their positives and negatives.
 
     Each demo's ``n_positive_per_demo`` / ``n_negative_per_demo`` are split evenly over its
@@ -433,8 +436,16 @@ def augment(paths: list[np.ndarray], demo_of: np.ndarray, config: SelectionConfi
         for j in range(neg_n[i]):
             if j < n_mis:
                 # The path itself stays clean (seen from a nearby view): only the end is wrong.
-                samples.append(Sample(positive_view(p, rng, config, frame), i, int(rng.choice(others)), False,
-                                      "negative", ("mismatch",)))
+                samples.append(
+                    Sample(
+                        positive_view(p, rng, config, frame),
+                        i,
+                        int(rng.choice(others)),
+                        False,
+                        "negative",
+                        ("mismatch",),
+                    )
+                )
             else:
                 # Noise on a moved copy: positives and negatives share the viewpoint distribution,
                 # so the only thing that separates them is the noise (no shortcut via position).

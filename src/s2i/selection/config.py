@@ -10,19 +10,28 @@ far more on a CPU (docs/log/selection.md, "2026-12-13, Segment selection").
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Mapping
+from typing import Any, ClassVar
 
 import numpy as np
 
-from s2i.removed import without_removed
 from s2i.errors import ConfigError
+from s2i.removed import without_removed
 
 BACKBONES = ("small", "resnet18", "resnet50")
 VIEWS = ("top", "front", "side")
 NOISE_KINDS = (
-    "point_noise", "jitter_burst", "loop", "detour", "hesitation", "overshoot", "wobble", "uneven_speed",
-    "gripper_flicker", "truncate",
+    "point_noise",
+    "jitter_burst",
+    "loop",
+    "detour",
+    "hesitation",
+    "overshoot",
+    "wobble",
+    "uneven_speed",
+    "gripper_flicker",
+    "truncate",
 )
 COLOR_MODES = ("feature", "gradient", "solid")
 PACES = ("expert", "own")
@@ -48,11 +57,15 @@ def _normalize_calibration(value: Any) -> tuple[tuple[str, tuple, tuple], ...]:
     """
     if value is None:
         return ()
-    items = value.items() if isinstance(value, Mapping) else [(v[0], {"K": v[1], "world_to_camera": v[2]}) for v in value]
+    items = (
+        value.items() if isinstance(value, Mapping) else [(v[0], {"K": v[1], "world_to_camera": v[2]}) for v in value]
+    )
     out = []
     for key, spec in items:
         if not isinstance(spec, Mapping) or "K" not in spec:
-            raise ConfigError(f"camera_calibration[{key!r}] must be a mapping with 'K' and 'world_to_camera' or 'camera_pose'")
+            raise ConfigError(
+                f"camera_calibration[{key!r}] must be a mapping with 'K' and 'world_to_camera' or 'camera_pose'"
+            )
         k = _as_matrix(spec["K"], (3, 3), f"camera_calibration[{key!r}]['K']")
         if "world_to_camera" in spec:
             t = _as_matrix(spec["world_to_camera"], (4, 4), f"camera_calibration[{key!r}]['world_to_camera']")
@@ -60,7 +73,9 @@ def _normalize_calibration(value: Any) -> tuple[tuple[str, tuple, tuple], ...]:
             pose = np.asarray(_as_matrix(spec["camera_pose"], (4, 4), f"camera_calibration[{key!r}]['camera_pose']"))
             t = _as_matrix(np.linalg.inv(pose), (4, 4), "inverted camera_pose")
         else:
-            raise ConfigError(f"camera_calibration[{key!r}] needs 'world_to_camera' (4x4) or 'camera_pose' (4x4, camera-to-world)")
+            raise ConfigError(
+                f"camera_calibration[{key!r}] needs 'world_to_camera' (4x4) or 'camera_pose' (4x4, camera-to-world)"
+            )
         out.append((str(key), k, t))
     return tuple(sorted(out))
 
@@ -247,7 +262,11 @@ class SelectionConfig:
     # reads as today's configuration; at any other value it describes a model this version
     # cannot make.
     REMOVED: ClassVar[Mapping[str, Any]] = {
-        "pace_warp": 0.0, "positive_crop": 1.0, "style_bow": 0.0, "style_profile": 0.0, "start_shift": 0.0,
+        "pace_warp": 0.0,
+        "positive_crop": 1.0,
+        "style_bow": 0.0,
+        "style_profile": 0.0,
+        "start_shift": 0.0,
     }
 
     def __post_init__(self) -> None:
@@ -267,7 +286,11 @@ class SelectionConfig:
 
         for name in ("embedding_dim", "k", "epochs", "batch_size", "image_size", "max_compose", "train_threads"):
             positive_int(name)
-        if not isinstance(self.label_views, (int, np.integer)) or isinstance(self.label_views, bool) or self.label_views < 0:
+        if (
+            not isinstance(self.label_views, (int, np.integer))
+            or isinstance(self.label_views, bool)
+            or self.label_views < 0
+        ):
             raise ConfigError(f"label_views must be an integer >= 0, got {self.label_views!r}")
         # Both classes are needed: without positives (or negatives) the kNN vote can only say one label.
         for name in ("n_positive_per_demo", "n_negative_per_demo"):
@@ -278,8 +301,16 @@ class SelectionConfig:
             raise ConfigError(f"embedding_dim must be even (half per branch), got {self.embedding_dim}")
         if self.batch_size < 2:
             raise ConfigError("batch_size must be >= 2: the contrastive loss needs pairs")
-        for name in ("delta_c", "lr", "temperature", "line_width", "noise_scale", "momentum", "weight_decay",
-                     "smoothness_weight"):
+        for name in (
+            "delta_c",
+            "lr",
+            "temperature",
+            "line_width",
+            "noise_scale",
+            "momentum",
+            "weight_decay",
+            "smoothness_weight",
+        ):
             if not np.isfinite(getattr(self, name)):
                 raise ConfigError(f"{name} must be a finite number, got {getattr(self, name)}")
         if not 0.0 <= self.delta_c <= 1.0:
@@ -287,14 +318,27 @@ class SelectionConfig:
         for name in ("lr", "temperature", "line_width", "noise_scale"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("momentum", "weight_decay", "workspace_margin", "chord_rotation_deg", "view_rotation_deg",
-                     "view_shift", "time_scale", "view_scale", "smoothness_weight"):
+        for name in (
+            "momentum",
+            "weight_decay",
+            "workspace_margin",
+            "chord_rotation_deg",
+            "view_rotation_deg",
+            "view_shift",
+            "time_scale",
+            "view_scale",
+            "smoothness_weight",
+        ):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.self_training is not None and not (
-                isinstance(self.self_training, (int, float, np.floating)) and not isinstance(self.self_training, bool)
-                and 0.0 < self.self_training <= 1.0):
-            raise ConfigError(f"self_training must be None (off) or a score threshold in (0, 1], got {self.self_training!r}")
+            isinstance(self.self_training, (int, float, np.floating))
+            and not isinstance(self.self_training, bool)
+            and 0.0 < self.self_training <= 1.0
+        ):
+            raise ConfigError(
+                f"self_training must be None (off) or a score threshold in (0, 1], got {self.self_training!r}"
+            )
         for name in ("time_scale", "view_scale"):
             if getattr(self, name) >= 0.9:
                 raise ConfigError(f"{name} must be < 0.9, got {getattr(self, name)}")
@@ -319,8 +363,11 @@ class SelectionConfig:
             raise ConfigError(f"views must be distinct names among {', '.join(VIEWS)}; got {self.views!r}")
         if self.virtual_camera not in ("orthographic", "pinhole"):
             raise ConfigError(f"virtual_camera must be 'orthographic' or 'pinhole', got {self.virtual_camera!r}")
-        if not isinstance(self.context_length, (int, np.integer)) or isinstance(self.context_length, bool) \
-                or self.context_length < 0:
+        if (
+            not isinstance(self.context_length, (int, np.integer))
+            or isinstance(self.context_length, bool)
+            or self.context_length < 0
+        ):
             raise ConfigError(f"context_length must be an integer >= 0, got {self.context_length!r}")
         if self.path_frame not in PATH_FRAMES:
             raise ConfigError(f"path_frame must be one of {', '.join(PATH_FRAMES)}; got {self.path_frame!r}")
@@ -335,9 +382,13 @@ class SelectionConfig:
             raise ConfigError(f"camera_calibration names {unknown} which are not in image_keys {self.image_keys!r}")
         bad = [n for n in self.noise_kinds if n not in NOISE_KINDS]
         if bad or not self.noise_kinds:
-            raise ConfigError(f"noise_kinds must be a non-empty subset of {', '.join(NOISE_KINDS)}; got {self.noise_kinds!r}")
+            raise ConfigError(
+                f"noise_kinds must be a non-empty subset of {', '.join(NOISE_KINDS)}; got {self.noise_kinds!r}"
+            )
         if self.n_negative_per_demo > 0 and self.max_compose > len(self.noise_kinds):
-            raise ConfigError(f"max_compose ({self.max_compose}) exceeds the number of noise kinds ({len(self.noise_kinds)})")
+            raise ConfigError(
+                f"max_compose ({self.max_compose}) exceeds the number of noise kinds ({len(self.noise_kinds)})"
+            )
 
     @property
     def state_based(self) -> bool:
@@ -354,14 +405,16 @@ class SelectionConfig:
     def to_dict(self) -> dict[str, Any]:
         """Plain-Python form (lists, floats, strings) for checkpoints; ``from_dict`` inverts it."""
         out = dataclasses.asdict(self)
-        out["camera_calibration"] = [[key, [list(r) for r in k], [list(r) for r in t]] for key, k, t in self.camera_calibration]
+        out["camera_calibration"] = [
+            [key, [list(r) for r in k], [list(r) for r in t]] for key, k, t in self.camera_calibration
+        ]
         return out
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> "SelectionConfig":
+    def from_dict(cls, data: Mapping[str, Any]) -> SelectionConfig:
         return cls(**without_removed(cls, data, "selection"))
 
-    def differences(self, other: "SelectionConfig") -> list[str]:
+    def differences(self, other: SelectionConfig) -> list[str]:
         """Human-readable ``name: mine != theirs`` for each option that differs."""
         return [
             f"{f.name}: {getattr(self, f.name)!r} != {getattr(other, f.name)!r}"

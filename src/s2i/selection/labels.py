@@ -16,9 +16,9 @@ segment joins the expert segments as a reference, a ``low`` one joins as a real 
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -46,16 +46,22 @@ class Label:
     quality: int
 
     def to_dict(self) -> dict:
-        return {"demo": self.demo, "start": self.start, "end": self.end,
-                "quality": "high" if self.quality == HIGH else "low"}
+        return {
+            "demo": self.demo,
+            "start": self.start,
+            "end": self.end,
+            "quality": "high" if self.quality == HIGH else "low",
+        }
 
 
 def parse_labels(data: object, where: str) -> list[Label]:
     """Labels from a labels file's parsed JSON; one error naming the entry for anything wrong in
     it, and for two entries of one demo whose ranges overlap with different qualities."""
     if not isinstance(data, dict) or not isinstance(data.get("labels"), list):
-        raise DataError(f'{where}: a labels file is {{"labels": [{{"demo": ..., "start": ..., "end": ..., '
-                        '"quality": "high" | "low"}, ...]}}')
+        raise DataError(
+            f'{where}: a labels file is {{"labels": [{{"demo": ..., "start": ..., "end": ..., '
+            '"quality": "high" | "low"}, ...]}}'
+        )
     out = []
     for i, e in enumerate(data["labels"]):
         at = f"{where}: labels[{i}]"
@@ -75,9 +81,11 @@ def parse_labels(data: object, where: str) -> list[Label]:
         for j in range(i + 1, len(out)):
             b = out[j]
             if a.demo == b.demo and a.quality != b.quality and a.start < b.end and b.start < a.end:
-                raise DataError(f"{where}: labels[{i}] and labels[{j}] contradict each other: steps "
-                                f"[{max(a.start, b.start)}, {min(a.end, b.end)}) of {a.demo} are both high and low; "
-                                "remove or narrow one of them")
+                raise DataError(
+                    f"{where}: labels[{i}] and labels[{j}] contradict each other: steps "
+                    f"[{max(a.start, b.start)}, {min(a.end, b.end)}) of {a.demo} are both high and low; "
+                    "remove or narrow one of them"
+                )
     return out
 
 
@@ -99,11 +107,14 @@ def check_labels(labels: Iterable[Label], lengths: Mapping[str, int], where: str
     """Refuse a label of a demo the run does not process, or past its demo's end."""
     for i, lab in enumerate(labels):
         if lab.demo not in lengths:
-            raise DataError(f"{where}: labels[{i}] names demo {lab.demo!r}, which this run does not process "
-                            "(a demo of MIXED, inside --demos if given)")
+            raise DataError(
+                f"{where}: labels[{i}] names demo {lab.demo!r}, which this run does not process "
+                "(a demo of MIXED, inside --demos if given)"
+            )
         if lab.end > lengths[lab.demo]:
-            raise DataError(f"{where}: labels[{i}] ends at step {lab.end}, past the end of {lab.demo} "
-                            f"({lengths[lab.demo]} steps)")
+            raise DataError(
+                f"{where}: labels[{i}] ends at step {lab.end}, past the end of {lab.demo} ({lengths[lab.demo]} steps)"
+            )
 
 
 def segment_labels(boundaries: np.ndarray, labels: Sequence[Label]) -> np.ndarray:
@@ -131,5 +142,15 @@ def labels_json(labels: Iterable[Label]) -> str:
     return json.dumps({"labels": [lab.to_dict() for lab in labels]}, indent=1) + "\n"
 
 
-__all__ = ["EVIDENCE_KINDS", "Label", "NEGATIVE_KINDS", "NO_LABEL", "QUALITIES", "check_labels", "labels_json", "parse_labels", "read_labels",
-           "segment_labels"]
+__all__ = [
+    "EVIDENCE_KINDS",
+    "Label",
+    "NEGATIVE_KINDS",
+    "NO_LABEL",
+    "QUALITIES",
+    "check_labels",
+    "labels_json",
+    "parse_labels",
+    "read_labels",
+    "segment_labels",
+]

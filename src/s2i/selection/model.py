@@ -43,7 +43,11 @@ class SmallCNN(nn.Module):
         chans = [in_channels, width, 2 * width, 4 * width, 8 * width]
         layers: list[nn.Module] = []
         for stage, (cin, cout) in enumerate(zip(chans[:-1], chans[1:])):
-            layers += [nn.Conv2d(cin, cout, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True)]
+            layers += [
+                nn.Conv2d(cin, cout, 3, stride=2, padding=1, bias=False),
+                nn.BatchNorm2d(cout),
+                nn.ReLU(inplace=True),
+            ]
             if stage >= 2:
                 layers += [nn.Conv2d(cout, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True)]
         self.body = nn.Sequential(*layers)
@@ -67,13 +71,17 @@ def _resnet(name: str, in_channels: int, weights_path: str | None) -> tuple[nn.M
         try:
             state = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as exc:  # noqa: BLE001 - torch raises several types for a foreign file
-            raise ConfigError(f"pretrained_weights {path} cannot be loaded ({torch_load_reason(exc)}); give a local "
-                              f"torchvision {name} state dict (a file of tensors only)") from None
+            raise ConfigError(
+                f"pretrained_weights {path} cannot be loaded ({torch_load_reason(exc)}); give a local "
+                f"torchvision {name} state dict (a file of tensors only)"
+            ) from None
         state = {k: v for k, v in state.items() if not k.startswith("fc.")}
         missing, unexpected = net.load_state_dict(state, strict=False)
         if unexpected or [m for m in missing if not m.startswith("fc.")]:
-            raise ConfigError(f"pretrained_weights {path} does not fit torchvision's {name}: "
-                              f"missing {missing[:3]}, unexpected {unexpected[:3]}")
+            raise ConfigError(
+                f"pretrained_weights {path} does not fit torchvision's {name}: "
+                f"missing {missing[:3]}, unexpected {unexpected[:3]}"
+            )
     if in_channels != 3:
         old = net.conv1
         conv = nn.Conv2d(in_channels, old.out_channels, old.kernel_size, old.stride, old.padding, bias=False)
@@ -136,8 +144,9 @@ class SegmentEncoder(nn.Module):
         hs = self.start_proj(self.start_net(self._normalize(start)))
         if end is None:
             # Two copies: BatchNorm in training mode needs more than one value per channel.
-            white = torch.full((2, self.end_channels, self.image_size, self.image_size), 255, dtype=torch.uint8,
-                               device=start.device)
+            white = torch.full(
+                (2, self.end_channels, self.image_size, self.image_size), 255, dtype=torch.uint8, device=start.device
+            )
             he = self.end_proj(self.end_net(self._normalize(white)))[:1].expand(hs.shape[0], -1)
         else:
             he = self.end_proj(self.end_net(self._normalize(end)))

@@ -40,8 +40,9 @@ def density(z: np.ndarray, k: int = DENSITY_K) -> np.ndarray:
     return np.exp(-nearest).sum(axis=1)
 
 
-def choose_queries(candidates: np.ndarray, evidence: np.ndarray, n: int,
-                   exclude: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def choose_queries(
+    candidates: np.ndarray, evidence: np.ndarray, n: int, exclude: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Greedy farthest-from-evidence, density-weighted picks.
 
     Args:

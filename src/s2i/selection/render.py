@@ -70,10 +70,12 @@ class Camera:
         z = pc[:, 2]
         valid = z > 1e-6
         zs = np.where(valid, z, 1.0)
-        uv = np.stack([k[0, 0] * pc[:, 0] / zs + k[0, 1] * pc[:, 1] / zs + k[0, 2], k[1, 1] * pc[:, 1] / zs + k[1, 2]], axis=1)
+        uv = np.stack(
+            [k[0, 0] * pc[:, 0] / zs + k[0, 1] * pc[:, 1] / zs + k[0, 2], k[1, 1] * pc[:, 1] / zs + k[1, 2]], axis=1
+        )
         return uv, valid
 
-    def scaled(self, sx: float, sy: float) -> "Camera":
+    def scaled(self, sx: float, sy: float) -> Camera:
         """The same camera for an image resized by (sx, sy) (K's rows 0 and 1 scale)."""
         k = self.K.copy()
         k[0] *= sx
@@ -133,7 +135,7 @@ class RenderFrame:
     grip_hi: float = 1.0
 
     @classmethod
-    def fit(cls, paths: list[np.ndarray], config: SelectionConfig) -> "RenderFrame":
+    def fit(cls, paths: list[np.ndarray], config: SelectionConfig) -> RenderFrame:
         """Frame from expert paths, list of (L_i, D): positions in columns 0..2, then the
         gripper opening if D > 3."""
         xyz = [np.asarray(p)[:, :3] for p in paths]
@@ -146,29 +148,47 @@ class RenderFrame:
             half = float(max((hi - lo).max() / 2, 1e-3))
             half *= 1.0 + 2.0 * config.workspace_margin
         steps = np.concatenate([np.linalg.norm(np.diff(p, axis=0), axis=1) for p in xyz if len(p) > 1] or [np.zeros(1)])
-        accs = np.concatenate([np.linalg.norm(np.diff(p, 2, axis=0), axis=1) for p in xyz if len(p) > 2] or [np.zeros(1)])
+        accs = np.concatenate(
+            [np.linalg.norm(np.diff(p, 2, axis=0), axis=1) for p in xyz if len(p) > 2] or [np.zeros(1)]
+        )
         lengths = np.array([np.linalg.norm(np.diff(p, axis=0), axis=1).sum() if len(p) > 1 else 0.0 for p in xyz])
         # Floors keep the normalisation finite for experts that barely move (a pure grasp).
         ref_step = float(max(np.percentile(steps, 95), 1e-3 * half))
         ref_accel = float(max(np.percentile(accs, 95), 1e-4 * half))
         ref_length = float(max(np.median(lengths), 10 * ref_step))
         duration = float(max(1.25 * max(len(p) for p in xyz), 8.0))
-        grip = np.concatenate([np.asarray(p)[:, 3] for p in paths]) if np.asarray(paths[0]).shape[1] > 3 else np.zeros(1)
+        grip = (
+            np.concatenate([np.asarray(p)[:, 3] for p in paths]) if np.asarray(paths[0]).shape[1] > 3 else np.zeros(1)
+        )
         g_lo, g_hi = float(grip.min()), float(grip.max())
         if g_hi - g_lo < 1e-9:
             g_lo, g_hi = g_lo - 0.5, g_lo + 0.5
         return cls(tuple(float(c) for c in (lo + hi) / 2), half, ref_step, ref_accel, ref_length, duration, g_lo, g_hi)
 
     def to_dict(self) -> dict[str, object]:
-        return {"center": list(self.center), "half_extent": self.half_extent, "ref_step": self.ref_step,
-                "ref_accel": self.ref_accel, "ref_length": self.ref_length, "ref_duration": self.ref_duration,
-                "grip_lo": self.grip_lo, "grip_hi": self.grip_hi}
+        return {
+            "center": list(self.center),
+            "half_extent": self.half_extent,
+            "ref_step": self.ref_step,
+            "ref_accel": self.ref_accel,
+            "ref_length": self.ref_length,
+            "ref_duration": self.ref_duration,
+            "grip_lo": self.grip_lo,
+            "grip_hi": self.grip_hi,
+        }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "RenderFrame":
-        return cls(tuple(float(c) for c in d["center"]), float(d["half_extent"]), float(d["ref_step"]),
-                   float(d["ref_accel"]), float(d["ref_length"]), float(d["ref_duration"]), float(d["grip_lo"]),
-                   float(d["grip_hi"]))
+    def from_dict(cls, d: dict) -> RenderFrame:
+        return cls(
+            tuple(float(c) for c in d["center"]),
+            float(d["half_extent"]),
+            float(d["ref_step"]),
+            float(d["ref_accel"]),
+            float(d["ref_length"]),
+            float(d["ref_duration"]),
+            float(d["grip_lo"]),
+            float(d["grip_hi"]),
+        )
 
 
 def virtual_cameras(frame: RenderFrame, config: SelectionConfig) -> list[Camera]:
@@ -252,8 +272,15 @@ def _stamp(pos: np.ndarray, width: float, h: int, w: int) -> tuple[np.ndarray, n
     return (rows * w + cols)[inside], owner[inside]
 
 
-def dwell_map(uv: np.ndarray, width: float, h: int, w: int, valid: np.ndarray | None = None,
-              saturation: float = 16.0, pace: float = 1.0) -> np.ndarray:
+def dwell_map(
+    uv: np.ndarray,
+    width: float,
+    h: int,
+    w: int,
+    valid: np.ndarray | None = None,
+    saturation: float = 16.0,
+    pace: float = 1.0,
+) -> np.ndarray:
     """How long the path stays at each pixel, in [0, 1].
 
     Counts the time steps whose disc covers each pixel and maps ``log(1 + count)`` so that
@@ -276,8 +303,14 @@ def dwell_map(uv: np.ndarray, width: float, h: int, w: int, valid: np.ndarray | 
     return np.minimum(np.log1p(counts) / np.log1p(saturation), 1.0)
 
 
-def draw_polyline(canvas: np.ndarray, uv: np.ndarray, colors: np.ndarray, width: float, valid: np.ndarray | None = None,
-                  painted: np.ndarray | None = None) -> np.ndarray:
+def draw_polyline(
+    canvas: np.ndarray,
+    uv: np.ndarray,
+    colors: np.ndarray,
+    width: float,
+    valid: np.ndarray | None = None,
+    painted: np.ndarray | None = None,
+) -> np.ndarray:
     """Draw a thick polyline into ``canvas`` in place (later points paint over earlier ones).
 
     The polyline is sampled every 1/2 pixel; each sample stamps a disc of diameter ``width``.
@@ -363,7 +396,9 @@ def profile_view(points: np.ndarray, frame: RenderFrame, size: int, width: float
     curves = [
         np.clip(speed / (2.0 * frame.ref_step * pace), 0.0, 1.0),
         np.clip(np.linalg.norm(xyz - xyz[-1], axis=1) / (2.0 * frame.half_extent), 0.0, 1.0),
-        np.clip((p[:, 3] - frame.grip_lo) / (frame.grip_hi - frame.grip_lo), 0.0, 1.0) if p.shape[1] > 3 else np.full(n, 0.5),
+        np.clip((p[:, 3] - frame.grip_lo) / (frame.grip_hi - frame.grip_lo), 0.0, 1.0)
+        if p.shape[1] > 3
+        else np.full(n, 0.5),
     ]
     img = blank(size)
     margin = 2.0  # keep curves at 0 and 1 off the border
@@ -454,8 +489,9 @@ class SegmentRenderer:
     def end_channels(self) -> int:
         return 3 * max(1, len(self.config.image_keys))
 
-    def _draw(self, canvas: np.ndarray, camera: Camera, points: np.ndarray, colors: np.ndarray,
-              pace: float = 1.0) -> np.ndarray:
+    def _draw(
+        self, canvas: np.ndarray, camera: Camera, points: np.ndarray, colors: np.ndarray, pace: float = 1.0
+    ) -> np.ndarray:
         """Draw the (L, >= 3) path's positions through ``camera`` into ``canvas`` (H, W, 3)."""
         uv, valid = camera.project(points[:, :3])
         if self.config.color_mode != "feature":
@@ -486,7 +522,11 @@ class SegmentRenderer:
         colors = path_colors(points[:, :3], self.frame, cfg, pace)
         extra = [to_uint8_chw(profile_view(points, self.frame, size, cfg.line_width, pace))] if cfg.profile_view else []
         if cfg.state_based:
-            xyz = chord_frame(points[:, :3], np.asarray(self.frame.center)) if cfg.path_frame == "chord" else points[:, :3]
+            xyz = (
+                chord_frame(points[:, :3], np.asarray(self.frame.center))
+                if cfg.path_frame == "chord"
+                else points[:, :3]
+            )
             views = [self._draw(blank(size), cam, xyz, colors, pace) for cam in self.virtual]
             return np.concatenate([to_uint8_chw(v) for v in views] + extra, axis=0)
         out = []

@@ -14,8 +14,8 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import time
+from collections.abc import Iterable, Sequence, Sized
 from pathlib import Path
-from typing import Iterable, Sequence, Sized
 
 import numpy as np
 import torch
@@ -42,8 +42,10 @@ def _check_segments(segments: Sequence[Segment], config: SelectionConfig, what: 
     segs = list(segments)
     for s in segs:
         if not isinstance(s, Segment):
-            raise DataError(f"{what} must be s2i.episode.Segment objects, got {type(s).__name__}; "
-                            "build them with s2i.segmentation.segments_of(episode, segment_episode(episode))")
+            raise DataError(
+                f"{what} must be s2i.episode.Segment objects, got {type(s).__name__}; "
+                "build them with s2i.segmentation.segments_of(episode, segment_episode(episode))"
+            )
         if s.length < 1:
             raise DataError(f"{what}: segment {s.index} of episode {s.episode.name!r} is empty ([{s.start}, {s.stop}))")
         missing = [k for k in config.image_keys if k not in s.episode.images]
@@ -65,8 +67,14 @@ def _check_labeled(labeled: Sequence[tuple[Segment, int]], config: SelectionConf
     return pairs
 
 
-def labeled_samples(paths: Sequence[np.ndarray], qualities: Sequence[int], first: int, config: SelectionConfig,
-                    frame: RenderFrame, rng: np.random.Generator) -> list[Sample]:
+def labeled_samples(
+    paths: Sequence[np.ndarray],
+    qualities: Sequence[int],
+    first: int,
+    config: SelectionConfig,
+    frame: RenderFrame,
+    rng: np.random.Generator,
+) -> list[Sample]:
     """Training samples of segments a person judged: each segment itself (kind ``user_high`` or
     ``user_low``) and ``config.label_views`` viewpoint augmentations of it with its label (kind
     ``user_high_view`` or ``user_low_view``).
@@ -79,10 +87,14 @@ def labeled_samples(paths: Sequence[np.ndarray], qualities: Sequence[int], first
     out: list[Sample] = []
     for i, (p, q) in enumerate(zip(paths, qualities)):
         high = q == HIGH
-        out.append(Sample(np.asarray(p, dtype=np.float64), first + i, first + i, high, "user_high" if high else "user_low"))
+        out.append(
+            Sample(np.asarray(p, dtype=np.float64), first + i, first + i, high, "user_high" if high else "user_low")
+        )
         kind = "user_high_view" if high else "user_low_view"
-        out += [Sample(positive_view(p, rng, config, frame), first + i, first + i, high, kind)
-                for _ in range(config.label_views)]
+        out += [
+            Sample(positive_view(p, rng, config, frame), first + i, first + i, high, kind)
+            for _ in range(config.label_views)
+        ]
     return out
 
 
@@ -134,7 +146,9 @@ def _window_copy(segment: Segment) -> Segment:
     demo (and the demo's camera frames) in memory."""
     ep, w = segment.episode, slice(segment.start, segment.stop)
     part = Episode(
-        name=ep.name, actions=ep.actions[w].copy(), eef_pos=ep.eef_pos[w].copy(),
+        name=ep.name,
+        actions=ep.actions[w].copy(),
+        eef_pos=ep.eef_pos[w].copy(),
         eef_quat=None if ep.eef_quat is None else ep.eef_quat[w].copy(),
         gripper=None if ep.gripper is None else ep.gripper[w].copy(),
         images={k: v[w].copy() for k, v in ep.images.items()},
@@ -176,9 +190,14 @@ class SegmentSelector:
 
     # -- fitting -----------------------------------------------------------------------------
 
-    def fit(self, expert_segments: Sequence[Segment], checkpoint: str | Path | None = None,
-            progress: bool = False, unlabeled: Iterable[Sequence[Segment]] | None = None,
-            labeled: Sequence[tuple[Segment, int]] = ()) -> "SegmentSelector":
+    def fit(
+        self,
+        expert_segments: Sequence[Segment],
+        checkpoint: str | Path | None = None,
+        progress: bool = False,
+        unlabeled: Iterable[Sequence[Segment]] | None = None,
+        labeled: Sequence[tuple[Segment, int]] = (),
+    ) -> SegmentSelector:
         """Train on the expert segments D*_s (section III-C).
 
         Args:
@@ -201,8 +220,10 @@ class SegmentSelector:
         cfg = self.config
         segs = [context_window(s, cfg.context_length) for s in _check_segments(expert_segments, cfg, "expert segments")]
         if not segs:
-            raise DataError("no expert segments: segment selection needs at least one expert demo with one segment "
-                            "(check the expert filter key / demo list you passed)")
+            raise DataError(
+                "no expert segments: segment selection needs at least one expert demo with one segment "
+                "(check the expert filter key / demo list you passed)"
+            )
         t0 = time.perf_counter()
         paths = [segment_path(s) for s in segs]
         self.frame_ = RenderFrame.fit(paths, cfg)
@@ -213,8 +234,14 @@ class SegmentSelector:
         samples = augment(paths, demo_of, cfg, self.frame_, np.random.default_rng(cfg.seed))
         user = [_window_copy(context_window(s, cfg.context_length)) for s, _ in _check_labeled(labeled, cfg)]
         # Their own generator: the experts' augmentations are those of a fit without labels.
-        samples += labeled_samples([segment_path(s) for s in user], [q for _, q in labeled], len(segs), cfg,
-                                   self.frame_, np.random.default_rng([cfg.seed, 1]))
+        samples += labeled_samples(
+            [segment_path(s) for s in user],
+            [q for _, q in labeled],
+            len(segs),
+            cfg,
+            self.frame_,
+            np.random.default_rng([cfg.seed, 1]),
+        )
         t1 = time.perf_counter()
         stages = self._learn(samples, segs + user, renderer, checkpoint=checkpoint, progress=progress)
         self.roughness_: RoughnessReference | None = RoughnessReference.fit(segs)
@@ -222,14 +249,23 @@ class SegmentSelector:
         self.references_ = 0
         if cfg.self_training is not None:
             if unlabeled is None:
-                raise ConfigError("self_training is set, so fit needs the segments to be judged: "
-                                  "fit(expert_segments, unlabeled=<one list of segments per demo>)")
-            self._self_train(segs, demo_of, unlabeled, None if checkpoint is None else round_two_checkpoint(checkpoint),
-                             progress)
+                raise ConfigError(
+                    "self_training is set, so fit needs the segments to be judged: "
+                    "fit(expert_segments, unlabeled=<one list of segments per demo>)"
+                )
+            self._self_train(
+                segs, demo_of, unlabeled, None if checkpoint is None else round_two_checkpoint(checkpoint), progress
+            )
         return self
 
-    def _self_train(self, segs: list[Segment], demo_of: np.ndarray, unlabeled: Iterable[Sequence[Segment]],
-                    checkpoint: Path | None, progress: bool) -> None:
+    def _self_train(
+        self,
+        segs: list[Segment],
+        demo_of: np.ndarray,
+        unlabeled: Iterable[Sequence[Segment]],
+        checkpoint: Path | None,
+        progress: bool,
+    ) -> None:
         """Self-training (ours, not in the paper): refit with the confident unlabeled segments as references.
 
         The model just fitted on the experts scores every unlabeled segment; those scored >=
@@ -261,14 +297,25 @@ class SegmentSelector:
             return
         t0 = time.perf_counter()
         both = segs + refs
-        samples = augment([segment_path(s) for s in both], np.concatenate([demo_of, ref_demo]), cfg, self.frame_,
-                          np.random.default_rng(cfg.seed))
+        samples = augment(
+            [segment_path(s) for s in both],
+            np.concatenate([demo_of, ref_demo]),
+            cfg,
+            self.frame_,
+            np.random.default_rng(cfg.seed),
+        )
         self.timings_["round2_augment_s"] = time.perf_counter() - t0
         stages = self._learn(samples, both, SegmentRenderer(cfg, self.frame_), checkpoint=checkpoint, progress=progress)
         self.timings_.update({f"round2_{k}": v for k, v in stages.items()})
 
-    def _learn(self, samples: list[Sample], segs: list[Segment], renderer: SegmentRenderer,
-               checkpoint: str | Path | None = None, progress: bool = False) -> dict[str, float]:
+    def _learn(
+        self,
+        samples: list[Sample],
+        segs: list[Segment],
+        renderer: SegmentRenderer,
+        checkpoint: str | Path | None = None,
+        progress: bool = False,
+    ) -> dict[str, float]:
         """Render the labeled samples, train a fresh encoder on them and embed them.
 
         Sets ``model_``, ``train_losses_``, ``labeled_embeddings_`` and ``labeled_kinds_``;
@@ -286,8 +333,16 @@ class SegmentSelector:
         threads = torch.get_num_threads()
         torch.set_num_threads(cfg.train_threads)
         try:
-            self.train_losses_ = train_encoder(self.model_, start, end, positive, cfg, checkpoint=checkpoint,
-                                               fingerprint=_fingerprint(segs), progress=progress)
+            self.train_losses_ = train_encoder(
+                self.model_,
+                start,
+                end,
+                positive,
+                cfg,
+                checkpoint=checkpoint,
+                fingerprint=_fingerprint(segs),
+                progress=progress,
+            )
         finally:
             torch.set_num_threads(threads)
         t2 = time.perf_counter()
@@ -295,8 +350,9 @@ class SegmentSelector:
         self.labeled_kinds_ = np.array([s.kind for s in samples])
         return {"render_s": t1 - t0, "train_s": t2 - t1, "embed_labeled_s": time.perf_counter() - t2}
 
-    def _render_samples(self, samples: list[Sample], segs: list[Segment],
-                        renderer: SegmentRenderer) -> tuple[torch.Tensor, torch.Tensor | None]:
+    def _render_samples(
+        self, samples: list[Sample], segs: list[Segment], renderer: SegmentRenderer
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
         keys = self.config.image_keys
         starts = [[s.image(k, 0) for k in keys] for s in segs] if keys else [None] * len(segs)
         ends = [_end_image(renderer, [s.image(k, -1) for k in keys]) for s in segs] if keys else None
@@ -308,13 +364,17 @@ class SegmentSelector:
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "model_"):
-            raise ConfigError("this SegmentSelector is not fitted: call fit(expert_segments) or SegmentSelector.load(path)")
+            raise ConfigError(
+                "this SegmentSelector is not fitted: call fit(expert_segments) or SegmentSelector.load(path)"
+            )
 
     @torch.no_grad()
     def _embed_tensors(self, start: torch.Tensor, end: torch.Tensor | None) -> np.ndarray:
         self.model_.eval()
-        out = [self.model_(start[i : i + _EMBED_BATCH], None if end is None else end[i : i + _EMBED_BATCH])
-               for i in range(0, start.shape[0], _EMBED_BATCH)]
+        out = [
+            self.model_(start[i : i + _EMBED_BATCH], None if end is None else end[i : i + _EMBED_BATCH])
+            for i in range(0, start.shape[0], _EMBED_BATCH)
+        ]
         if not out:
             return np.zeros((0, self.config.embedding_dim), dtype=np.float32)
         return torch.cat(out).numpy().astype(np.float32)
@@ -322,16 +382,26 @@ class SegmentSelector:
     def render(self, segments: Sequence[Segment]) -> tuple[np.ndarray, np.ndarray | None]:
         """Branch inputs of segments: start (N, Cs, S, S) uint8, end (N, Ce, S, S) uint8 or None."""
         self._check_fitted()
-        segs = [context_window(s, self.config.context_length) for s in _check_segments(segments, self.config, "segments")]
+        segs = [
+            context_window(s, self.config.context_length) for s in _check_segments(segments, self.config, "segments")
+        ]
         renderer = SegmentRenderer(self.config, self.frame_)
         keys = self.config.image_keys
         cs, size = renderer.start_channels, self.config.image_size
-        start = np.stack([renderer.render_start(segment_path(s), [s.image(k, 0) for k in keys] if keys else None)
-                          for s in segs]) if segs else np.zeros((0, cs, size, size), np.uint8)
+        start = (
+            np.stack(
+                [renderer.render_start(segment_path(s), [s.image(k, 0) for k in keys] if keys else None) for s in segs]
+            )
+            if segs
+            else np.zeros((0, cs, size, size), np.uint8)
+        )
         end = None
         if keys:
-            end = np.stack([_end_image(renderer, [s.image(k, -1) for k in keys]) for s in segs]) if segs else \
-                np.zeros((0, renderer.end_channels, size, size), np.uint8)
+            end = (
+                np.stack([_end_image(renderer, [s.image(k, -1) for k in keys]) for s in segs])
+                if segs
+                else np.zeros((0, renderer.end_channels, size, size), np.uint8)
+            )
         return start, end
 
     def embed(self, segments: Sequence[Segment]) -> np.ndarray:
@@ -356,8 +426,10 @@ class SegmentSelector:
         w = self.config.smoothness_weight
         if w > 0:
             if self.roughness_ is None:
-                raise ConfigError("this selection model has no roughness reference (it was saved before the roughness "
-                                  "check), so smoothness_weight must be 0 for it; refit the model to use the check")
+                raise ConfigError(
+                    "this selection model has no roughness reference (it was saved before the roughness "
+                    "check), so smoothness_weight must be 0 for it; refit the model to use the check"
+                )
             segs = [context_window(x, self.config.context_length) for x in segments]
             s = adjust_scores(s, self.roughness_.ratio(segs), w)
         self.timings_["vote_s"] = time.perf_counter() - t0
@@ -382,8 +454,10 @@ class SegmentSelector:
         self._check_fitted()
         path = Path(path)
         if self.roughness_ is None:
-            raise ConfigError("this selection model was loaded from a file written before the roughness check and has "
-                              "no roughness reference to save; refit it to save it")
+            raise ConfigError(
+                "this selection model was loaded from a file written before the roughness check and has "
+                "no roughness reference to save; refit it to save it"
+            )
         renderer = SegmentRenderer(self.config, self.frame_)
         state = {
             "format": MODEL_FORMAT,
@@ -402,7 +476,7 @@ class SegmentSelector:
         return path
 
     @classmethod
-    def load(cls, path: str | Path, config: SelectionConfig | None = None) -> "SegmentSelector":
+    def load(cls, path: str | Path, config: SelectionConfig | None = None) -> SegmentSelector:
         """Read a file written by :meth:`save`.
 
         Args:
@@ -411,7 +485,9 @@ class SegmentSelector:
         """
         path = Path(path)
         if path.is_dir():
-            raise DataError(f"selection model {path} is a folder; give the model file's path (e.g. {path / 'model.pt'})")
+            raise DataError(
+                f"selection model {path} is a folder; give the model file's path (e.g. {path / 'model.pt'})"
+            )
         if not path.is_file():
             raise DataError(f"selection model {path} does not exist")
         try:
@@ -426,8 +502,10 @@ class SegmentSelector:
         # Files written before the roughness check have neither the reference nor the option: the vote alone.
         stored = SelectionConfig.from_dict({**SelectionConfig.BEFORE_ADDED, **state["config"]})
         if config is not None and config != stored:
-            raise ConfigError(f"selection model {path} was trained with another configuration: "
-                              f"{'; '.join(config.differences(stored))}")
+            raise ConfigError(
+                f"selection model {path} was trained with another configuration: "
+                f"{'; '.join(config.differences(stored))}"
+            )
         sel = cls(stored)
         sel.frame_ = RenderFrame.from_dict(state["frame"])
         sc, ec = state["channels"]

@@ -25,7 +25,8 @@ one (``SelectionConfig.smoothness_weight``, 1 by default; 0 leaves the paper's v
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -79,7 +80,7 @@ class RoughnessReference:
         self.overall = float(overall)
 
     @classmethod
-    def fit(cls, expert_segments: Sequence[Segment]) -> "RoughnessReference":
+    def fit(cls, expert_segments: Sequence[Segment]) -> RoughnessReference:
         per_phase: dict[int, float] = {}
         for s, ph in zip(expert_segments, gripper_phases(expert_segments)):
             per_phase[ph] = max(per_phase.get(ph, 0.0), roughness(s.eef_pos))
@@ -96,7 +97,7 @@ class RoughnessReference:
         return {"per_phase": {str(k): v for k, v in self.per_phase.items()}, "overall": self.overall}
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> "RoughnessReference":
+    def from_dict(cls, data: Mapping[str, Any]) -> RoughnessReference:
         return cls({int(k): v for k, v in data["per_phase"].items()}, data["overall"])
 
 

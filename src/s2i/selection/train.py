@@ -15,8 +15,8 @@ would.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import torch
 from torch import nn
@@ -28,8 +28,9 @@ from s2i.selection.config import SelectionConfig, torch_load_reason
 CHECKPOINT_FORMAT = "s2i.selection.train/1"
 
 
-def supcon_two_class_loss(z: torch.Tensor, positive: torch.Tensor, temperature: float,
-                          reduction: str = "paper") -> torch.Tensor:
+def supcon_two_class_loss(
+    z: torch.Tensor, positive: torch.Tensor, temperature: float, reduction: str = "paper"
+) -> torch.Tensor:
     """The two-class supervised contrastive loss L_seg (section III-C equation).
 
     Args:
@@ -117,8 +118,10 @@ def train_encoder(
         try:
             ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=True)
         except Exception as exc:  # noqa: BLE001 - torch raises several types for a damaged file
-            raise ConfigError(f"the training state {ckpt_path} cannot be loaded ({torch_load_reason(exc)}); delete it "
-                              "to train from the start") from None
+            raise ConfigError(
+                f"the training state {ckpt_path} cannot be loaded ({torch_load_reason(exc)}); delete it "
+                "to train from the start"
+            ) from None
         _fingerprint_matches(ckpt, config, fingerprint, ckpt_path)
         model.load_state_dict(ckpt["model"])
         opt.load_state_dict(ckpt["optimizer"])
@@ -153,9 +156,14 @@ def train_encoder(
             losses.append(total / batches_per_epoch)
             if ckpt_path is not None:
                 state = {
-                    "format": CHECKPOINT_FORMAT, "config": config.to_dict(), "fingerprint": fingerprint,
-                    "epoch": epoch, "model": model.state_dict(), "optimizer": opt.state_dict(),
-                    "losses": losses, "time": time.time(),
+                    "format": CHECKPOINT_FORMAT,
+                    "config": config.to_dict(),
+                    "fingerprint": fingerprint,
+                    "epoch": epoch,
+                    "model": model.state_dict(),
+                    "optimizer": opt.state_dict(),
+                    "losses": losses,
+                    "time": time.time(),
                 }
                 with atomic_path(ckpt_path) as tmp:
                     torch.save(state, tmp)

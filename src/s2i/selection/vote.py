@@ -15,8 +15,13 @@ import numpy as np
 import torch
 
 
-def knn_vote(query: np.ndarray | torch.Tensor, labeled: np.ndarray | torch.Tensor, positive: np.ndarray | torch.Tensor,
-             k: int = 64, chunk_size: int = 2048) -> np.ndarray:
+def knn_vote(
+    query: np.ndarray | torch.Tensor,
+    labeled: np.ndarray | torch.Tensor,
+    positive: np.ndarray | torch.Tensor,
+    k: int = 64,
+    chunk_size: int = 2048,
+) -> np.ndarray:
     """Weighted positive share of each query's k nearest labeled neighbours.
 
     Args:

@@ -9,8 +9,9 @@ each format's layout.
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal, Mapping, Sequence, cast
+from typing import TYPE_CHECKING, Any, Literal, cast
 
 import numpy as np
 
@@ -52,8 +53,13 @@ def synthetic_episodes(
         quat = rng.normal(0, 0.05, (t, 4)) + np.array([1.0, 0.0, 0.0, 0.0])
         quat /= np.linalg.norm(quat, axis=1, keepdims=True)
         grip = np.where(actions[:, 6:7] > 0, 0.01, 0.04) * np.array([1.0, -1.0])
-        ep = {"actions": actions, "robot0_eef_pos": pos, "robot0_eef_quat": quat, "robot0_gripper_qpos": grip,
-              "object": rng.normal(size=(t, 10))}
+        ep = {
+            "actions": actions,
+            "robot0_eef_pos": pos,
+            "robot0_eef_quat": quat,
+            "robot0_gripper_qpos": grip,
+            "object": rng.normal(size=(t, 10)),
+        }
         if image_size:
             # Smooth images (a moving gradient) survive lossy video codecs nearly unchanged.
             yy, xx = np.mgrid[0:image_size, 0:image_size]
@@ -90,8 +96,9 @@ def write_robomimic(path: Path, episodes: Sequence[Arrays], masks: Mapping[str, 
     return Path(path)
 
 
-def write_npz(path: Path, episodes: Sequence[Arrays], masks: Mapping[str, Sequence[str]] | None = None,
-              compressed: bool = True) -> Path:
+def write_npz(
+    path: Path, episodes: Sequence[Arrays], masks: Mapping[str, Sequence[str]] | None = None, compressed: bool = True
+) -> Path:
     """A folder of ``episode_<i>.npz`` archives (keys as in :func:`synthetic_episodes`)."""
     path = Path(path)
     path.mkdir()
@@ -121,14 +128,19 @@ def _lerobot_columns(ep: Arrays, index: int, start: int, fps: int, image_feature
     import pyarrow as pa
 
     t = len(ep["actions"])
-    state = np.concatenate([ep["robot0_eef_pos"], ep["robot0_eef_quat"], ep["robot0_gripper_qpos"]], 1).astype(np.float32)
+    state = np.concatenate([ep["robot0_eef_pos"], ep["robot0_eef_quat"], ep["robot0_gripper_qpos"]], 1).astype(
+        np.float32
+    )
 
     def fixed(v: np.ndarray):
         v = np.asarray(v, np.float32)
         return pa.FixedSizeListArray.from_arrays(pa.array(v.reshape(-1)), v.shape[1])
 
-    cols = {"observation.state": fixed(state), "observation.environment_state": fixed(ep["object"]),
-            "action": fixed(ep["actions"])}
+    cols = {
+        "observation.state": fixed(state),
+        "observation.environment_state": fixed(ep["object"]),
+        "action": fixed(ep["actions"]),
+    }
     if image_feature == "image" and CAMERA in ep:
         from io import BytesIO
 
@@ -141,14 +153,17 @@ def _lerobot_columns(ep: Arrays, index: int, start: int, fps: int, image_feature
 
         cols["observation.images.agentview"] = pa.array(
             [{"bytes": png(img), "path": None} for img in ep[CAMERA]],
-            pa.struct([("bytes", pa.binary()), ("path", pa.string())]))
-    cols.update({
-        "timestamp": pa.array(np.arange(t, dtype=np.float32) / fps),
-        "frame_index": pa.array(np.arange(t, dtype=np.int64)),
-        "episode_index": pa.array(np.full(t, index, np.int64)),
-        "index": pa.array(np.arange(start, start + t, dtype=np.int64)),
-        "task_index": pa.array(np.zeros(t, np.int64)),
-    })
+            pa.struct([("bytes", pa.binary()), ("path", pa.string())]),
+        )
+    cols.update(
+        {
+            "timestamp": pa.array(np.arange(t, dtype=np.float32) / fps),
+            "frame_index": pa.array(np.arange(t, dtype=np.int64)),
+            "episode_index": pa.array(np.full(t, index, np.int64)),
+            "index": pa.array(np.arange(start, start + t, dtype=np.int64)),
+            "task_index": pa.array(np.zeros(t, np.int64)),
+        }
+    )
     return pa.table(cols), state
 
 
@@ -160,21 +175,43 @@ def _lerobot_features(ep: Arrays, image_feature: str | None, fps: int) -> dict:
     }
     if image_feature and CAMERA in ep:
         s = ep[CAMERA].shape[1]
-        feats["observation.images.agentview"] = {"dtype": image_feature, "shape": [s, s, 3],
-                                                 "names": ["height", "width", "channels"]}
+        feats["observation.images.agentview"] = {
+            "dtype": image_feature,
+            "shape": [s, s, 3],
+            "names": ["height", "width", "channels"],
+        }
         if image_feature == "video":
             feats["observation.images.agentview"]["info"] = {
-                "video.height": s, "video.width": s, "video.codec": "mpeg4", "video.pix_fmt": "yuv420p",
-                "video.is_depth_map": False, "video.fps": fps, "video.channels": 3, "has_audio": False}
-    for k, f in {"timestamp": "float32", "frame_index": "int64", "episode_index": "int64", "index": "int64",
-                 "task_index": "int64"}.items():
+                "video.height": s,
+                "video.width": s,
+                "video.codec": "mpeg4",
+                "video.pix_fmt": "yuv420p",
+                "video.is_depth_map": False,
+                "video.fps": fps,
+                "video.channels": 3,
+                "has_audio": False,
+            }
+    for k, f in {
+        "timestamp": "float32",
+        "frame_index": "int64",
+        "episode_index": "int64",
+        "index": "int64",
+        "task_index": "int64",
+    }.items():
         feats[k] = {"dtype": f, "shape": [1], "names": None}
     return feats
 
 
-def write_lerobot(path: Path, episodes: Sequence[Arrays], version: str = "v3.0", image_feature: str | None = None,
-                  fps: int = 20, episodes_per_file: int = 2, row_group_rows: int = 5,
-                  meta_row_group_rows: int | None = None) -> Path:
+def write_lerobot(
+    path: Path,
+    episodes: Sequence[Arrays],
+    version: str = "v3.0",
+    image_feature: str | None = None,
+    fps: int = 20,
+    episodes_per_file: int = 2,
+    row_group_rows: int = 5,
+    meta_row_group_rows: int | None = None,
+) -> Path:
     """A LeRobot dataset (``v3.0`` or ``v2.1``) of ``episodes``, as LeRobot lays it out.
 
     ``observation.state`` (T, 9) packs eef pos, quat and gripper (names :data:`STATE_NAMES`);
@@ -200,21 +237,34 @@ def write_lerobot(path: Path, episodes: Sequence[Arrays], version: str = "v3.0",
     for i, ep in enumerate(episodes):
         tbl, state = _lerobot_columns(ep, i, start, fps, image_feature)
         t = tbl.num_rows
-        stats = {"observation.state": feature_stats(state), "action": feature_stats(ep["actions"]),
-                 "observation.environment_state": feature_stats(ep["object"])}
+        stats = {
+            "observation.state": feature_stats(state),
+            "action": feature_stats(ep["actions"]),
+            "observation.environment_state": feature_stats(ep["object"]),
+        }
         ep_stats.append(stats)
         row = {"episode_index": i, "tasks": ["pick the cube"], "length": t}
         if version == "v3.0":
             loc = (0, i // episodes_per_file)
             tables.setdefault(loc, []).append(tbl)
-            row.update({"data/chunk_index": loc[0], "data/file_index": loc[1],
-                        "dataset_from_index": start, "dataset_to_index": start + t})
+            row.update(
+                {
+                    "data/chunk_index": loc[0],
+                    "data/file_index": loc[1],
+                    "dataset_from_index": start,
+                    "dataset_to_index": start + t,
+                }
+            )
             if video:
-                vstart = sum(len(e["actions"]) for e in episodes[loc[1] * episodes_per_file: i]) / fps
-                row.update({"videos/observation.images.agentview/chunk_index": 0,
-                            "videos/observation.images.agentview/file_index": loc[1],
-                            "videos/observation.images.agentview/from_timestamp": vstart,
-                            "videos/observation.images.agentview/to_timestamp": vstart + t / fps})
+                vstart = sum(len(e["actions"]) for e in episodes[loc[1] * episodes_per_file : i]) / fps
+                row.update(
+                    {
+                        "videos/observation.images.agentview/chunk_index": 0,
+                        "videos/observation.images.agentview/file_index": loc[1],
+                        "videos/observation.images.agentview/from_timestamp": vstart,
+                        "videos/observation.images.agentview/to_timestamp": vstart + t / fps,
+                    }
+                )
             row.update({f"stats/{k}/{s}": v for k, st in stats.items() for s, v in st.items()})
             row.update({"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0})
         else:
@@ -229,38 +279,64 @@ def write_lerobot(path: Path, episodes: Sequence[Arrays], version: str = "v3.0",
         rows.append(row)
         start += t
     all_stats = {k: aggregate_stats([st[k] for st in ep_stats]) for k in ep_stats[0]}
-    info = {"codebase_version": version, "robot_type": "synthetic", "total_episodes": len(episodes),
-            "total_frames": start, "total_tasks": 1, "chunks_size": 1000, "fps": fps,
-            "splits": {"train": f"0:{len(episodes)}"}, "features": feats}
+    info = {
+        "codebase_version": version,
+        "robot_type": "synthetic",
+        "total_episodes": len(episodes),
+        "total_frames": start,
+        "total_tasks": 1,
+        "chunks_size": 1000,
+        "fps": fps,
+        "splits": {"train": f"0:{len(episodes)}"},
+        "features": feats,
+    }
     if version == "v3.0":
         for (c, f), tbls in tables.items():
             tbl = pa.concat_tables(tbls)
             out = path / f"data/chunk-{c:03d}/file-{f:03d}.parquet"
             out.parent.mkdir(parents=True, exist_ok=True)
-            pq.write_table(tbl.replace_schema_metadata(parquet_schema(tbl, feats).metadata), out, row_group_size=row_group_rows)
+            pq.write_table(
+                tbl.replace_schema_metadata(parquet_schema(tbl, feats).metadata), out, row_group_size=row_group_rows
+            )
             if video:
-                frames = np.concatenate([episodes[i][CAMERA] for i in range(f * episodes_per_file,
-                                                                              min(len(episodes), (f + 1) * episodes_per_file))])
+                frames = np.concatenate(
+                    [
+                        episodes[i][CAMERA]
+                        for i in range(f * episodes_per_file, min(len(episodes), (f + 1) * episodes_per_file))
+                    ]
+                )
                 v = path / f"videos/observation.images.agentview/chunk-{c:03d}/file-{f:03d}.mp4"
                 v.parent.mkdir(parents=True, exist_ok=True)
                 encode_frames(v, frames, fps)
         (path / "meta/episodes/chunk-000").mkdir(parents=True)
-        pq.write_table(pa.Table.from_pylist(rows), path / "meta/episodes/chunk-000/file-000.parquet",
-                       row_group_size=meta_row_group_rows)
-        info.update(data_files_size_in_mb=100, video_files_size_in_mb=200,
-                    data_path="data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
-                    video_path="videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4" if video else None)
+        pq.write_table(
+            pa.Table.from_pylist(rows),
+            path / "meta/episodes/chunk-000/file-000.parquet",
+            row_group_size=meta_row_group_rows,
+        )
+        info.update(
+            data_files_size_in_mb=100,
+            video_files_size_in_mb=200,
+            data_path="data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
+            video_path="videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4" if video else None,
+        )
         (path / "meta/stats.json").write_text(json.dumps(all_stats))
         _write_tasks_v3(path)
     else:
-        info.update(total_chunks=1, total_videos=len(episodes) if video else 0,
-                    data_path="data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet",
-                    video_path="videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4"
-                    if video else None)
+        info.update(
+            total_chunks=1,
+            total_videos=len(episodes) if video else 0,
+            data_path="data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet",
+            video_path="videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4"
+            if video
+            else None,
+        )
         (path / "meta/episodes.jsonl").write_text(
-            "".join(json.dumps({k: r[k] for k in ("episode_index", "tasks", "length")}) + "\n" for r in rows))
+            "".join(json.dumps({k: r[k] for k in ("episode_index", "tasks", "length")}) + "\n" for r in rows)
+        )
         (path / "meta/episodes_stats.jsonl").write_text(
-            "".join(json.dumps({"episode_index": r["episode_index"], "stats": r["stats"]}) + "\n" for r in rows))
+            "".join(json.dumps({"episode_index": r["episode_index"], "stats": r["stats"]}) + "\n" for r in rows)
+        )
         (path / "meta/tasks.jsonl").write_text(json.dumps({"task_index": 0, "task": "pick the cube"}) + "\n")
     (path / "meta/info.json").write_text(json.dumps(info, indent=4))
     (path / "README.md").write_text("synthetic LeRobot dataset\n")
@@ -276,11 +352,22 @@ def _write_tasks_v3(path: Path) -> None:
     tmp = path / "meta" / "tasks.jsonl"
     tmp.write_text(json.dumps({"task_index": 0, "task": "pick the cube"}) + "\n")
     # A stand-in with the two attributes it reads of a v2.1 source.
-    write_tasks_parquet(cast("LeRobotReader", SimpleNamespace(version="v2.1", path=path)), path)  # reads meta/tasks.jsonl
+    write_tasks_parquet(
+        cast("LeRobotReader", SimpleNamespace(version="v2.1", path=path)), path
+    )  # reads meta/tasks.jsonl
     tmp.unlink()
 
 
 WRITERS = {"robomimic": write_robomimic, "npz": write_npz, "zarr": write_zarr, "lerobot": write_lerobot}
 
-__all__ = ["synthetic_episodes", "write_robomimic", "write_npz", "write_zarr", "write_lerobot", "KEYMAPS", "WRITERS",
-           "CAMERA", "STATE_NAMES"]
+__all__ = [
+    "synthetic_episodes",
+    "write_robomimic",
+    "write_npz",
+    "write_zarr",
+    "write_lerobot",
+    "KEYMAPS",
+    "WRITERS",
+    "CAMERA",
+    "STATE_NAMES",
+]

@@ -112,8 +112,9 @@ def _perturb(seg: np.ndarray, kind: str, rng: np.random.Generator) -> tuple[np.n
     raise ValueError(kind)
 
 
-def make_demo(task: str, rng: np.random.Generator, name: str, errors: tuple[str, ...] = (),
-              error_rate: float = 0.5) -> SyntheticDemo:
+def make_demo(
+    task: str, rng: np.random.Generator, name: str, errors: tuple[str, ...] = (), error_rate: float = 0.5
+) -> SyntheticDemo:
     """One demo; with ``errors`` non-empty, each move gets a random one with prob. ``error_rate``
     (at least one move always gets one)."""
     pts, closed = _waypoints(task, rng)
@@ -160,8 +161,9 @@ def make_demo(task: str, rng: np.random.Generator, name: str, errors: tuple[str,
     return SyntheticDemo(ep, np.asarray(low, dtype=bool), tuple(used))
 
 
-def mixed_dataset(task: str, n_demos: int, low_fraction: float, seed: int,
-                  errors: tuple[str, ...] = ERRORS) -> list[SyntheticDemo]:
+def mixed_dataset(
+    task: str, n_demos: int, low_fraction: float, seed: int, errors: tuple[str, ...] = ERRORS
+) -> list[SyntheticDemo]:
     """``n_demos`` demos, the first ``round(low_fraction * n_demos)`` of them with errors (order shuffled)."""
     rng = np.random.default_rng(seed)
     n_low = int(round(low_fraction * n_demos))
@@ -169,8 +171,9 @@ def mixed_dataset(task: str, n_demos: int, low_fraction: float, seed: int,
     return [make_demo(task, rng, f"demo_{i}", errors if f else ()) for i, f in enumerate(flags)]
 
 
-def segment_ground_truth(low_steps: np.ndarray, boundaries: np.ndarray, min_fraction: float = 0.2,
-                         min_steps: int = 5) -> np.ndarray:
+def segment_ground_truth(
+    low_steps: np.ndarray, boundaries: np.ndarray, min_fraction: float = 0.2, min_steps: int = 5
+) -> np.ndarray:
     """(S,) int8 per-segment truth: LOW iff at least max(min_steps, min_fraction x length) of its
     steps are marked low, else HIGH.
 
