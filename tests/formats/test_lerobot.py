@@ -159,7 +159,7 @@ def test_episodes_share_row_groups_and_the_data_does_not_depend_on_their_size(ma
 
 @pytest.mark.parametrize("with_nan", [False, True])
 def test_episode_stats_match_a_per_column_reference(with_nan):
-    from s2i.formats.lerobot_write import QUANTILES, feature_stats
+    from s2i.formats.lerobot_stats import QUANTILES, feature_stats
 
     rng = np.random.default_rng(3)
     v = rng.normal(size=(37, 4)) * np.array([1.0, 10.0, 0.1, 3.0]) + np.array([0.0, 5.0, -2.0, 1e3])

@@ -244,7 +244,7 @@ def test_lerobot_meta_episode_files_share_the_first_files_schema(tmp_path, monke
 
 def test_running_stats_equal_the_two_pass_aggregate():
     # reference: aggregate_stats over the list of every episode's stats (two-pass pooled variance)
-    from s2i.formats.lerobot_write import _RunningStats, aggregate_stats, feature_stats
+    from s2i.formats.lerobot_stats import RunningStats as _RunningStats, aggregate_stats, feature_stats
 
     rng = np.random.default_rng(0)
     eps = [feature_stats(rng.normal(loc=rng.uniform(-3, 3, 4), scale=rng.uniform(0.01, 2, 4), size=(n, 4)) + 1e3)

@@ -225,7 +225,8 @@ def write_lerobot(
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from s2i.formats.lerobot_write import aggregate_stats, feature_stats, parquet_schema
+    from s2i.formats.lerobot_stats import aggregate_stats, feature_stats
+    from s2i.formats.lerobot_write import parquet_schema
     from s2i.formats.video import encode_frames
 
     path = Path(path)
