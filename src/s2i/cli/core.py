@@ -16,9 +16,6 @@ from s2i.annotate import RunConfig
 from s2i.cli import options as o
 from s2i.cli.common import handle_errors, report_done
 from s2i.commands import inspect_dataset, optimize_dataset, segment_dataset
-from s2i.configfile import stage_config
-from s2i.optimization import OptimizationConfig
-from s2i.segmentation import SegmentationConfig
 
 out_console = Console()
 
@@ -72,17 +69,7 @@ def segment(
 ) -> None:
     """Split every demo into segments at keyframes (section III-B) and write the boundaries."""
     file = o.read_stage_file(config_file)
-    segmentation = stage_config(
-        SegmentationConfig,
-        file.get("segmentation"),
-        o.stage_values(
-            min_gap=min_gap,
-            velocity_keyframes=velocity,
-            velocity_threshold=velocity_threshold,
-            gripper_source=gripper_source,
-        ),
-        "segmentation",
-    )
+    segmentation = o.segmentation_config(file, min_gap, velocity, velocity_threshold, gripper_source)
     report = segment_dataset(
         data,
         out,
@@ -134,29 +121,9 @@ def optimize(
     """
     file = o.read_stage_file(config_file)
     config = RunConfig(
-        segmentation=stage_config(
-            SegmentationConfig,
-            file.get("segmentation"),
-            o.stage_values(
-                min_gap=min_gap,
-                velocity_keyframes=velocity,
-                velocity_threshold=velocity_threshold,
-                gripper_source=gripper_source,
-            ),
-            "segmentation",
-        ),
-        optimization=stage_config(
-            OptimizationConfig,
-            file.get("optimization"),
-            o.stage_values(
-                delta_theta=delta_theta,
-                action_type=action_type,
-                pos_scale=pos_scale,
-                rot_scale=rot_scale,
-                relabel_mode=o.relabel_mode(relabel_mode),
-                gripper_hold=gripper_hold,
-            ),
-            "optimization",
+        segmentation=o.segmentation_config(file, min_gap, velocity, velocity_threshold, gripper_source),
+        optimization=o.optimization_config(
+            file, delta_theta, action_type, pos_scale, rot_scale, relabel_mode, gripper_hold
         ),
         optimize="low" if only_low else "all",
     )

@@ -19,6 +19,7 @@ from typing import Any, Optional
 import typer
 from rich.markup import escape
 
+from s2i.configfile import stage_config
 from s2i.episode import KeyMap
 from s2i.errors import ConfigError
 from s2i.optimization import RELABEL_MODES, OptimizationConfig
@@ -186,6 +187,44 @@ GripperHoldOpt = config_option(OptimizationConfig, "gripper_hold")
 
 #: The command line's relabel modes: "resequence" changes what is trained on, not the written actions.
 CLI_RELABEL_MODES = tuple(m for m in RELABEL_MODES if m != "resequence")
+
+
+def segmentation_config(
+    file: dict[str, dict[str, Any]],
+    min_gap: Optional[int],
+    velocity: Optional[bool],
+    velocity_threshold: Optional[float],
+    gripper_source: Optional[str],
+) -> SegmentationConfig:
+    """The segmentation options given (None: not given) over a ``--config`` file's table."""
+    given = stage_values(
+        min_gap=min_gap,
+        velocity_keyframes=velocity,
+        velocity_threshold=velocity_threshold,
+        gripper_source=gripper_source,
+    )
+    return stage_config(SegmentationConfig, file.get("segmentation"), given, "segmentation")
+
+
+def optimization_config(
+    file: dict[str, dict[str, Any]],
+    delta_theta: Optional[float],
+    action_type: Optional[str],
+    pos_scale: Optional[float],
+    rot_scale: Optional[float],
+    mode: Optional[str],
+    gripper_hold: Optional[float],
+) -> OptimizationConfig:
+    """The optimization options given (None: not given) over a ``--config`` file's table."""
+    given = stage_values(
+        delta_theta=delta_theta,
+        action_type=action_type,
+        pos_scale=pos_scale,
+        rot_scale=rot_scale,
+        relabel_mode=relabel_mode(mode),
+        gripper_hold=gripper_hold,
+    )
+    return stage_config(OptimizationConfig, file.get("optimization"), given, "optimization")
 
 
 def relabel_mode(mode: Optional[str]) -> Optional[str]:

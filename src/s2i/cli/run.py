@@ -12,10 +12,8 @@ from s2i.cli import options as o
 from s2i.cli.common import report_done
 from s2i.configfile import stage_config
 from s2i.errors import ConfigError, FormatError
-from s2i.optimization import OptimizationConfig
 from s2i.pipeline import run as run_pipeline
 from s2i.pipeline import run_dir_for
-from s2i.segmentation import SegmentationConfig
 from s2i.selection.config import SelectionConfig
 
 _S = SelectionConfig
@@ -120,17 +118,7 @@ def run(
         )
         raise FormatError(f"expert dataset {expert} does not exist{hint}")
     config = RunConfig(
-        segmentation=stage_config(
-            SegmentationConfig,
-            file.get("segmentation"),
-            o.stage_values(
-                min_gap=min_gap,
-                velocity_keyframes=velocity,
-                velocity_threshold=velocity_threshold,
-                gripper_source=gripper_source,
-            ),
-            "segmentation",
-        ),
+        segmentation=o.segmentation_config(file, min_gap, velocity, velocity_threshold, gripper_source),
         selection=stage_config(
             SelectionConfig,
             file.get("selection"),
@@ -151,18 +139,8 @@ def run(
             ),
             "selection",
         ),
-        optimization=stage_config(
-            OptimizationConfig,
-            file.get("optimization"),
-            o.stage_values(
-                delta_theta=delta_theta,
-                action_type=action_type,
-                pos_scale=pos_scale,
-                rot_scale=rot_scale,
-                relabel_mode=o.relabel_mode(relabel_mode),
-                gripper_hold=gripper_hold,
-            ),
-            "optimization",
+        optimization=o.optimization_config(
+            file, delta_theta, action_type, pos_scale, rot_scale, relabel_mode, gripper_hold
         ),
         optimize=optimize or inputs.get("optimize", "low"),
     )
