@@ -62,16 +62,23 @@ def timeline(demos: Sequence[dict]) -> bytes:
         spans = [(s["start"], s["stop"] - s["start"]) for s in segs]
         colors = [COLORS.get(int(s["quality"]), COLORS[-1]) for s in segs]
         ax.broken_barh(spans, (row - 0.38, 0.76), facecolors=colors, edgecolors="white", linewidth=0.8)
+        user = [span for span, s in zip(spans, segs) if s.get("source") == "user"]
+        if user:  # a person's label, not the vote: outlined and hatched
+            ax.broken_barh(user, (row - 0.38, 0.76), facecolors="none", edgecolors="black", linewidth=1.2, hatch="//")
     ax.set_yticks(range(n), [plain(d["name"]) for d in demos], fontsize=8)
     ax.set_ylim(n - 0.5, -0.5)
     ax.set_xlim(0, max([d["length"] for d in demos] + [1]))
     ax.set_xlabel("step")
     handles = [_patch(COLORS[q], QUALITY_NAMES[q]) for q in (HIGH, LOW, -1)]
+    if any(s.get("source") == "user" for d in demos for s in d["segments"]):
+        from matplotlib.patches import Patch
+
+        handles.append(Patch(facecolor="white", edgecolor="black", hatch="//", label="labeled by you"))
     ax.legend(
         handles=handles,
         loc="upper center",
         bbox_to_anchor=(0.5, 1.0),
-        ncol=3,
+        ncol=len(handles),
         frameon=False,
         fontsize=8,
         borderaxespad=-1.6,

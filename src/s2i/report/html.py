@@ -53,6 +53,14 @@ def summary_section(summary: dict) -> str:
     ]
     rows += [(f"{k}", v) for k, v in counts.items()]
     rows += [("high share (segments)", summary.get("high_share")), ("utilization", summary.get("utilization"))]
+    labels = summary.get("labels")
+    if labels:  # what a person's labels did (see the README's labels workflow)
+        rows += [
+            ("your labels (entries)", labels.get("entries")),
+            ("segments labeled by you", labels.get("labeled_segments")),
+            ("where you overruled the vote", labels.get("vote_overruled")),
+            ("other votes changed since the labeled run", labels.get("unlabeled_votes_changed")),
+        ]
     timings = summary.get("timings_s", {})
     t_rows = [(k, float(v)) for k, v in timings.items() if isinstance(v, (int, float))]
     config = json.dumps(summary.get("config", {}), indent=1, default=str)
