@@ -20,7 +20,11 @@ KIND_STYLE = {  # t-SNE: (label, color, marker, size, z-order)
     "mixed_low": ("mixed, labeled low", COLORS[LOW], "o", 14, 2),
     "mixed": ("mixed, unlabeled", COLORS[-1], "o", 14, 2),
     "expert": ("expert", "#111111", "*", 60, 3),
+    "user_high": ("labeled high by you", "#111111", "P", 50, 3),
+    "user_low": ("labeled low by you", "#b2182b", "X", 50, 3),
 }
+#: Kinds of the labeled set drawn as another kind: the views of a person's labels.
+KIND_AS = {"user_high_view": "positive", "user_low_view": "negative"}
 DPI = 100
 
 
@@ -184,6 +188,7 @@ def tsne(
 
 def _group(kind: str, episode: str, segment: int, mixed_quality: dict[tuple[str, int], int]) -> str:
     if kind != "mixed":
+        kind = KIND_AS.get(kind, kind)
         return kind if kind in KIND_STYLE else "mixed"
     q = mixed_quality.get((str(episode), int(segment)), -1)
     return {HIGH: "mixed_high", LOW: "mixed_low"}.get(q, "mixed")
