@@ -1,4 +1,4 @@
-"""Datasets bigger than one process (issue 13): wall time and peak memory of ``s2i optimize`` and
+"""Datasets bigger than one process: wall time and peak memory of ``s2i optimize`` and
 ``s2i run`` against the number of demos and of worker processes.
 
 For each size (default 1k, 4k and 16k demos) it writes a synthetic dataset in robomimic HDF5 and
@@ -11,7 +11,7 @@ runs as Ray tasks on a local Ray cluster started by the command (``--engine ray`
 workers; its raylet and workers are counted as the command's children). Also checks that every
 worker count and engine wrote the same bytes.
 
-Goals (issue 13): peak memory flat (16x demos < 1.3x memory), time linear in demos, 2 workers at
+Goals: peak memory flat (16x demos < 1.3x memory), time linear in demos, 2 workers at
 least 1.6x faster than 1 (which needs 2 idle cores).
 
 Usage: python benchmarks/bench_scale.py [--sizes 1000 4000 16000] [--formats robomimic lerobot]

@@ -1,4 +1,4 @@
-"""Issue 11's summary file, ``benchmarks/results/policy_decisive.json``, from the decisive grid's cells.
+"""The decisive grid's summary file, ``benchmarks/results/policy_decisive.json``, from the decisive grid's cells.
 
 Reads the finished cells under ``benchmarks/results/decisive/cells`` (Lift-10, 16k iterations)
 and ``benchmarks/results/decisive_can/cells`` (Can-30, the same profile at 48k iterations with a
@@ -11,7 +11,7 @@ the figures of ``s2i bench table``). The file says which cells of the grid (the 
 methods x 3 seeds x 2 settings) are still missing; other methods with finished cells (ablations,
 SAL, DemInf) are reported too. ``s2i_against`` gives, per setting, S2I's gain over each baseline
 of the grid with that baseline as the reference, paired on the seeds both finished (the goal's
-"above every baseline"). The state-based Diffusion Policy cells of issue 11 item 4
+"above every baseline"). The state-based Diffusion Policy cells
 (``benchmarks/results/decisive_dp``: the quick-dp profile at 12k iterations, 50 start states,
 Lift-10) go under ``"diffusion"``, summarized the same way. Each method's row lists the digest of
 the training set each seed used (``data_digests``); a method whose seeds trained on different
@@ -26,7 +26,7 @@ The grid's annotations were made before the roughness check beside the vote beca
 ``s2i_rough`` (and ``s2i_target`` there as ``s2i_rough_target``; Original cells copied likewise);
 the true labels' variants run there (``s2i_gt_any_target``) keep their names.
 ``variants_against`` gives each S2I-family variant's paired gain over each baseline, as
-``s2i_against`` does for ``s2i``. ``components`` is issue 11's account by component: S2I with one
+``s2i_against`` does for ``s2i``. ``components`` is the account by component: S2I with one
 component swapped at a time (relabeling rule, true labels for the selector's, no selection),
 paired with the same pipeline before the swap; on Can-30 the selector's-label reference of
 ``speed`` is ``s2i_fixed_labels``, on the labels the other variants were trained on::
@@ -46,7 +46,7 @@ BUDGET = {"lift-10": 16_000, "can-30": 48_000}
 DP_BUDGET = {"lift-10": 12_000}
 GRID_METHODS = ("original", "s2i", "l2d_oracle", "awe", "demo_discard", "seg_discard")
 GRID_SEEDS = (1, 42, 233)
-#: Issue 11's swaps, one component at a time: (what is swapped, method, the method it is paired with).
+#: The account's swaps, one component at a time: (what is swapped, method, the method it is paired with).
 #: ``s2i`` stands for S2I as shipped on the labels the variants share (see ``SAME_LABELS``).
 COMPONENTS = (
     ("relabeling: pace for speed", "s2i_pace", "s2i"),
