@@ -7,7 +7,7 @@ their setting's budget (Lift-10: 16k iterations, the decisive profile; Can-30: 4
 budget probe's Original curve flattened, ``benchmarks/results/can_budget``). Success at the last
 checkpoint with a 95 % bootstrap CI over seeds x start states, and each method's gain over
 Original paired on the seeds both finished, are the library's (``s2i_eval.bench.stats.decisive_summary``,
-the figures of ``s2i bench table``). The file says which cells of the grid (the issue's six
+the figures of ``s2i bench table``). The file says which cells of the grid (the six
 methods x 3 seeds x 2 settings) are still missing; other methods with finished cells (ablations,
 SAL, DemInf) are reported too. ``s2i_against`` gives, per setting, S2I's gain over each baseline
 of the grid with that baseline as the reference, paired on the seeds both finished (the goal's
