@@ -50,9 +50,9 @@ def _labels(run: Path) -> list[dict]:
 
 def test_the_api_answers_skips_undoes_and_saves_each_answer(fresh):
     from s2i.review.app import create_app
-    from s2i.review.session import ReviewSession
+    from s2i.review.review import Review
 
-    client = create_app(ReviewSession(fresh)).test_client()
+    client = create_app(Review(fresh)).test_client()
     s = client.get("/api/state").get_json()
     first = s["current"]
     assert s["left"] == 3 and s["answered"] == 0 and first["id"] == 0
@@ -73,7 +73,7 @@ def test_the_api_answers_skips_undoes_and_saves_each_answer(fresh):
     assert client.get("/segment/0/frame/start.png").status_code == 404  # a state-based dataset
     # a new review of the folder starts where the last one stopped
     client.post("/api/answer", json={"id": 0, "quality": "low"})
-    again = create_app(ReviewSession(fresh)).test_client().get("/api/state").get_json()
+    again = create_app(Review(fresh)).test_client().get("/api/state").get_json()
     assert again["current"]["id"] == 1 and again["answered"] == 1
 
 

@@ -4,7 +4,7 @@ A Flask app served on 127.0.0.1 only, on a free port: one segment at a time, wit
 beside the expert paths of the same phase, its speed and gripper opening over time, the camera
 frames at its start and end (image datasets), its vote and where it lies in its demo. Keys ``h``
 (high), ``l`` (low), ``s`` (skip), ``u`` (undo), or the buttons. Every answer is written to
-``RUN_DIR/labels.json`` at once (:class:`~s2i.review.session.ReviewSession`).
+``RUN_DIR/labels.json`` at once (:class:`~s2i.review.review.Review`).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from pathlib import Path
 
 from s2i.errors import DataError, MissingDependencyError
 from s2i.review import figures
-from s2i.review.session import ReviewSession
+from s2i.review.review import Review
 
 HOST = "127.0.0.1"  # never reachable from another machine
 
@@ -27,8 +27,8 @@ def _flask():
     return flask
 
 
-def create_app(session: ReviewSession):
-    """The review page and its small JSON API over ``session``."""
+def create_app(review: Review):
+    """The review page and its small JSON API over ``review``."""
     flask = _flask()
     app = flask.Flask("s2i.review")
 
@@ -36,14 +36,14 @@ def create_app(session: ReviewSession):
         return flask.Response(data, mimetype="image/png", headers={"Cache-Control": "no-store"})
 
     def state() -> dict:
-        queue = session.queue()
+        queue = review.queue()
         return {
-            "current": session.context(queue[0]) if queue else None,
+            "current": review.context(queue[0]) if queue else None,
             "left": len(queue),
-            "answered": len(session.labels),
-            "can_undo": bool(session.history),
-            "refit": session.refit_command(),
-            "images": bool(session.image_keys()),
+            "answered": len(review.labels),
+            "can_undo": bool(review.history),
+            "refit": review.refit_command(),
+            "images": bool(review.image_keys()),
         }
 
     @app.errorhandler(DataError)
@@ -61,39 +61,39 @@ def create_app(session: ReviewSession):
     @app.post("/api/answer")
     def post_answer():
         body = flask.request.get_json(force=True)
-        session.answer(int(body["id"]), str(body["quality"]))
+        review.answer(int(body["id"]), str(body["quality"]))
         return flask.jsonify(state())
 
     @app.post("/api/skip")
     def post_skip():
-        session.skip(int(flask.request.get_json(force=True)["id"]))
+        review.skip(int(flask.request.get_json(force=True)["id"]))
         return flask.jsonify(state())
 
     @app.post("/api/undo")
     def post_undo():
-        session.undo()
+        review.undo()
         return flask.jsonify(state())
 
     @app.get("/segment/<int:query>/path.png")
     def path_png(query: int):
-        c = session.context(query)
-        ep = session.episode("mixed", c["demo"])
-        experts = [session.episode("expert", n) for n in session.expert_names()]
-        refs = figures.same_phase(experts, c["segment"], session.segmentation_config())
+        c = review.context(query)
+        ep = review.episode("mixed", c["demo"])
+        experts = [review.episode("expert", n) for n in review.expert_names()]
+        refs = figures.same_phase(experts, c["segment"], review.segmentation_config())
         return png(figures.path_png(ep.eef_pos[c["start"] : c["end"]], refs))
 
     @app.get("/segment/<int:query>/profile.png")
     def profile_png(query: int):
-        c = session.context(query)
-        return png(figures.profile_png(session.episode("mixed", c["demo"]), c["start"], c["end"]))
+        c = review.context(query)
+        return png(figures.profile_png(review.episode("mixed", c["demo"]), c["start"], c["end"]))
 
     @app.get("/segment/<int:query>/frame/<which>.png")
     def frame_png(query: int, which: str):
-        keys = session.image_keys()
+        keys = review.image_keys()
         if which not in ("start", "end") or not keys:
             flask.abort(404)
-        c = session.context(query)
-        frames = session.episode("mixed", c["demo"]).images[keys[0]]
+        c = review.context(query)
+        frames = review.episode("mixed", c["demo"]).images[keys[0]]
         return png(figures.frame_png(frames[c["start"] if which == "start" else c["end"] - 1]))
 
     return app
@@ -110,7 +110,7 @@ def make_server(run_dir: Path | str, port: int = 0):
     ``server.server_port`` is the port, ``serve_forever()`` serves."""
     from werkzeug.serving import make_server as _make
 
-    return _make(HOST, port or free_port(), create_app(ReviewSession(run_dir)), threaded=True)
+    return _make(HOST, port or free_port(), create_app(Review(run_dir)), threaded=True)
 
 
 def serve(run_dir: Path | str, port: int = 0, open_browser: bool = True, echo=print) -> None:

@@ -48,7 +48,7 @@ class Step:
     label: Label | None
 
 
-class ReviewSession:
+class Review:
     """The review of ``run_dir``: queries (``queries.json``, made if missing), answers
     (``labels.json``), and the datasets the run read (its ``config.toml``), for the figures."""
 
@@ -184,4 +184,4 @@ class ReviewSession:
         return stage_config(SegmentationConfig, self._config.get("segmentation"), {}, "segmentation")
 
 
-__all__ = ["DEFAULT_QUERIES", "ReviewSession", "Step"]
+__all__ = ["DEFAULT_QUERIES", "Review", "Step"]
