@@ -30,8 +30,8 @@ from s2i.segmentation import SegmentationConfig
 from s2i.selection.labels import (
     NO_LABEL,
     Label,
+    check_contradictions,
     labels_json,
-    parse_labels,
     read_labels,
     segment_labels,
 )
@@ -89,7 +89,7 @@ class Review:
             q = self._query(query)
             label = Label(q["demo"], int(q["start"]), int(q["end"]), HIGH if quality == "high" else LOW)
             labels = self.labels + [label]
-            parse_labels(json.loads(labels_json(labels)), str(self.run_dir / LABELS_FILE))  # no contradiction
+            check_contradictions(labels, str(self.run_dir / LABELS_FILE))
             self._write(labels)
             self.history.append(Step(query, label))
 

@@ -77,16 +77,21 @@ def parse_labels(data: object, where: str) -> list[Label]:
         if e["quality"] not in QUALITIES:
             raise DataError(f"{at}: quality must be 'high' or 'low', got {e['quality']!r}")
         out.append(Label(e["demo"], e["start"], e["end"], QUALITIES[e["quality"]]))
-    for i, a in enumerate(out):
-        for j in range(i + 1, len(out)):
-            b = out[j]
+    check_contradictions(out, where)
+    return out
+
+
+def check_contradictions(labels: Sequence[Label], where: str) -> None:
+    """Refuse two labels of one demo whose ranges overlap with different qualities."""
+    for i, a in enumerate(labels):
+        for j in range(i + 1, len(labels)):
+            b = labels[j]
             if a.demo == b.demo and a.quality != b.quality and a.start < b.end and b.start < a.end:
                 raise DataError(
                     f"{where}: labels[{i}] and labels[{j}] contradict each other: steps "
                     f"[{max(a.start, b.start)}, {min(a.end, b.end)}) of {a.demo} are both high and low; "
                     "remove or narrow one of them"
                 )
-    return out
 
 
 def read_labels(path: Path | str) -> list[Label]:
@@ -148,6 +153,7 @@ __all__ = [
     "NEGATIVE_KINDS",
     "NO_LABEL",
     "QUALITIES",
+    "check_contradictions",
     "check_labels",
     "labels_json",
     "parse_labels",
