@@ -1,8 +1,8 @@
 """How right were the labels of one `s2i run` output? Its segment labels against the simulator's truth.
 
 `bench_selection.py` fits selectors of its own; this script reads the labels a finished run wrote
-(the `s2i_quality` of each segment of an s2i robomimic output, e.g. a benchmark cell's
-`data/<setting>/s2i_annotated.hdf5`) and compares them with `s2i_eval.sim.segment_ground_truth` of the
+(the `s2i_quality` of each segment of an s2i robomimic output, or a benchmark's
+`data/<setting>/s2i_annotation.json`) and compares them with `s2i_eval.sim.segment_ground_truth` of the
 mixed dataset it was made from (`MIXED.gt.hdf5` beside it). It prints one line per demo (level,
 predicted and true label strings, the vote scores, each segment's pace: the median step of the
 end effector in mm) and the low-quality F1, per level too, the mean pace of the clean segments
@@ -11,7 +11,7 @@ the perturbed steps inside flagged segments, and of the clean steps, which Algor
 too; for the predicted labels and for the true ones on the same segments), and writes them as JSON::
 
     python -m experiments.run_labels.selection_of_run \
-        benchmarks/results/decisive/data/lift-10/s2i_annotated.hdf5 \
+        benchmarks/results/decisive/data/lift-10/s2i_annotation.json \
         benchmarks/results/decisive/data/lift-10/mixed.hdf5 --out benchmarks/results/decisive/selection_lift-10.json
 """
 
@@ -30,15 +30,14 @@ def run_labels(annotated: Path, mixed: Path) -> list[dict]:
     """One record per demo: level, boundaries, predicted and true low flags, scores."""
     from s2i.episode import LOW
     from s2i.formats import open_dataset
+    from s2i_eval.bench.annotation import annotations_of
     from s2i_eval.sim import ground_truth_path, load_ground_truth, segment_ground_truth
 
     gt = load_ground_truth(ground_truth_path(mixed))
     rows = []
-    with open_dataset(annotated) as reader, open_dataset(mixed) as source:
-        for name in reader.names:
-            ann = reader.annotation(name)
-            if ann is None:
-                raise SystemExit(f"{annotated}: {name} carries no s2i annotation; pass an `s2i run` output")
+    anns = annotations_of(annotated)[0]
+    with open_dataset(mixed) as source:
+        for name, ann in anns.items():
             rows.append({
                 "demo": name, "level": gt[name].level, "lengths": np.diff(ann.boundaries).tolist(),
                 "pred_low": (ann.quality == LOW).tolist(),
@@ -101,7 +100,7 @@ def summarize(rows: list[dict]) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("annotated", type=Path, help="an s2i robomimic output (s2i run / the benchmark's s2i_annotated.hdf5)")
+    ap.add_argument("annotated", type=Path, help="an s2i robomimic output (s2i run), or a benchmark's pinned s2i_annotation.json")
     ap.add_argument("mixed", type=Path, help="the mixed dataset it was made from, with MIXED.gt.hdf5 beside it")
     ap.add_argument("--out", type=Path, default=None, help="write the per-demo records and the summary here")
     args = ap.parse_args(argv)

@@ -32,6 +32,8 @@ s2i_hold            segment    yes           yes         S2I, steps where the fi
 s2i_reseq           segment    yes           resequence  high segments + tau' of the low ones,
                                                          target-relabeled actions
 s2i_weighted        segment    yes           yes         s2i's data, windows drawn by weight
+s2i_labels10        labeled    yes           yes         S2I after a session of 10 labels (a simulated user)
+s2i_labels10_target labeled    yes           target      s2i_labels10 with the paper's target relabeling
 s2i_gt              truth      yes           yes         S2I with the simulator's ground-truth labels
 s2i_gt_target       truth      yes           target      s2i_gt with the paper's target relabeling
 s2i_gt_any_target   truth any  yes           target      s2i_gt_target, a segment low when any of its
@@ -44,7 +46,8 @@ deminf              demo (MI)  -             -           the best half of demos 
 ==================  =========  ============  ==========  ===============================
 
 The S2I family reads one annotated file written by :func:`s2i.pipeline.run` (boundaries and
-segment labels), so all its variants share one segmentation and one selection; demo-level
+segment labels), so all its variants share one segmentation and one selection (the
+``s2i_labels10`` pair reads another: S2I's output after 10 labels, :mod:`s2i_eval.bench.annotation`); demo-level
 quality is the length-weighted share of high segments (>= 0.5), as in the paper's section IV-C.
 
 The relabeling variants (see :mod:`s2i.optimization.relabel`) differ from ``s2i``
@@ -70,18 +73,19 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Callable, Iterable, Mapping
 
 import numpy as np
 
-from s2i_eval.bench.policies import training_digest
 from s2i.episode import HIGH, LOW, Annotation, Episode
 from s2i.errors import ConfigError, DataError
 from s2i.formats import robomimic
 from s2i.formats.robomimic import Piece, RobomimicReader
 from s2i.optimization import OptimizationConfig, guess_action_type, optimize_episode
+from s2i_eval.bench.annotation import annotations_of
+from s2i_eval.bench.policies import training_digest
 from s2i_eval.sim.hdf5 import LOW_FRACTION, ground_truth_path, load_ground_truth, segment_ground_truth
 
 
@@ -111,11 +115,12 @@ class MethodSpec:
     name: str
     label: str
     needs_annotation: bool
-    build: Callable[["TransformContext"], list[Piece]]
+    build: Callable[[TransformContext], list[Piece]]
     group: str = "baseline"  # "reference", "baseline", "ablation" or "ours" (table sections)
     needs_expert: bool = False
     sample_weights: bool = False  # trainers draw windows in proportion to the written s2i_weight
     keep_fraction: float | None = None  # demo filters: the share of demos kept unless told otherwise
+    annotation: str = "s2i"  # which S2I annotation it reads (s2i_eval.bench.annotation.ANNOTATIONS)
 
 
 @dataclass
@@ -362,6 +367,10 @@ METHODS: dict[str, MethodSpec] = {
                    _s2i_family("truth_any", True, True, "target"), "ablation"),
         MethodSpec("s2i_gt_pace", "S2I with ground-truth labels, pace relabeling", True,
                    _s2i_family("truth", True, True, "pace"), "ablation"),
+        MethodSpec("s2i_labels10", "S2I after 10 labels", True, _s2i_family("segment", True, True), "ours",
+                   annotation="labels10"),
+        MethodSpec("s2i_labels10_target", "S2I after 10 labels, the paper's target relabeling", True,
+                   _s2i_family("segment", True, True, "target"), "ours", annotation="labels10"),
         MethodSpec("s2i_weighted", "S2I, windows drawn by s2i_weight", True,
                    _s2i_family("segment", True, True, weighted=True), "ours", sample_weights=True),
     )
@@ -390,80 +399,6 @@ def write_pieces(source: Path, out: Path, pieces: Iterable[Piece], metadata: Map
     if metadata.get("sample_weights") and all(p.weights is None for p in pieces):
         raise DataError("the method asks for weighted sampling but its pieces carry no s2i_weight")
     return robomimic.write_pieces(source, out, pieces, {"s2i_bench": json.dumps(metadata, default=str)})
-
-
-def annotations_of(annotated: Path) -> tuple[dict[str, Annotation], OptimizationConfig, str]:
-    """Boundaries + labels per demo of an S2I output, with the optimization config it ran with."""
-    with RobomimicReader(annotated) as r:
-        anns = {}
-        for n in r.names:
-            a = r.annotation(n)
-            if a is None:
-                raise DataError(f"{annotated}: demo {n} has no S2I annotation; is it an `s2i run` output?")
-            anns[n] = a
-        meta = r.s2i_metadata
-    opt = meta.get("config", {}).get("optimization", {})
-    fields = {**OptimizationConfig.BEFORE_ADDED,
-              **{k: tuple(v) if isinstance(v, list) else v for k, v in opt.items() if k in OptimizationConfig.__dataclass_fields__}}
-    if fields.get("relabel_mode") == "none":  # the family's *_norelabel methods are the no-relabel variants
-        fields["relabel_mode"] = "target"
-    if not opt.get("relabel", True):  # recorded before relabel_mode "none" replaced relabel=False
-        fields["relabel_mode"] = "target"
-    return anns, OptimizationConfig(**fields), str(meta.get("action_type", "auto"))
-
-
-_MISSING = object()
-
-
-def _changes(old: object, new: object, before: object = _MISSING, removed: object = _MISSING, key: str = "") -> list[str]:
-    """The settings that differ between a recorded config ``old`` and ``new``, as ``"key old -> new"``.
-
-    A key the record lacks is an option added to s2i after the record was made; ``before`` holds
-    the value each option has that reproduces s2i before it existed, and the record counts as made
-    with that value. A key only the record has is an option s2i has since removed; ``removed``
-    holds the value that had it switched off, which is no change.
-    """
-    if isinstance(old, dict) and isinstance(new, dict):
-        b = before if isinstance(before, dict) else {}
-        r = removed if isinstance(removed, dict) else {}
-        return [c for k in sorted(set(old) | set(new), key=str)
-                for c in _changes(old.get(k, _MISSING), new.get(k, _MISSING), b.get(k, _MISSING), r.get(k, _MISSING),
-                                  f"{key}.{k}" if key else str(k))]
-    if old is _MISSING and before is not _MISSING:
-        return [] if new == before else [f"{key} {before!r} (not recorded) -> {new!r}"]
-    if new is _MISSING and removed is not _MISSING:
-        return [] if old == removed else [f"{key} {old!r} -> (removed from s2i)"]
-    show = lambda v: None if v is _MISSING else v  # noqa: E731
-    return [] if old == new else [f"{key} {show(old)!r} -> {show(new)!r}"]
-
-
-def s2i_run_config(seed: int, action_type: str):
-    """The benchmark's S2I configuration (a ``RunConfig``): s2i's defaults, selection seeded with the data seed."""
-    from s2i.pipeline import RunConfig
-    from s2i.selection import SelectionConfig
-
-    return RunConfig(selection=SelectionConfig(seed=seed), optimization=OptimizationConfig(action_type=action_type))
-
-
-def check_annotation(annotated: Path, config: Mapping[str, object]) -> None:
-    """Refuse to reuse an S2I annotation made with other settings than ``config`` (a
-    ``RunConfig.to_dict()``): a changed default of s2i must not leave a grid on the old labels."""
-    with RobomimicReader(annotated) as r:
-        made = r.s2i_metadata.get("config")
-    from s2i.pipeline import RunConfig
-    from s2i.selection import SelectionConfig
-
-    def as_recorded(c: object) -> object:  # through JSON, as the record was: tuples become lists
-        return json.loads(json.dumps(c))
-
-    before = RunConfig(selection=SelectionConfig(**SelectionConfig.BEFORE_ADDED),
-                       optimization=OptimizationConfig(**OptimizationConfig.BEFORE_ADDED)).to_dict()
-    removed = {"selection": dict(SelectionConfig.REMOVED), "optimization": dict(OptimizationConfig.REMOVED)}
-    changes = _changes(made, as_recorded(config), as_recorded(before), removed)
-    if changes:
-        shown = "; ".join(changes[:4]) + ("; ..." if len(changes) > 4 else "")
-        raise DataError(f"{annotated} was made with other S2I settings than this version's ({shown}); remove it and "
-                        "the cells of the methods that use it to redo them, or use a new output folder")
 
 
 def apply_method(

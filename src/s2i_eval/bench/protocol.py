@@ -11,7 +11,9 @@ Output folder layout::
     OUT/profile.json                      the resolved profile (a rerun must match it)
     OUT/data/<setting>/mixed.hdf5         mixed-quality dataset (s2i sim, or --dataset)
     OUT/data/<setting>/mixed_expert.hdf5  the 3 expert demos D*
-    OUT/data/<setting>/s2i_annotated.hdf5 S2I pipeline output (annotations for the S2I family)
+    OUT/data/<setting>/s2i_annotation.json the S2I pipeline's segments and labels, pinned (the S2I
+                                          family's input; s2i_labels10_annotation.json: after 10
+                                          labels, :mod:`s2i_eval.bench.annotation`)
     OUT/data/<setting>/<method>.hdf5      each method's training set, and <method>.json (utilization)
     OUT/data/<setting>/abs/...            the same for policies on absolute actions (Diffusion Policy):
                                           the data converted to target poses, then every method on it
@@ -32,7 +34,8 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Mapping
 
-from s2i_eval.bench.methods import METHODS, MethodResult, apply_method, check_annotation, method_spec, s2i_run_config
+from s2i_eval.bench.annotation import ANNOTATIONS, ensure_annotation
+from s2i_eval.bench.methods import METHODS, MethodResult, apply_method, method_spec
 from s2i_eval.bench.policies import BCRNNConfig, BCRNNTrainer, checkpoints_of, training_digest
 from s2i_eval.bench.machine import machine
 from s2i_eval.bench.rollout import horizon_for
@@ -326,17 +329,12 @@ def prepare_setting(
                 raise DataError(f"{setting}: dataset {p} does not exist")
     if profile.action_space == "absolute":
         d, mixed, expert = _absolute_copies(setting, d, mixed, expert)
-    annotated = d / "s2i_annotated.hdf5"  # not s2i.hdf5: that name is the "s2i" method's training set
-    needs_s2i = any(method_spec(m).needs_annotation for m in profile.methods)
-    if needs_s2i:
-        config = s2i_run_config(profile.data_seed, profile.action_space)
-        if annotated.exists():
-            check_annotation(annotated, config.to_dict())
-        else:
-            from s2i.pipeline import run
-
-            _log(f"{setting}: running the S2I pipeline (segment, select, optimize)")
-            run(mixed, annotated, expert=expert, config=config, overwrite=True, report=False, progress=progress)
+    kinds = {method_spec(m).annotation for m in profile.methods if method_spec(m).needs_annotation}
+    annotated = {}
+    for kind in sorted(kinds):
+        if not (d / ANNOTATIONS[kind]).exists():
+            _log(f"{setting}: making the S2I annotation {kind!r} (segment, select, optimize)")
+        annotated[kind] = ensure_annotation(kind, d, mixed, expert, profile.data_seed, profile.action_space, progress)
     results = {}
     for m in profile.methods:
         path, meta = d / f"{m}.hdf5", d / f"{m}.json"
@@ -344,7 +342,8 @@ def prepare_setting(
             res = MethodResult(**json.loads(meta.read_text()))
             results[m] = res if res.digest else replace(res, digest=training_digest(path))
             continue
-        res = apply_method(m, mixed, path, annotated if needs_s2i else None, action_type=profile.action_space, expert=expert)
+        res = apply_method(m, mixed, path, annotated.get(method_spec(m).annotation), action_type=profile.action_space,
+                           expert=expert)
         with atomic_path(meta) as tmp:
             tmp.write_text(json.dumps(res.to_dict(), indent=1))
         _log(f"{setting}: {m}: {res.demos_out} demos, {res.steps_out} steps, utilization {100 * res.utilization:.1f}%")

@@ -96,7 +96,7 @@ def test_an_annotation_recorded_before_the_relabel_modes_reads_as_the_target_rul
     ``target``; today's default is ``speed``, so a record without the key must not read as it."""
     import json
 
-    from s2i_eval.bench.methods import annotations_of
+    from s2i_eval.bench.annotation import annotations_of
 
     assert annotations_of(annotated_h5)[1].relabel_mode == "speed"
     with h5py.File(annotated_h5, "a") as f:

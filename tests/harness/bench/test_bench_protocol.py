@@ -9,7 +9,10 @@ import numpy as np
 import pytest
 
 from s2i_eval.bench import cost, protocol, tables
+from s2i_eval.bench.annotation import _read_annotated, s2i_run_config
+from s2i_eval.bench.methods import apply_method
 from s2i_eval.bench.protocol import Cell, CellJob, DataSource, get_profile, run_profile
+
 from s2i.errors import ConfigError
 
 
@@ -181,7 +184,17 @@ def test_s2i_family_reads_the_pipeline_output_and_never_overwrites_it(
     out = tmp_path / "res"
     run_profile(prof, out, {"lift-10": DataSource(mixed_h5, mixed_h5)}, progress=False, runner=_fake_runner([]))
     d = out / "data" / "lift-10"
-    assert (d / "s2i_annotated.hdf5").read_bytes() == annotated_h5.read_bytes()
+    # the run's output is pinned (boundaries, labels, exact scores, its record) and not kept
+    assert sorted(p.name for p in d.iterdir() if "annotat" in p.name) == ["s2i_annotation.json"]
+    pinned, meta = _read_annotated(d / "s2i_annotation.json")
+    made, made_meta = _read_annotated(annotated_h5)
+    assert meta == made_meta and pinned.keys() == made.keys()
+    for n, a in made.items():
+        np.testing.assert_array_equal(pinned[n].boundaries, a.boundaries)
+        np.testing.assert_array_equal(pinned[n].quality, a.quality)
+        assert pinned[n].score.dtype == np.float32 and pinned[n].score.tobytes() == a.score.tobytes()
+    assert apply_method("s2i", mixed_h5, tmp_path / "a.hdf5", d / "s2i_annotation.json").digest == \
+        apply_method("s2i", mixed_h5, tmp_path / "b.hdf5", annotated_h5).digest
     utils = {m: json.loads((d / f"{m}.json").read_text())["utilization"] for m in prof.methods}
     assert utils["s2i"] == 1.0 and utils["seg_discard"] < utils["s2i_norelabel"] < 1.0
 
@@ -209,8 +222,9 @@ def test_a_reused_s2i_annotation_made_with_other_settings_is_refused(
     annotated = d / "s2i_annotated.hdf5"
 
     def annotate_with(seed: int, lacking: str = "") -> None:
+        (d / "s2i_annotation.json").unlink(missing_ok=True)  # pinned from the output kept there
         shutil.copyfile(annotated_h5, annotated)
-        cfg = protocol.s2i_run_config(seed, prof.action_space).to_dict()
+        cfg = s2i_run_config(seed, prof.action_space).to_dict()
         cfg["selection"].pop(lacking, None)  # recorded before that option existed
         with h5py.File(annotated, "a") as f:
             f["data"].attrs["s2i"] = json.dumps({"config": cfg, "action_type": "relative"})
@@ -232,7 +246,7 @@ def test_a_reused_s2i_annotation_made_with_other_settings_is_refused(
 def test_an_option_added_after_the_annotation_counts_as_its_value_before_it_existed() -> None:
     """A record made before an option existed lacks its key; it was made with the value that
     reproduces s2i before the option (``before``), which need not be today's default."""
-    from s2i_eval.bench.methods import _changes
+    from s2i_eval.bench.annotation import _changes
 
     before = {"selection": {"seed": 0, "pace": "expert", "smooth": 0.0, "k": 64}, "top": 1}
     old = {"selection": {"seed": 0, "k": 64}, "top": 1}
