@@ -8,7 +8,9 @@ in rounds (``--round``, default 5) up to ``--budget`` (default 40): each round r
 with the labels so far and ``--queries ROUND`` (``--strategy query``: s2i's questions) or draws
 the round's segments at random among the unlabeled ones (``--strategy random``: the baseline),
 and records the F1 of the run's output labels (every segment, labeled ones included: what the
-user gets) against the truth. Rows go to ``--out`` (JSON) as each round ends::
+user gets) against the truth, and how many output labels contradict a given one. Rows go to
+``--out`` (JSON) as each round ends, with the session's labels and random state: rerun the same
+command (or a larger ``--budget``) and it goes on where it stopped::
 
     python benchmarks/bench_labels.py --data benchmarks/results/decisive/data/lift-10/mixed.hdf5 \\
         --expert benchmarks/results/decisive/data/lift-10/mixed_expert.hdf5 --strategy query \\
@@ -32,6 +34,8 @@ from s2i.pipeline import RunConfig
 from s2i.selection import SelectionConfig
 from s2i_eval.bench.machine import machine
 from s2i_eval.selection import low_quality_metrics
+from s2i.selection.labels import NO_LABEL, parse_labels, segment_labels
+from s2i_eval.bench.policies import training_digest
 from s2i_eval.simuser import STRATEGIES, TRUTH_RULES, SimulatedUser, label_rounds
 
 
@@ -50,24 +54,54 @@ def main() -> None:
     args = ap.parse_args()
     config = RunConfig(selection=SelectionConfig(seed=args.seed, train_threads=args.train_threads))
     user = SimulatedUser(args.truth, args.user == "careless", args.seed)
+    session = {"data": str(args.data), "data_digest": training_digest(args.data), "expert": str(args.expert),
+               "strategy": args.strategy, "user": args.user, "truth": args.truth, "seed": args.seed,
+               "round": args.round, "train_threads": args.train_threads}
     rows: list[dict] = []
+    resume = None
+    if args.out.exists():  # a session stopped (or finished at a smaller budget) goes on where it stopped
+        old = json.loads(args.out.read_text())
+        if {k: old.get(k) for k in session} != session:
+            raise SystemExit(f"{args.out} holds another session ({old.get('strategy')}, {old.get('data')}); "
+                             "choose another --out")
+        rows = old["rows"]
+        if rows and rows[-1]["labels"] >= args.budget:
+            print(f"{args.out}: done ({rows[-1]['labels']} labels)")
+            return
+        resume = (parse_labels({"labels": old["next_labels"]}, str(args.out)), old["rng_state"]) if rows else None
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     with tempfile.TemporaryDirectory() as tmp:
-        for rnd in label_rounds(args.data, args.expert, Path(tmp), config, user, args.budget, args.round, args.strategy):
+        rounds = label_rounds(args.data, args.expert, Path(tmp), config, user, args.budget, args.round, args.strategy,
+                              resume)
+        for rnd in rounds:
             pred_low = np.array([s["quality"] == LOW for s in rnd.segments])
             m = low_quality_metrics(pred_low, rnd.true_low)
             rows.append({"labels": len(rnd.given), "f1": m["f1"], "precision": m["precision"], "recall": m["recall"],
-                         "false_alarm": m["false_alarm"], "segments": len(rnd.segments), "run_s": round(rnd.seconds, 1)})
+                         "false_alarm": m["false_alarm"], "segments": len(rnd.segments), "run_s": round(rnd.seconds, 1),
+                         "contradicted": contradicted(rnd), "date": str(date.today()), "commit": commit})
             print(f"{len(rnd.given):3d} labels: F1 {m['f1']:.3f} (precision {m['precision']:.3f}, "
                   f"recall {m['recall']:.3f})", flush=True)
             result = {"command": "python benchmarks/bench_labels.py " + " ".join(
                           f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items()),
-                      "date": str(date.today()), "commit": commit, "machine": machine(),
-                      "data": str(args.data), "strategy": args.strategy, "user": args.user, "truth": args.truth,
-                      "seed": args.seed, "rows": rows}
+                      **session, "machine": machine(), "rows": rows,
+                      "next_labels": [lab.to_dict() for lab in rnd.given + rnd.answered], "rng_state": rnd.rng_state}
             args.out.parent.mkdir(parents=True, exist_ok=True)
             with atomic_path(args.out) as part:
                 part.write_text(json.dumps(result, indent=1))
+
+
+def contradicted(rnd) -> int:
+    """Segments of the run whose output label contradicts a label it was given (majority-inside rule)."""
+    by_demo: dict[str, list[dict]] = {}
+    for s in rnd.segments:
+        by_demo.setdefault(s["demo"], []).append(s)
+    n = 0
+    for demo, segs in by_demo.items():
+        mine = [lab for lab in rnd.given if lab.demo == demo]
+        if mine:
+            marked = segment_labels(np.array([segs[0]["start"], *(s["end"] for s in segs)]), mine)
+            n += sum(int(m != NO_LABEL and m != s["quality"]) for m, s in zip(marked, segs))
+    return n
 
 
 if __name__ == "__main__":

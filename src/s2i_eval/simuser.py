@@ -16,7 +16,7 @@ from __future__ import annotations
 import os
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -52,14 +52,17 @@ class SimulatedUser:
 
 @dataclass(frozen=True)
 class Round:
-    """One run of a labeling session: the labels it was given, its output and run folder."""
+    """One run of a labeling session: the labels it was given, its output and run folder, and the
+    answers to its queries (the next run's new labels), with the random state after them."""
 
     given: tuple[Label, ...]
+    answered: tuple[Label, ...]
     output: Path
     run_dir: Path
     seconds: float
     segments: list[dict]  # run_segments(run_dir)
     true_low: np.ndarray  # (N,) bool, each segment's truth under the user's rule
+    rng_state: dict  # the session's random state after the answers (to resume it)
 
 
 def truth_of(gt: GroundTruth, segments: list[dict], rule: str) -> np.ndarray:
@@ -76,14 +79,17 @@ def truth_of(gt: GroundTruth, segments: list[dict], rule: str) -> np.ndarray:
 
 def label_rounds(
     mixed: Path, expert: Path, work: Path, config, user: SimulatedUser, budget: int, round_size: int,
-    strategy: str = "query",
+    strategy: str = "query", resume: tuple[Sequence[Label], dict] | None = None,
 ) -> Iterator[Round]:
     """Run S2I on ``mixed``, answer ``round_size`` segments, rerun with the labels so far, ... until
-    ``budget`` labels are given; yield each run (``budget // round_size + 1`` of them).
+    ``budget`` labels are given; yield each run once its segments are answered (``budget //
+    round_size + 1`` runs; the last one's answers extend the session past the budget).
 
     ``strategy`` ``"query"`` answers the run's own queries (:func:`s2i.review.queries.next_queries`);
     ``"random"`` answers segments drawn at random among the unlabeled ones (the baseline).
     ``config`` is the ``RunConfig`` of every run; runs write into ``work/round<k>/``.
+    ``resume``: the labels and random state of a session's last yielded round (its ``given``
+    plus ``answered``, and ``rng_state``): the session goes on from there.
     """
     from s2i.pipeline import run
 
@@ -94,8 +100,9 @@ def label_rounds(
     gt = load_ground_truth(Path(mixed).with_name(Path(mixed).stem + ".gt.hdf5"))
     rng = np.random.default_rng([user.seed, 7])  # random picks, then mistakes, in the order they happen
     labels: list[Label] = []
-    rounds = budget // round_size
-    for r in range(rounds + 1):
+    if resume is not None:
+        labels, rng.bit_generator.state = list(resume[0]), resume[1]
+    for r in range(len(labels) // round_size, budget // round_size + 1):
         d = Path(work) / f"round{r}"
         d.mkdir(parents=True)
         given = d / "given.json"
@@ -103,13 +110,11 @@ def label_rounds(
         t0 = time.perf_counter()
         out = d / "out.hdf5"
         run(mixed, out, expert=expert, config=config, labels=given if labels else None,
-            queries=round_size if strategy == "query" and r < rounds else 0, report=False, progress=False)
+            queries=round_size if strategy == "query" else 0, report=False, progress=False)
+        seconds = time.perf_counter() - t0
         run_dir = d / "out_s2i"
         segs = run_segments(run_dir)
         true_low = truth_of(gt, segs, user.rule)
-        yield Round(tuple(labels), out, run_dir, time.perf_counter() - t0, segs, true_low)
-        if r == rounds:
-            return
         truth = {(s["demo"], s["start"]): bool(t) for s, t in zip(segs, true_low)}
         if strategy == "query":
             picks = next_queries(run_dir, round_size)
@@ -117,10 +122,13 @@ def label_rounds(
             done = {(lab.demo, lab.start) for lab in labels}
             free = [s for s in segs if (s["demo"], s["start"]) not in done]
             picks = [free[i] for i in rng.choice(len(free), size=min(round_size, len(free)), replace=False)]
+        new = []
         for q in picks:
             wrong = user.careless and rng.random() < CARELESS_ERROR
             low = truth[(q["demo"], q["start"])] != wrong
-            labels.append(Label(q["demo"], q["start"], q["end"], LOW if low else HIGH))
+            new.append(Label(q["demo"], q["start"], q["end"], LOW if low else HIGH))
+        yield Round(tuple(labels), tuple(new), out, run_dir, seconds, segs, true_low, rng.bit_generator.state)
+        labels += new
 
 
 def labeled_annotation(

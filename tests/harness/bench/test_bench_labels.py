@@ -67,6 +67,7 @@ def test_each_round_answers_the_previous_runs_queries_from_the_truth(truthful: P
     for before, after in zip(rounds, rounds[1:]):
         queries = json.loads((before.run_dir / "queries.json").read_text())["queries"]
         new = after.given[len(before.given):]
+        assert new == before.answered
         assert [(q["demo"], q["start"], q["end"]) for q in queries] == [(lab.demo, lab.start, lab.end) for lab in new]
         for lab in new:
             assert lab.quality == (LOW if _plain_truth(flags[lab.demo], lab.start, lab.end, "20pct") else HIGH)
@@ -77,8 +78,10 @@ def test_each_round_answers_the_previous_runs_queries_from_the_truth(truthful: P
     for lab in rounds[-1].given:
         assert last[(lab.demo, lab.start)]["quality"] == lab.quality
         assert sources[(lab.demo, lab.start)] == "user"
-    # the last round asks nothing: there is no next round
-    assert not (rounds[-1].run_dir / "queries.json").exists()
+    # the last round's answers go on with the session: resumed there, it gives the next run those labels
+    more = list(label_rounds(truthful, truthful, tmp_path / "more", CONFIG, SimulatedUser(), budget=9, round_size=3,
+                             resume=(rounds[-1].given + rounds[-1].answered, rounds[-1].rng_state)))
+    assert len(more) == 1 and more[0].given == rounds[-1].given + rounds[-1].answered
 
 
 def test_a_careless_user_gets_the_share_of_answers_wrong(truthful: Path, tmp_path: Path, monkeypatch) -> None:
@@ -89,14 +92,21 @@ def test_a_careless_user_gets_the_share_of_answers_wrong(truthful: Path, tmp_pat
     assert all(a.quality != b.quality for a, b in zip(careful, wrong))
 
 
-def test_random_picks_are_distinct_unlabeled_segments_and_reproducible(truthful: Path, tmp_path: Path) -> None:
-    def picks(tag: str) -> list[tuple[str, int]]:
-        rounds = label_rounds(truthful, truthful, tmp_path / tag, CONFIG, SimulatedUser(seed=3), 8, 4, "random")
-        return [(lab.demo, lab.start) for lab in list(rounds)[-1].given]
+def test_random_picks_are_distinct_unlabeled_segments_reproducible_and_resumable(truthful: Path, tmp_path: Path) -> None:
+    user = SimulatedUser(seed=3, careless=True)
 
-    first = picks("a")
-    assert len(first) == len(set(first)) == 8
-    assert picks("b") == first
+    def session(tag: str, budget: int, resume=None) -> list:
+        return list(label_rounds(truthful, truthful, tmp_path / tag, CONFIG, user, budget, 4, "random", resume))
+
+    whole = session("a", 8)
+    picks = [(lab.demo, lab.start) for lab in whole[-1].given]
+    assert len(picks) == len(set(picks)) == 8
+    assert session("b", 8)[-1].given == whole[-1].given
+    # stopped after the first run and resumed: the same picks and mistakes as the whole session
+    first = session("c", 0)
+    resumed = session("d", 8, (first[0].given + first[0].answered, first[0].rng_state))
+    assert [len(r.given) for r in resumed] == [4, 8]
+    assert resumed[-1].given + resumed[-1].answered == whole[-1].given + whole[-1].answered
 
 
 def test_bad_sessions_are_refused(truthful: Path, tmp_path: Path) -> None:
