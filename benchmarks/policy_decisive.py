@@ -1,6 +1,18 @@
 """The decisive grid's summary file, ``benchmarks/results/policy_decisive.json``, from the decisive grid's cells.
 
-Reads the finished cells under ``benchmarks/results/decisive/cells`` (Lift-10, 16k iterations)
+The headline is the grid at robomimic's horizon (``benchmarks/results/h400_lift10``, and
+``h400_can30``: the ``decisive`` profile, 5 seeds x 50 start states, rollouts to 400 steps, 8
+checkpoints over the second half of training). Per setting and method: the mean of the last 8
+checkpoints per start state with its 95 % interval (``mean``, ``ci95``: the headline reading),
+the best checkpoint per seed (``best``), the same last-8 mean counting successes within 200 steps
+only (``within_200``), with ``horizon``, ``checkpoints`` (the iterations read) and ``last_n``;
+``gains`` (last-8) and ``gains_best`` pair each method with Original by seed and start state.
+``gain`` and ``s2i_against`` are those of S2I as shipped (:data:`SHIPPED`: its documented default
+workflow and relabeling).
+
+Everything below describes the 3-seed grid before it (``"three_seed"``: 3 seeds, the last of 4
+checkpoints, Lift rollouts stopped at 200 steps), whose rows of methods the new grid does not
+run (AWE, DemInf, SAL, the ablations) stay the reference for those. It reads the finished cells under ``benchmarks/results/decisive/cells`` (Lift-10, 16k iterations)
 and ``benchmarks/results/decisive_can/cells`` (Can-30, the same profile at 48k iterations with a
 checkpoint every 16k; a profile's folder holds one configuration) and keeps those trained to
 their setting's budget (Lift-10: 16k iterations, the decisive profile; Can-30: 48k, where the
@@ -42,6 +54,15 @@ from datetime import date
 from pathlib import Path
 
 RESULTS = Path(__file__).resolve().parent / "results"
+#: The grid at robomimic's horizon: setting -> folder, its methods, seeds and last-N window.
+PROTOCOL = {"lift-10": RESULTS / "h400_lift10", "can-30": RESULTS / "h400_can30"}
+PROTOCOL_METHODS = ("original", "s2i", "s2i_target", "s2i_labels10", "s2i_labels10_target", "demo_discard", "l2d_oracle")
+PROTOCOL_SEEDS = (1, 42, 233, 3407, 9989)
+LAST_N = 8
+#: S2I as shipped: the method that follows s2i's documented default workflow and relabeling mode
+#: (no labels, ``speed``; docs/results.md's Rules R and W pick them from this grid).
+SHIPPED = "s2i"
+THREE_SEED_SHIPPED = "s2i_rough"
 BUDGET = {"lift-10": 16_000, "can-30": 48_000}
 DP_BUDGET = {"lift-10": 12_000}
 GRID_METHODS = ("original", "s2i", "l2d_oracle", "awe", "demo_discard", "seg_discard")
@@ -72,30 +93,76 @@ def pct(gain: dict) -> str:
     return f"{100 * gain['mean']:+.1f}% [{100 * gain['ci95'][0]:+.1f}, {100 * gain['ci95'][1]:+.1f}]"
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cells", type=Path, nargs="+", default=[RESULTS / "decisive", RESULTS / "decisive_can"],
-                    help="benchmark output folders to read (a missing one holds no cells)")
-    ap.add_argument("--dp-cells", type=Path, default=RESULTS / "decisive_dp",
-                    help="the Diffusion Policy cells' folder (item 4; a missing one holds no cells)")
-    ap.add_argument("--out", type=Path, default=RESULTS / "policy_decisive.json")
-    args = ap.parse_args()
+def paired(method: str, reference: str, rows: list[dict], **reading) -> dict[str, dict]:
+    """{setting: paired gain of ``method`` over ``reference``} on the seeds both finished."""
+    from s2i_eval.bench.stats import decisive_summary
+
+    pair = [r for r in rows if r["method"] in (method, reference)]
+    return {setting: entry["gains"][method]
+            for setting, entry in decisive_summary(pair, reference=reference, **reading)["settings"].items()
+            if method in entry.get("gains", {})}
+
+
+def protocol_summary() -> dict:
+    """The grid at robomimic's horizon, as the module docstring gives it."""
     from s2i_eval.bench.protocol import cell_records
     from s2i_eval.bench.stats import decisive_summary
-    from s2i.io import atomic_path
+
+    records = [r for setting, folder in PROTOCOL.items() for r in cell_records(folder) if r["setting"] == setting]
+    done = {(r["setting"], r["method"], int(r["seed"])) for r in records}
+    missing = [f"{s}/{m}/seed_{k}" for s in PROTOCOL for m in PROTOCOL_METHODS for k in PROTOCOL_SEEDS
+               if (s, m, k) not in done]
+    last_n = {"reading": "last_n", "last_n": LAST_N}
+    summary = decisive_summary(records, **last_n)
+    best = decisive_summary(records, reading="best")["settings"]
+    within = decisive_summary(records, **last_n, within=200)["settings"]
+    for setting, entry in summary["settings"].items():
+        for method, row in entry.items():
+            if method in ("gains", "gain"):
+                continue
+            mine = sorted((r for r in records if (r["setting"], r["method"]) == (setting, method)), key=lambda r: int(r["seed"]))
+            row.update(
+                best={k: best[setting][method][k] for k in ("mean", "ci95")},
+                within_200={k: within[setting][method][k] for k in ("mean", "ci95")},
+                horizon=mine[0]["horizon"], last_n=LAST_N,
+                checkpoints=[c["iteration"] for c in mine[0]["checkpoints"]][-LAST_N:],
+                utilization=mine[0]["utilization"],
+                data_digests={str(r["seed"]): r.get("data_digest") for r in mine},
+                machines=sorted({f"{r['machine']['cpu']} (family {r['machine']['cpu_family']})" for r in mine
+                                 if "machine" in r}),
+            )
+        entry["gains_best"] = best[setting].get("gains", {})
+        entry.pop("gain", None)
+        if SHIPPED in entry.get("gains", {}):
+            entry["gain"] = entry["gains"][SHIPPED]
+    against: dict[str, dict] = {}
+    variants: dict[str, dict] = {}
+    for method in sorted({r["method"] for r in records if r["method"].startswith("s2i")}):
+        for baseline in ("demo_discard", "l2d_oracle"):
+            for setting, gain in paired(method, baseline, records, **last_n).items():
+                (against if method == SHIPPED else variants.setdefault(method, {})).setdefault(setting, {})[baseline] = gain
+    return {**summary, "shipped": SHIPPED, "s2i_against": against, "variants_against": variants,
+            "complete": not missing, "missing": missing, "seeds": list(PROTOCOL_SEEDS),
+            "folders": {s: str(f.relative_to(RESULTS.parent.parent)) for s, f in PROTOCOL.items()}}
+
+
+def three_seed_summary(cells: list[Path], dp_cells: Path) -> dict:
+    """The 3-seed grid before robomimic's horizon, as the module docstring's second part gives it."""
+    from s2i_eval.bench.protocol import cell_records
+    from s2i_eval.bench.stats import decisive_summary
 
     def at_budget(folders: list[Path], budget: dict[str, int]) -> list[dict]:
         return [r for folder in folders for r in cell_records(folder)
                 if r["setting"] in budget and max(c["iteration"] for c in r["checkpoints"]) == budget[r["setting"]]]
 
-    records = at_budget(args.cells, BUDGET)
+    records = at_budget(cells, BUDGET)
     for folders, renamed in (SAME_LABELS, ROUGH):
         # On the selector's labels s2i -> s2i_rough, s2i_target -> s2i_rough_target; the true labels'
         # variants keep their names (the labels do not come from the annotation); Original cells are copies.
         records += [{**r, "method": r["method"] if r["method"].startswith("s2i_gt") else renamed + r["method"][len("s2i"):]}
                     for r in at_budget(list(folders), BUDGET) if r["method"].startswith("s2i")]
     name = SAME_LABELS[1]
-    dp_records = at_budget([args.dp_cells], DP_BUDGET)
+    dp_records = at_budget([dp_cells], DP_BUDGET)
     done = {(r["setting"], r["method"], int(r["seed"])) for r in records}
     missing = [f"{s}/{m}/seed_{k}" for s in BUDGET for m in GRID_METHODS for k in GRID_SEEDS if (s, m, k) not in done]
     summary = decisive_summary(records)
@@ -107,12 +174,6 @@ def main() -> None:
                 # Training sets derived on different machines can differ (a refitted segment model
                 # labels differently): say which seeds trained on which bytes.
                 row["data_digests"] = {str(r["seed"]): r.get("data_digest") for r in sorted(mine, key=lambda r: int(r["seed"]))}
-    def paired(method: str, reference: str, rows: list[dict]) -> dict[str, dict]:
-        """{setting: paired gain of ``method`` over ``reference``} on the seeds both finished."""
-        pair = [r for r in rows if r["method"] in (method, reference)]
-        return {setting: entry["gains"][method] for setting, entry in decisive_summary(pair, reference=reference)["settings"].items()
-                if method in entry.get("gains", {})}
-
     def versus(method: str) -> dict[str, dict]:
         """{setting: {baseline: paired gain of ``method`` over it}}: the goal's "above every baseline"."""
         out: dict[str, dict] = {}
@@ -131,8 +192,13 @@ def main() -> None:
             if gain := paired(method, reference, here).get(setting):
                 components.setdefault(setting, {})[swap] = {"method": method, "reference": reference, **gain}
 
-    against = versus("s2i")
-    variants = sorted({r["method"] for r in records if r["method"].startswith("s2i_")})
+    # The headline is S2I as it shipped then: the roughness check on, speed relabeling (s2i_rough).
+    against = versus(THREE_SEED_SHIPPED)
+    for entry in summary["settings"].values():
+        entry.pop("gain", None)
+        if THREE_SEED_SHIPPED in entry.get("gains", {}):
+            entry["gain"] = entry["gains"][THREE_SEED_SHIPPED]
+    variants = sorted({r["method"] for r in records if r["method"].startswith("s2i")} - {THREE_SEED_SHIPPED})
     variants_against = {m: v for m in variants if (v := versus(m))}
     result = {
         **summary,
@@ -143,35 +209,55 @@ def main() -> None:
         "missing": missing,
         "budget_iterations": BUDGET,
         "policy": "bc_rnn",
-        "date": str(date.today()),
-        "command": "python benchmarks/policy_decisive.py",
+        "shipped": THREE_SEED_SHIPPED,
+        "protocol": "3 seeds x 50 start states, the last of 4 checkpoints; rollouts to 200 steps (Lift), 400 (Can)",
     }
     if dp_records:
         result["diffusion"] = {**decisive_summary(dp_records), "budget_iterations": DP_BUDGET,
                                "policy": "diffusion (state-based, absolute actions; the quick-dp U-Net)"}
-    with atomic_path(args.out) as tmp:
-        tmp.write_text(json.dumps(result, indent=1))
-    rows = [("bc_rnn", s, e) for s, e in sorted(summary["settings"].items())]
-    rows += [("dp", s, e) for s, e in sorted(result.get("diffusion", {}).get("settings", {}).items())]
-    for policy, setting, entry in rows:
+    return result
+
+
+def show(summary: dict, label: str) -> None:
+    for setting, entry in sorted(summary["settings"].items()):
         for method, row in entry.items():
-            if method in ("gains", "gain"):
+            if method in ("gains", "gain", "gains_best"):
                 continue
             gain = entry.get("gains", {}).get(method)
             g = f"  gain {pct(gain)}" if gain else ""
+            b = f"  best {row['best']['mean']:.3f}" if "best" in row else ""
             digests = set(row.get("data_digests", {}).values())
             mixed = f"  ({len(digests)} training sets: {row['data_digests']})" if len(digests) > 1 else ""
-            print(f"{policy:6s} {setting:8s} {method:14s} {row['mean']:.3f} [{row['ci95'][0]:.3f}, {row['ci95'][1]:.3f}] "
-                  f"n={row['n_seeds']}x{row['episodes']}{g}{mixed}")
-    for method, table in [("s2i", against), *variants_against.items()]:
+            print(f"{label:10s} {setting:8s} {method:20s} {row['mean']:.3f} [{row['ci95'][0]:.3f}, {row['ci95'][1]:.3f}] "
+                  f"n={row['n_seeds']}x{row['episodes']}{b}{g}{mixed}")
+    for method, table in [(summary.get("shipped", "s2i"), summary["s2i_against"]), *summary["variants_against"].items()]:
         for setting, gains in sorted(table.items()):
             for baseline, g in gains.items():
-                print(f"bc_rnn {setting:8s} {method} against {baseline}: {pct(g)} on seeds {g['seeds']}")
-    for setting, swaps in sorted(components.items()):
-        for swap, g in swaps.items():
-            print(f"bc_rnn {setting:8s} {swap}: {pct(g)} on seeds {g['seeds']}")
-    print(f"{len(missing)} grid cells missing; wrote {args.out}")
+                print(f"{label:10s} {setting:8s} {method} against {baseline}: {pct(g)} on seeds {g['seeds']}")
 
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cells", type=Path, nargs="+", default=[RESULTS / "decisive", RESULTS / "decisive_can"],
+                    help="the 3-seed grid's output folders (a missing one holds no cells)")
+    ap.add_argument("--dp-cells", type=Path, default=RESULTS / "decisive_dp",
+                    help="the Diffusion Policy cells' folder (a missing one holds no cells)")
+    ap.add_argument("--out", type=Path, default=RESULTS / "policy_decisive.json")
+    args = ap.parse_args()
+    from s2i.io import atomic_path
+
+    result = {**protocol_summary(), "policy": "bc_rnn", "date": str(date.today()),
+              "command": "python benchmarks/policy_decisive.py",
+              "three_seed": three_seed_summary(args.cells, args.dp_cells)}
+    with atomic_path(args.out) as tmp:
+        tmp.write_text(json.dumps(result, indent=1))
+    show(result, "h400")
+    show(result["three_seed"], "3-seed")
+    for setting, swaps in sorted(result["three_seed"]["components"].items()):
+        for swap, g in swaps.items():
+            print(f"{'3-seed':10s} {setting:8s} {swap}: {pct(g)} on seeds {g['seeds']}")
+    print(f"{len(result['missing'])} cells of the grid at robomimic's horizon missing "
+          f"({len(result['three_seed']['missing'])} of the 3-seed grid); wrote {args.out}")
 
 if __name__ == "__main__":
     main()

@@ -51,6 +51,7 @@ import h5py
 import numpy as np
 
 from s2i_eval.bench import cost, protocol
+from s2i_eval.bench.policies import training_digest
 from s2i.errors import ConfigError, S2IError
 from s2i.io import atomic_path
 from s2i_eval.sim import load_ground_truth
@@ -340,14 +341,15 @@ def main() -> None:
         data[p.task] = meta
         (args.out / p.task).mkdir(exist_ok=True)
         protocol.check_profile_file(args.out / p.task, p.profile)
+        digests = {lv: training_digest(files[lv]) for lv in levels}
         for s in p.profile.seeds:
             for lv in levels:
                 path = p.cell_path(args.out, lv, s)
-                if protocol.load_cell(path, p.profile.fingerprint()) is not None:
+                if protocol.load_cell(path, p.profile.fingerprint(), digests[lv]) is not None:
                     continue
                 path.parent.mkdir(parents=True, exist_ok=True)
                 cell = protocol.Cell(SETTING[p.task], f"{lv}_only", s)
-                jobs.append(protocol.CellJob(cell, str(files[lv]), str(path), p.profile, 1.0))
+                jobs.append(protocol.CellJob(cell, str(files[lv]), str(path), p.profile, 1.0, digests[lv]))
     # Longest cells first (Can's), so that two workers finish together.
     jobs.sort(key=lambda j: -j.profile.iterations * protocol.SETTINGS[j.cell.setting].horizon)
     print(f"{time.strftime('%H:%M:%S')} data ready; {len(jobs)} cells to run", flush=True)
