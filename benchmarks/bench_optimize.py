@@ -16,7 +16,10 @@ since it ships top-level packages named ``utils``, ``act`` and ``diffusion_polic
 Times are CPU seconds of this single-threaded process (``time.process_time``), so other load on
 the machine does not inflate them; steps/s is therefore per core.
 
-Usage: python benchmarks/bench_optimize.py [--demos 300] [--length 400] [--awe-segments 20]
+``--data FILE`` runs the same on a dataset's demos (e.g. ``s2i sim generate`` output, with its
+rotations) instead of the synthetic ones.
+
+Usage: python benchmarks/bench_optimize.py [--demos 300] [--length 400] [--awe-segments 20] [--data FILE]
 """
 
 from __future__ import annotations
@@ -39,7 +42,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from s2i.episode import Episode  # noqa: E402
-from s2i.optimization import OptimizationConfig, greedy_waypoints, optimize_episode  # noqa: E402
+from s2i.formats import open_dataset  # noqa: E402
+from s2i.optimization import OptimizationConfig, greedy_waypoints, guess_action_type, optimize_episode  # noqa: E402
 from s2i.segmentation import segment_episode  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
@@ -92,11 +96,19 @@ def main() -> None:
     ap.add_argument("--awe-site", default=None, help="folder where robot-awe is installed (pip --target)")
     ap.add_argument("--awe-threshold", type=float, default=0.005)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--data", type=Path, default=None,
+                    help="a dataset s2i reads (e.g. a robomimic file of s2i sim generate) instead of the synthetic demos")
     ap.add_argument("--out", type=Path, default=RESULTS / "bench_optimize.json")
     args = ap.parse_args()
 
     rng = np.random.default_rng(args.seed)
-    episodes = [synthetic_episode(rng, f"demo_{i}", args.length) for i in range(args.demos)]
+    if args.data is not None:
+        with open_dataset(args.data) as reader:
+            episodes = [reader.load(n) for n in reader.names]
+        action_type = guess_action_type(episodes[0].actions, episodes[0].eef_pos, OptimizationConfig().pos_dims)
+    else:
+        episodes = [synthetic_episode(rng, f"demo_{i}", args.length) for i in range(args.demos)]
+        action_type = "relative"
     steps = sum(ep.length for ep in episodes)
 
     t0 = time.process_time()
@@ -104,11 +116,11 @@ def main() -> None:
     t_seg = time.process_time() - t0
     n_segments = sum(len(b) - 1 for b in bounds)
 
-    config = OptimizationConfig(action_type="relative")
+    config = OptimizationConfig(action_type=action_type)
     t0 = time.process_time()
     kept_total = 0
     for ep, b in zip(episodes, bounds):
-        _, kept = optimize_episode(ep, b, np.ones(len(b) - 1, dtype=bool), config, "relative")
+        _, kept = optimize_episode(ep, b, np.ones(len(b) - 1, dtype=bool), config, action_type)
         kept_total += int(kept.sum())
     t_opt = time.process_time() - t0
 
@@ -117,7 +129,8 @@ def main() -> None:
         ("optimization (Algorithm 1 + relabeling)", steps, t_opt, steps / t_opt),
     ]
     result: dict = {
-        "date": date.today().isoformat(),
+        "date": date.today().isoformat(), "data": str(args.data) if args.data else "synthetic",
+        "action_type": action_type, "relabel_mode": config.relabel_mode,
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, 1 thread used",
         "demos": args.demos, "length": args.length, "steps": steps, "segments": n_segments,
         "mean_segment_length": steps / n_segments, "kept_share": kept_total / steps,
@@ -151,16 +164,18 @@ def main() -> None:
             awe_sample_segments=len(sample), awe_sample_steps=sample_steps,
             awe_steps_per_s=sample_steps / t_awe, ours_on_sample_steps_per_s=sample_steps / t_ours,
             ratio_on_sample=t_awe / t_ours, ratio_full_optimizer_vs_awe=(steps / t_opt) / (sample_steps / t_awe),
+            ratio_segmentation_and_optimizer_vs_awe=(steps / (t_seg + t_opt)) / (sample_steps / t_awe),
             awe_kept_share=awe_kept / sample_steps, ours_kept_share_on_sample=ours_kept / sample_steps,
         )
 
-    print(f"{args.demos} demos x {args.length} steps = {steps} steps, {n_segments} segments (mean {steps / n_segments:.0f} steps)")
+    print(f"{len(episodes)} demos ({result['data']}) = {steps} steps, {n_segments} segments (mean {steps / n_segments:.0f} steps)")
     print(f"{'stage':<52} {'steps':>9} {'seconds':>9} {'steps/s':>12}")
     for name, n, secs, rate in rows:
         print(f"{name:<52} {n:>9} {secs:>9.3f} {rate:>12,.0f}")
     if dp is not None:
         print(f"greedy vs AWE on the same segments: {result['ratio_on_sample']:,.0f}x faster; "
-              f"full optimizer (with relabeling) vs AWE: {result['ratio_full_optimizer_vs_awe']:,.0f}x")
+              f"full optimizer (with relabeling) vs AWE: {result['ratio_full_optimizer_vs_awe']:,.0f}x; "
+              f"segmentation + optimizer vs AWE: {result['ratio_segmentation_and_optimizer_vs_awe']:,.0f}x")
         print(f"waypoints kept: AWE {result['awe_kept_share']:.1%}, s2i {result['ours_kept_share_on_sample']:.1%}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1))

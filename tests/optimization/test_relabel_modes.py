@@ -162,6 +162,13 @@ def test_local_speed_is_a_centred_median_clipped_at_the_ends() -> None:
         want = [np.median(np.concatenate([[v[0]] * max(0, h - t), v[max(0, t - h): t - h + w], [v[-1]] * max(0, t - h + w - len(v))])) for t in range(len(v))]
         np.testing.assert_allclose(local_speed(v, w), want, err_msg=f"window {w}")
     np.testing.assert_allclose(local_speed(v, 3), [5, 5, 2, 2, 2, 7])
+    # at chosen steps only: the same medians, bit for bit, for odd and even windows
+    x = np.random.default_rng(4).random(40)
+    rows = np.array([0, 3, 17, 39, 38, 5])
+    for w in (1, 2, 3, 4, 7, 8):
+        assert local_speed(x, w, rows).tobytes() == local_speed(x, w)[rows].tobytes()
+        assert local_speed(x, w).tobytes() == np.median(
+            np.lib.stride_tricks.sliding_window_view(np.pad(x, (w // 2, w - 1 - w // 2), mode="edge"), w), axis=1).tobytes()
 
 
 def test_speed_mode_absolute_actions_move_toward_the_kept_target_at_the_commanded_offset() -> None:

@@ -58,7 +58,8 @@ def _successors(points: np.ndarray, cos_theta: float, delta_s: float) -> np.ndar
     """Successor of every point of one segment under Algorithm 1's rule: (L,) int (``succ[L-1]`` unused)."""
     n = len(points)
     dist, dots, to_end_len = _pairwise(points)
-    later = np.triu(np.ones((n, n), dtype=bool), k=1)
+    idx = np.arange(n)
+    later = idx[None, :] > idx[:, None]  # (L, L): point k comes after waypoint j
     # angle(e_kj, e_Tj) <= delta_theta  <=>  e_kj . e_Tj >= cos(delta_theta) |e_kj| |e_Tj|
     in_cone = later & (dist > _EPS) & (to_end_len > _EPS) & (dots >= (cos_theta - _COS_TOL) * dist * to_end_len)
     d_cone = np.where(in_cone, dist, np.inf)

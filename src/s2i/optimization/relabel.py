@@ -346,18 +346,26 @@ def optimize_episode(
 # Alternative relabeling modes: "speed", "pace" and "resequence"
 
 
-def local_speed(values: np.ndarray, window: int) -> np.ndarray:
-    """Centred moving median of (T,) ``values`` over ``window`` steps, clipped at the ends: (T,)."""
+def local_speed(values: np.ndarray, window: int, rows: np.ndarray | None = None) -> np.ndarray:
+    """Centred moving median of (T,) ``values`` over ``window`` steps, clipped at the ends: (T,),
+    or (R,) at the step indices ``rows`` only (the medians the relabeling reads)."""
     v = np.asarray(values, dtype=np.float64)
-    h = window // 2
-    padded = np.pad(v, (h, window - 1 - h), mode="edge")
-    return np.median(np.lib.stride_tricks.sliding_window_view(padded, window), axis=1)
+    at = np.arange(len(v)) if rows is None else np.asarray(rows)
+    # (R, window) steps around each row, the ends repeated (an edge-padded sliding window)
+    windows = v[np.clip(at[:, None] + (np.arange(window) - window // 2), 0, len(v) - 1)]
+    # np.median's own rule, without its per-call overhead: the middle of a partition, or the mean
+    # of the two middles for an even window.
+    k = window // 2
+    if window % 2:
+        return np.partition(windows, k, axis=1)[:, k]
+    part = np.partition(windows, (k - 1, k), axis=1)
+    return (part[:, k - 1] + part[:, k]) / 2
 
 
 def _pace(lengths: np.ndarray, moved: np.ndarray, config: OptimizationConfig) -> np.ndarray:
     """How far each moved step may go: (M,) local median of the (T,) command ``lengths``,
     raised to their median over the whole demo in mode ``"pace"``."""
-    m = local_speed(lengths, config.speed_window)[moved]
+    m = local_speed(lengths, config.speed_window, moved)
     return np.maximum(m, np.median(lengths)) if config.relabel_mode == "pace" else m
 
 
