@@ -2,7 +2,7 @@
 ``s2i run`` against the number of demos and of worker processes.
 
 For each size (default 1k, 4k and 16k demos) it writes a synthetic dataset in robomimic HDF5 and
-LeRobot v3.0 (:func:`s2i.testing.datasets.synthetic_episodes`, 80-120 steps per demo, generated
+LeRobot v3.0 (:func:`s2i_eval.testing.datasets.synthetic_episodes`, 80-120 steps per demo, generated
 lazily so the generator holds one demo at a time), then runs each command as its own process with
 ``--workers 1`` and ``--workers 2`` and samples, every 20 ms, the resident memory of the command
 and of its workers (psutil). ``run`` reuses one segment model (``--checkpoint``, trained by the
@@ -39,7 +39,7 @@ from typing import Sequence
 import numpy as np
 import psutil
 
-from s2i.testing import datasets as synthetic
+from s2i_eval.testing import datasets as synthetic
 
 RESULTS = Path(__file__).parent / "results"
 FAST_RUN = ["--num-positive", "16", "--num-negative", "16", "--epochs", "2", "--backbone", "small", "--no-report"]

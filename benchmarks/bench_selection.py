@@ -7,7 +7,7 @@ sends to trajectory optimization), plus the seconds of each stage.
 
 Sources (``--source``):
 
-* ``synthetic`` (default, no simulator): ``s2i.testing.demos`` -- Lift- or Can-like paths
+* ``synthetic`` (default, no simulator): ``s2i_eval.testing.demos`` -- Lift- or Can-like paths
   from minimum-jerk moves, half of the demos with operator errors (wobble, detour, hesitation,
   jitter, overshoot); ground truth = the steps that deviate, a segment is low quality when at
   least max(5, 20 %) of its steps do. The experts are separate clean demos.
@@ -57,7 +57,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def load_synthetic(task: str, n_demos: int, low_fraction: float, max_experts: int, seed: int):
     """(expert episodes, mixed episodes, per-mixed-episode function boundaries -> (S,) bool low)."""
-    from s2i.testing.demos import make_demo, mixed_dataset, segment_ground_truth
+    from s2i_eval.testing.demos import make_demo, mixed_dataset, segment_ground_truth
 
     rng = np.random.default_rng(seed + 10_000)  # experts from a stream disjoint from the mixed set's
     experts = [make_demo(task, rng, f"expert_{i}").episode for i in range(max_experts)]

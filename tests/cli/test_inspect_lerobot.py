@@ -8,7 +8,7 @@ import pytest
 from typer.testing import CliRunner
 
 from s2i.cli.main import app
-from s2i.testing.datasets import synthetic_episodes, write_lerobot
+from s2i_eval.testing.datasets import synthetic_episodes, write_lerobot
 
 pytest.importorskip("pyarrow")
 runner = CliRunner()

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from s2i.episode import KeyMap
-from s2i.testing import datasets as synthetic
+from s2i_eval.testing import datasets as synthetic
 
 S2I_KEYS = ("actions", "action", "actions_original", "s2i_action_original")
 
@@ -40,7 +40,7 @@ def make_dataset(tmp_path: Path) -> Callable[..., Made]:
 
     def make(fmt: str, episodes: list[dict] | None = None, **options) -> Made:
         if fmt not in synthetic.WRITERS:
-            pytest.fail(f"format {fmt!r} is registered but s2i.testing.datasets has no writer for it; add one")
+            pytest.fail(f"format {fmt!r} is registered but s2i_eval.testing.datasets has no writer for it; add one")
         eps = episodes if episodes is not None else synthetic.synthetic_episodes()
         path = dataset_path(tmp_path, fmt, f"in{next(counter)}")
         synthetic.WRITERS[fmt](path, eps, **options)

@@ -15,7 +15,7 @@ from format_helpers import make_dataset  # noqa: F401
 from s2i.episode import HIGH, LOW, Annotation
 from s2i.formats import get_format, open_dataset
 from s2i.formats.lerobot import ACTION_ORIGINAL
-from s2i.testing.datasets import CAMERA, synthetic_episodes
+from s2i_eval.testing.datasets import CAMERA, synthetic_episodes
 
 pytest.importorskip("pyarrow")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")  # LeRobot must load local folders without the hub
@@ -185,7 +185,7 @@ def test_episode_stats_stream_equals_the_whole_table(tmp_path, monkeypatch, meta
     import pyarrow.parquet as pq
 
     from s2i.formats import lerobot
-    from s2i.testing.datasets import write_lerobot
+    from s2i_eval.testing.datasets import write_lerobot
 
     path = write_lerobot(tmp_path / "src", synthetic_episodes(lengths=(6, 7, 8, 9, 10, 11, 12)),
                          meta_row_group_rows=meta_groups)
@@ -223,7 +223,7 @@ def test_episode_stats_stream_closes_the_meta_files_and_removes_its_copy(tmp_pat
     is dropped half-way or runs to its end."""
     import tempfile
 
-    from s2i.testing.datasets import write_lerobot
+    from s2i_eval.testing.datasets import write_lerobot
 
     path = write_lerobot(tmp_path / "src", synthetic_episodes(lengths=(6, 7, 8, 9, 10)), meta_row_group_rows=2)
     before = sorted((p.relative_to(path), p.read_bytes()) for p in path.rglob("*") if p.is_file())
@@ -254,7 +254,7 @@ def test_the_writers_stats_copy_lies_inside_its_temporary_output(tmp_path, monke
 
     from s2i.formats import lerobot
     from s2i.io.atomic import temporaries_of
-    from s2i.testing.datasets import write_lerobot
+    from s2i_eval.testing.datasets import write_lerobot
 
     path = write_lerobot(tmp_path / "src", synthetic_episodes(lengths=(6, 7, 8)), meta_row_group_rows=2)
     scratch = tmp_path / "system-tmp"

@@ -10,7 +10,7 @@ from format_helpers import make_dataset  # noqa: F401
 
 from s2i.episode import HIGH, LOW, Annotation
 from s2i.formats import get_format, open_dataset
-from s2i.testing.datasets import synthetic_episodes
+from s2i_eval.testing.datasets import synthetic_episodes
 
 zarr = pytest.importorskip("zarr")
 

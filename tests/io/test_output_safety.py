@@ -21,7 +21,7 @@ from factories import make_robomimic, sha256
 from s2i.cli.main import app
 from s2i.errors import OutputError
 from s2i.formats import get_format, open_dataset
-from s2i.testing import datasets as synthetic
+from s2i_eval.testing import datasets as synthetic
 from s2i.io import atomic_path, check_output_path, claim_output, commit, output_lock
 from s2i.io.atomic import lock_path
 

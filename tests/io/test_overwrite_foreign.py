@@ -19,7 +19,7 @@ from s2i.cli.main import app
 from s2i.errors import OutputError
 from s2i.formats import get_format, open_dataset
 from s2i.io import MANIFEST
-from s2i.testing import datasets as synthetic
+from s2i_eval.testing import datasets as synthetic
 
 FAST_RUN = ["--num-positive", "8", "--num-negative", "8", "--epochs", "1", "--backbone", "small",
             "--image-size", "32", "-q", "--no-report"]

@@ -21,7 +21,7 @@ from typer.testing import CliRunner
 
 from s2i.cli.main import app
 from s2i.formats.lerobot import ACTION_ORIGINAL
-from s2i.testing.datasets import synthetic_episodes, write_lerobot
+from s2i_eval.testing.datasets import synthetic_episodes, write_lerobot
 
 pytest.importorskip("torch")
 lerobot_helpers.require("lerobot.scripts.lerobot_train")  # fails to import where lerobot's dependencies are missing

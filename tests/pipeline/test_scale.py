@@ -24,7 +24,7 @@ from s2i.cli.main import app
 from s2i.commands import optimize_dataset, segment_dataset
 from s2i.engine import resolve_workers, shards
 from s2i.errors import ConfigError, DataError, WorkerError
-from s2i.testing import datasets as synthetic
+from s2i_eval.testing import datasets as synthetic
 from s2i.outputs import _dump_with_list
 
 FAST = ["--num-positive", "8", "--num-negative", "8", "--epochs", "1", "--backbone", "small",

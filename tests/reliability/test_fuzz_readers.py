@@ -33,7 +33,7 @@ from s2i.cli.common import one_line
 from s2i.commands import optimize_dataset, segment_dataset
 from s2i.errors import S2IError
 from s2i.formats import open_dataset
-from s2i.testing import datasets as synthetic
+from s2i_eval.testing import datasets as synthetic
 
 FORMATS = ("robomimic", "npz", "zarr", "lerobot")
 EXAMPLES = {"robomimic": 20, "npz": 15, "zarr": 10, "lerobot": 12}

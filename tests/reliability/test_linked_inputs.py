@@ -20,7 +20,7 @@ from typer.testing import CliRunner
 from reliability.reachable import assert_unchanged, reachable_files, snapshot
 from s2i.cli.main import app
 from s2i.formats import open_dataset
-from s2i.testing import datasets as synthetic
+from s2i_eval.testing import datasets as synthetic
 
 FAST_RUN = ["--num-positive", "8", "--num-negative", "8", "--epochs", "1", "--image-size", "32", "-q", "--no-report"]
 

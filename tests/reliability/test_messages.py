@@ -23,7 +23,7 @@ from reliability.reachable import (  # tests/ is on sys.path (conftest)
 from typer.testing import CliRunner
 
 from s2i.cli.main import app
-from s2i.testing import datasets as synthetic
+from s2i_eval.testing import datasets as synthetic
 
 FAST_RUN = ["--num-positive", "8", "--num-negative", "8", "--epochs", "1", "--image-size", "32", "-q", "--no-report"]
 LEROBOT_KEYS = ["--eef-pos-key", "observation.state[0:3]", "--eef-quat-key", "observation.state[3:7]",

@@ -19,7 +19,7 @@ from typer.testing import CliRunner
 
 from reliability.reachable import assert_unchanged, snapshot  # tests/ is on sys.path (conftest)
 from s2i.cli.main import app
-from s2i.testing import datasets as synthetic
+from s2i_eval.testing import datasets as synthetic
 
 
 def _invoke(*args: object):

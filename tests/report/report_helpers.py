@@ -9,7 +9,7 @@ import numpy as np
 
 from s2i.episode import HIGH, LOW, Annotation
 from s2i.formats import get_format, open_dataset
-from s2i.testing import datasets as synthetic
+from s2i_eval.testing import datasets as synthetic
 
 MASKS = {"better": ["demo_0", "demo_1"], "okay": ["demo_2", "demo_3"], "worse": ["demo_4", "demo_5"]}
 

@@ -9,7 +9,7 @@ import torch
 from s2i.episode import Episode, Segment
 from s2i.segmentation import segment_episode, segments_of
 from s2i.selection import SelectionConfig
-from s2i.testing.demos import make_demo
+from s2i_eval.testing.demos import make_demo
 
 torch.set_num_threads(2)
 

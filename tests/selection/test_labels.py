@@ -80,7 +80,7 @@ def _styled_segments(n_demos: int, seed: int) -> list[Segment]:
     """Segments of demos whose every move sways and detours: one consistent habit the expert
     demos never show, which the vote calls low until a person says otherwise."""
     from s2i.segmentation import segment_episode, segments_of
-    from s2i.testing.demos import make_demo
+    from s2i_eval.testing.demos import make_demo
 
     rng = np.random.default_rng(seed)
     segs: list[Segment] = []

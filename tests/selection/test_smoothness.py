@@ -10,7 +10,7 @@ import pytest
 from s2i.episode import Episode, Segment
 from s2i.errors import ConfigError
 from s2i.selection import SegmentSelector
-from s2i.selection.smoothness import RoughnessReference, adjust_scores, gripper_phase, gripper_phases, roughness
+from s2i.selection.smoothness import RoughnessReference, adjust_scores, gripper_phases, roughness
 from s2i.selection.vote import knn_vote
 
 from selection_data import expert_segments, tiny_config
@@ -67,8 +67,8 @@ def _episode(t: int = 40, changes: tuple[int, ...] = (10, 30)) -> Episode:
 
 def test_gripper_phase_counts_the_changes_before_a_segment() -> None:
     ep = _episode()
-    assert [gripper_phase(Segment(ep, a, b, i)) for i, (a, b) in
-            enumerate([(0, 10), (5, 12), (10, 20), (20, 30), (30, 40)])] == [0, 0, 1, 1, 2]
+    assert gripper_phases([Segment(ep, a, b, i) for i, (a, b) in
+                           enumerate([(0, 10), (5, 12), (10, 20), (20, 30), (30, 40)])]) == [0, 0, 1, 1, 2]
 
 
 def test_reference_per_phase_and_for_an_unknown_phase() -> None:
@@ -110,9 +110,10 @@ def test_selector_scores_are_the_vote_moved_by_the_roughness_ratio(tmp_path) -> 
     vote = knn_vote(z, plain.labeled_embeddings_, plain.labeled_kinds_ != "negative", k=plain.config.k)
     np.testing.assert_array_equal(plain.score(queries), vote)
     ref = {}
-    for s in experts:
-        ref.setdefault(gripper_phase(s), []).append(roughness(s.eef_pos))
-    ratio = [roughness(s.eef_pos) / max(ref.get(gripper_phase(s), [max(map(max, ref.values()))])) for s in queries]
+    for s, ph in zip(experts, gripper_phases(experts)):
+        ref.setdefault(ph, []).append(roughness(s.eef_pos))
+    ratio = [roughness(s.eef_pos) / max(ref.get(ph, [max(map(max, ref.values()))]))
+             for s, ph in zip(queries, gripper_phases(queries))]
     expect = np.clip(vote - (np.array(ratio) - 1.0), 0.0, 1.0)
     got = checked.score(queries)
     np.testing.assert_allclose(got, expect, rtol=0, atol=1e-12)

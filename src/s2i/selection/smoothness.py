@@ -62,11 +62,6 @@ def gripper_phases(segments: Sequence[Segment]) -> list[int]:
     return out
 
 
-def gripper_phase(segment: Segment) -> int:
-    """:func:`gripper_phases` of one segment."""
-    return gripper_phases([segment])[0]
-
-
 class RoughnessReference:
     """The roughest expert segment per gripper phase: ``fit`` on expert segments, then ``ratio``.
 
