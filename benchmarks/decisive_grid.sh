@@ -1,0 +1,47 @@
+#!/bin/bash
+# The policy grids of the decisive protocol at robomimic's horizon (docs/results.md, "Policy
+# benchmark at robomimic's horizon"), one after another. Each is resumable: rerun this script and
+# the finished cells are kept, a stopped cell goes on from its last checkpoint.
+#
+#     benchmarks/decisive_grid.sh [lift] [family-b] [can]      # default: all three, in this order
+#
+# lift: Lift-10 (family A), 7 methods x 5 seeds. family-b: Lift-10 of the held-out operator
+# family B (generated here from seed 0; its digest is checked by the cells), Original, S2I as
+# shipped and demo-level selection x 3 seeds. can: Can-30 at 48k iterations, 7 methods x 5 seeds,
+# on the pinned annotation of the 3-seed grid's Can-30 S2I (decisive_can_rough).
+set -euo pipefail
+S2I=${S2I:-s2i}
+R=benchmarks/results
+D=$R/decisive/data
+METHODS=original,s2i,s2i_target,s2i_labels10,s2i_labels10_target,demo_discard,l2d_oracle
+
+lift() {
+  "$S2I" bench run --profile decisive --settings lift-10 --workers 2 -q --methods "$METHODS" \
+    --dataset "lift-10=$D/lift-10/mixed.hdf5:$D/lift-10/mixed_expert.hdf5" -o "$R/h400_lift10"
+}
+
+family_b() {
+  local f=$R/h400_lift10_b/data/lift-10
+  [ -f "$f/mixed.hdf5" ] || "$S2I" sim generate --family b --task lift -n 10 --expert-demos 3 -o "$f/mixed.hdf5" -j 2 -q
+  "$S2I" bench run --profile decisive --settings lift-10 --workers 2 -q --methods original,s2i,demo_discard \
+    --seeds 1,42,233 --dataset "lift-10=$f/mixed.hdf5:$f/mixed_expert.hdf5" -o "$R/h400_lift10_b"
+}
+
+can() {
+  local f=$R/h400_can30/data/can-30
+  mkdir -p "$f"
+  [ -f "$f/s2i_annotation.json" ] || cp "$R/decisive_can_rough/data/can-30/s2i_annotation.json" "$f/"
+  "$S2I" bench run --profile decisive --settings can-30 --iterations 48000 --checkpoint-every 3000 --workers 2 -q \
+    --methods "$METHODS" --dataset "can-30=$D/can-30/mixed.hdf5:$D/can-30/mixed_expert.hdf5" -o "$R/h400_can30"
+}
+
+for grid in "${@:-lift family-b can}"; do
+  for g in $grid; do
+    case $g in
+      lift) lift ;;
+      family-b) family_b ;;
+      can) can ;;
+      *) echo "unknown grid $g (lift, family-b, can)" >&2; exit 2 ;;
+    esac
+  done
+done
