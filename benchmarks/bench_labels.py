@@ -50,18 +50,22 @@ def main() -> None:
     ap.add_argument("--round", type=int, default=5)
     ap.add_argument("--seed", type=int, default=0, help="selection seed, and the seed of random picks and mistakes")
     ap.add_argument("--train-threads", type=int, default=2)
+    ap.add_argument("--label-training", action=argparse.BooleanOptionalAction, default=True,
+                    help="labels join the encoder's training and the vote (default), or the vote alone")
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args()
-    config = RunConfig(selection=SelectionConfig(seed=args.seed, train_threads=args.train_threads))
+    config = RunConfig(selection=SelectionConfig(seed=args.seed, train_threads=args.train_threads,
+                                                 label_training=args.label_training))
     user = SimulatedUser(args.truth, args.user == "careless", args.seed)
     session = {"data": str(args.data), "data_digest": training_digest(args.data), "expert": str(args.expert),
                "strategy": args.strategy, "user": args.user, "truth": args.truth, "seed": args.seed,
-               "round": args.round, "train_threads": args.train_threads}
+               "round": args.round, "train_threads": args.train_threads, "label_training": args.label_training}
     rows: list[dict] = []
     resume = None
     if args.out.exists():  # a session stopped (or finished at a smaller budget) goes on where it stopped
         old = json.loads(args.out.read_text())
-        if {k: old.get(k) for k in session} != session:
+        # a file written before an option existed was made with the option's default
+        if {k: old.get(k, {"label_training": True}.get(k)) for k in session} != session:
             raise SystemExit(f"{args.out} holds another session ({old.get('strategy')}, {old.get('data')}); "
                              "choose another --out")
         rows = old["rows"]

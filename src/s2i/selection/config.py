@@ -203,6 +203,9 @@ class SelectionConfig:
             beside the segment itself (ours; ``SegmentSelector.fit``'s ``labeled``): about what
             one expert segment gets of its demo's positive budget, so a label weighs like an
             expert segment.
+        label_training: the labeled segments and their views join the encoder's training as
+            well as the vote (True), or the vote alone (False: the encoder is the one fitted on
+            the experts, so a label moves only the votes of the segments near it).
         seed: seeds augmentation, initialisation and batch order.
         train_threads: torch threads while the encoder trains (the caller's count is restored
             after). Fixed, not the machine's core count: CPU kernels split the batch sums of the
@@ -250,13 +253,14 @@ class SelectionConfig:
     smoothness_weight: float = 1.0
     self_training: float | None = None
     label_views: int = 100
+    label_training: bool = True
     seed: int = 0
     train_threads: int = 2
 
     # Options whose default is not what s2i did before the option existed, with the value that
     # did: a record written before then (a model file, an annotated dataset) lacks the key and
     # was made with this value, not with today's default.
-    BEFORE_ADDED: ClassVar[Mapping[str, Any]] = {"smoothness_weight": 0.0, "label_views": 100}
+    BEFORE_ADDED: ClassVar[Mapping[str, Any]] = {"smoothness_weight": 0.0, "label_views": 100, "label_training": True}
     # Options earlier versions had (positive augmentations whose measured effect was nil or
     # negative), with the value that switched them off: a record holding one at that value
     # reads as today's configuration; at any other value it describes a model this version
@@ -292,6 +296,8 @@ class SelectionConfig:
             or self.label_views < 0
         ):
             raise ConfigError(f"label_views must be an integer >= 0, got {self.label_views!r}")
+        if not isinstance(self.label_training, (bool, np.bool_)):
+            raise ConfigError(f"label_training must be true or false, got {self.label_training!r}")
         # Both classes are needed: without positives (or negatives) the kNN vote can only say one label.
         for name in ("n_positive_per_demo", "n_negative_per_demo"):
             positive_int(name)

@@ -174,7 +174,8 @@ class SegmentSelector:
         frame_: ``RenderFrame`` fitted on the experts (virtual camera box, reference speeds).
         model_: the trained ``SegmentEncoder`` (eval mode).
         labeled_embeddings_: (M, D) float32 representations of experts, positives, negatives.
-        labeled_kinds_: (M,) str, ``"expert"`` | ``"positive"`` | ``"negative"``.
+        labeled_kinds_: (M,) str, ``"expert"`` | ``"positive"`` | ``"negative"``, and for a
+            person's labels ``"user_high"`` | ``"user_low"`` and their ``"_view"`` kinds.
         roughness_: ``RoughnessReference`` of the expert segments (used when
             ``config.smoothness_weight`` > 0).
         references_: number of unlabeled segments that joined D*_s by self-training (0 when
@@ -183,6 +184,9 @@ class SegmentSelector:
         timings_: seconds per stage (render, augment, train, embed_labeled; embed, vote after
             the latest ``score``).
     """
+
+    labeled_embeddings_: np.ndarray
+    labeled_kinds_: np.ndarray
 
     def __init__(self, config: SelectionConfig | None = None) -> None:
         self.config = config if config is not None else SelectionConfig()
@@ -212,7 +216,8 @@ class SegmentSelector:
                 :mod:`s2i.selection.labels`). Each joins the labeled set with its label, a high one
                 as a reference beside the experts', a low one as a real negative, together with
                 ``config.label_views`` views of it (the positives' viewpoint augmentation, which
-                keeps a path's quality) under the same label: in training and in the vote.
+                keeps a path's quality) under the same label: in training and in the vote
+                (``config.label_training``; in the vote alone when it is False).
 
         Returns:
             self.
@@ -234,7 +239,7 @@ class SegmentSelector:
         samples = augment(paths, demo_of, cfg, self.frame_, np.random.default_rng(cfg.seed))
         user = [_window_copy(context_window(s, cfg.context_length)) for s, _ in _check_labeled(labeled, cfg)]
         # Their own generator: the experts' augmentations are those of a fit without labels.
-        samples += labeled_samples(
+        user_samples = labeled_samples(
             [segment_path(s) for s in user],
             [q for _, q in labeled],
             len(segs),
@@ -243,7 +248,16 @@ class SegmentSelector:
             np.random.default_rng([cfg.seed, 1]),
         )
         t1 = time.perf_counter()
-        stages = self._learn(samples, segs + user, renderer, checkpoint=checkpoint, progress=progress)
+        if cfg.label_training:
+            stages = self._learn(
+                samples + user_samples, segs + user, renderer, checkpoint=checkpoint, progress=progress
+            )
+        else:  # the encoder of a fit without labels; the labels join the vote
+            stages = self._learn(samples, segs, renderer, checkpoint=checkpoint, progress=progress)
+            if user_samples:
+                start, end = self._render_samples(user_samples, segs + user, renderer)
+                self.labeled_embeddings_ = np.concatenate([self.labeled_embeddings_, self._embed_tensors(start, end)])
+                self.labeled_kinds_ = np.concatenate([self.labeled_kinds_, [x.kind for x in user_samples]])
         self.roughness_: RoughnessReference | None = RoughnessReference.fit(segs)
         self.timings_ = {"augment_s": t1 - t0, **stages}
         self.references_ = 0
