@@ -85,13 +85,21 @@ def main() -> None:
                          "contradicted": contradicted(rnd), "date": str(date.today()), "commit": commit})
             print(f"{len(rnd.given):3d} labels: F1 {m['f1']:.3f} (precision {m['precision']:.3f}, "
                   f"recall {m['recall']:.3f})", flush=True)
-            result = {"command": "python benchmarks/bench_labels.py " + " ".join(
-                          f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items()),
+            result = {"command": command(args),
                       **session, "machine": machine(), "rows": rows,
                       "next_labels": [lab.to_dict() for lab in rnd.given + rnd.answered], "rng_state": rnd.rng_state}
             args.out.parent.mkdir(parents=True, exist_ok=True)
             with atomic_path(args.out) as part:
                 part.write_text(json.dumps(result, indent=1))
+
+
+def command(args: argparse.Namespace) -> str:
+    """The command line that runs this session (and resumes it)."""
+    words = []
+    for k, v in vars(args).items():
+        flag = "--" + k.replace("_", "-")
+        words.append((flag if v else "--no-" + flag[2:]) if isinstance(v, bool) else f"{flag} {v}")
+    return "python benchmarks/bench_labels.py " + " ".join(words)
 
 
 def contradicted(rnd) -> int:
