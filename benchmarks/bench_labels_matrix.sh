@@ -7,7 +7,9 @@
 #     DATA=/tmp/s2i_labels_data benchmarks/bench_labels_matrix.sh [PASS...]
 #
 # Passes: 10 (every set, seed 0, query and random, careful user, up to 10 labels), 20, 40,
-# careless (seed 0, up to 20 labels), seeds (seeds 1 and 2, up to 20 labels).
+# careless (seed 0, up to 20 labels), seeds (seeds 1 and 2, up to 20 labels), vote (labels in the
+# vote alone, s2i's questions, the family-A sets only, seeds 0-2, up to 10 labels: the tuning
+# family decides SelectionConfig.label_training; results under OUT_vote).
 set -euo pipefail
 DATA=${DATA:-/tmp/s2i_labels_data}
 OUT=${OUT:-benchmarks/results/bench_labels}
@@ -29,12 +31,12 @@ data() {  # set family -> path of the mixed set (generated once)
   echo "$f"
 }
 
-session() {  # set:family strategy user seed budget
+session() {  # set:family strategy user seed budget [extra option, results folder]
   local set=${1%:*} fam=${1#*:}
   local f
   f=$(data "$set" "$fam")
   "$PY" benchmarks/bench_labels.py --data "$f" --expert "${f%.hdf5}_expert.hdf5" --strategy "$2" --user "$3" \
-    --seed "$4" --budget "$5" --train-threads 1 --out "$OUT/${set}_${fam}_$2_$3_seed$4.json"
+    --seed "$4" --budget "$5" --train-threads 1 ${6:-} --out "${7:-$OUT}/${set}_${fam}_$2_$3_seed$4.json"
 }
 
 for pass in "${@:-10 20 careless seeds 40}"; do
@@ -44,6 +46,10 @@ for pass in "${@:-10 20 careless seeds 40}"; do
         10|20|40) for st in query random; do session "$s" "$st" careful 0 "$p"; done ;;
         careless) for st in query random; do session "$s" "$st" careless 0 20; done ;;
         seeds) for sd in 1 2; do for st in query random; do session "$s" "$st" careful "$sd" 20; done; done ;;
+        vote) if [ "${s#*:}" = a ]; then
+                mkdir -p "${OUT}_vote"
+                for sd in 0 1 2; do session "$s" query careful "$sd" 10 --no-label-training "${OUT}_vote"; done
+              fi ;;
       esac
     done
   done
