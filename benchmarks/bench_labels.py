@@ -64,8 +64,10 @@ def main() -> None:
     resume = None
     if args.out.exists():  # a session stopped (or finished at a smaller budget) goes on where it stopped
         old = json.loads(args.out.read_text())
-        # a file written before an option existed was made with the option's default
-        if {k: old.get(k, {"label_training": True}.get(k)) for k in session} != session:
+        # the same data by digest, wherever it lies; a file written before an option existed was
+        # made with the option's default
+        same = [k for k in session if k not in ("data", "expert")]
+        if any(old.get(k, {"label_training": True}.get(k)) != session[k] for k in same):
             raise SystemExit(f"{args.out} holds another session ({old.get('strategy')}, {old.get('data')}); "
                              "choose another --out")
         rows = old["rows"]
