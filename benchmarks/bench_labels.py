@@ -9,7 +9,7 @@ with the labels so far and ``--queries ROUND`` (``--strategy query``: s2i's ques
 the round's segments at random among the unlabeled ones (``--strategy random``: the baseline),
 and records the F1 of the run's output labels (every segment, labeled ones included: what the
 user gets) against the truth, and how many output labels contradict a given one. Rows go to
-``--out`` (JSON) as each round ends, with the session's labels and random state: rerun the same
+``--out`` (JSON) as each round ends, with the labels given so far and the random state: rerun the same
 command (or a larger ``--budget``) and it goes on where it stopped::
 
     python benchmarks/bench_labels.py --data benchmarks/results/decisive/data/lift-10/mixed.hdf5 \\
@@ -34,6 +34,7 @@ from s2i.pipeline import RunConfig
 from s2i.selection import SelectionConfig
 from s2i_eval.bench.machine import machine
 from s2i_eval.selection import low_quality_metrics
+from s2i.review.queries import demo_segments
 from s2i.selection.labels import NO_LABEL, parse_labels, segment_labels
 from s2i_eval.bench.policies import training_digest
 from s2i_eval.simuser import STRATEGIES, TRUTH_RULES, SimulatedUser, label_rounds
@@ -57,18 +58,18 @@ def main() -> None:
     config = RunConfig(selection=SelectionConfig(seed=args.seed, train_threads=args.train_threads,
                                                  label_training=args.label_training))
     user = SimulatedUser(args.truth, args.user == "careless", args.seed)
-    session = {"data": str(args.data), "data_digest": training_digest(args.data), "expert": str(args.expert),
+    setup = {"data": str(args.data), "data_digest": training_digest(args.data), "expert": str(args.expert),
                "strategy": args.strategy, "user": args.user, "truth": args.truth, "seed": args.seed,
                "round": args.round, "train_threads": args.train_threads, "label_training": args.label_training}
     rows: list[dict] = []
     resume = None
-    if args.out.exists():  # a session stopped (or finished at a smaller budget) goes on where it stopped
+    if args.out.exists():  # a labeling stopped (or finished at a smaller budget) goes on where it stopped
         old = json.loads(args.out.read_text())
         # the same data by digest, wherever it lies; a file written before an option existed was
         # made with the option's default
-        same = [k for k in session if k not in ("data", "expert")]
-        if any(old.get(k, {"label_training": True}.get(k)) != session[k] for k in same):
-            raise SystemExit(f"{args.out} holds another session ({old.get('strategy')}, {old.get('data')}); "
+        same = [k for k in setup if k not in ("data", "expert")]
+        if any(old.get(k, {"label_training": True}.get(k)) != setup[k] for k in same):
+            raise SystemExit(f"{args.out} holds another labeling ({old.get('strategy')}, {old.get('data')}); "
                              "choose another --out")
         rows = old["rows"]
         if rows and rows[-1]["labels"] >= args.budget:
@@ -88,7 +89,7 @@ def main() -> None:
             print(f"{len(rnd.given):3d} labels: F1 {m['f1']:.3f} (precision {m['precision']:.3f}, "
                   f"recall {m['recall']:.3f})", flush=True)
             result = {"command": command(args),
-                      **session, "machine": machine(), "rows": rows,
+                      **setup, "machine": machine(), "rows": rows,
                       "next_labels": [lab.to_dict() for lab in rnd.given + rnd.answered], "rng_state": rnd.rng_state}
             args.out.parent.mkdir(parents=True, exist_ok=True)
             with atomic_path(args.out) as part:
@@ -96,7 +97,7 @@ def main() -> None:
 
 
 def command(args: argparse.Namespace) -> str:
-    """The command line that runs this session (and resumes it)."""
+    """The command line that runs this labeling (and resumes it)."""
     words = []
     for k, v in vars(args).items():
         flag = "--" + k.replace("_", "-")
@@ -106,17 +107,12 @@ def command(args: argparse.Namespace) -> str:
 
 def contradicted(rnd) -> int:
     """Segments of the run whose output label contradicts a label it was given (majority-inside rule)."""
-    by_demo: dict[str, list[dict]] = {}
-    for s in rnd.segments:
-        by_demo.setdefault(s["demo"], []).append(s)
     n = 0
-    for demo, segs in by_demo.items():
+    for demo, (idx, b) in demo_segments(rnd.segments).items():
         mine = [lab for lab in rnd.given if lab.demo == demo]
         if mine:
-            marked = segment_labels(np.array([segs[0]["start"], *(s["end"] for s in segs)]), mine)
-            n += sum(int(m != NO_LABEL and m != s["quality"]) for m, s in zip(marked, segs))
+            n += sum(int(m != NO_LABEL and m != rnd.segments[i]["quality"]) for m, i in zip(segment_labels(b, mine), idx))
     return n
-
 
 if __name__ == "__main__":
     main()

@@ -1,6 +1,6 @@
 #!/bin/bash
 # The labels benchmark over sets x families x seeds (benchmarks/bench_labels.py), in passes of
-# growing budget: every session is resumable, so a later pass (or a rerun after an interrupt)
+# growing budget: every labeling is resumable, so a later pass (or a rerun after an interrupt)
 # goes on where the last one stopped. Data are generated from seed 0 into DATA (not committed:
 # each results file records the data's digest).
 #
@@ -31,7 +31,7 @@ data() {  # set family -> path of the mixed set (generated once)
   echo "$f"
 }
 
-session() {  # set:family strategy user seed budget [extra option, results folder]
+labeling() {  # set:family strategy user seed budget [extra option, results folder]
   local set=${1%:*} fam=${1#*:}
   local f
   f=$(data "$set" "$fam")
@@ -43,12 +43,12 @@ for pass in "${@:-10 20 careless seeds 40}"; do
   for p in $pass; do
     for s in "${SETS[@]}"; do
       case $p in
-        10|20|40) for st in query random; do session "$s" "$st" careful 0 "$p"; done ;;
-        careless) for st in query random; do session "$s" "$st" careless 0 20; done ;;
-        seeds) for sd in 1 2; do for st in query random; do session "$s" "$st" careful "$sd" 20; done; done ;;
+        10|20|40) for st in query random; do labeling "$s" "$st" careful 0 "$p"; done ;;
+        careless) for st in query random; do labeling "$s" "$st" careless 0 20; done ;;
+        seeds) for sd in 1 2; do for st in query random; do labeling "$s" "$st" careful "$sd" 20; done; done ;;
         vote) if [ "${s#*:}" = a ]; then
                 mkdir -p "${OUT}_vote"
-                for sd in 0 1 2; do session "$s" query careful "$sd" 10 --no-label-training "${OUT}_vote"; done
+                for sd in 0 1 2; do labeling "$s" query careful "$sd" 10 --no-label-training "${OUT}_vote"; done
               fi ;;
       esac
     done

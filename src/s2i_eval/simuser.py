@@ -24,7 +24,7 @@ import numpy as np
 
 from s2i.episode import HIGH, LOW
 from s2i.errors import ConfigError
-from s2i.review.queries import next_queries, run_segments
+from s2i.review.queries import demo_segments, next_queries, run_segments
 from s2i.selection.labels import Label, labels_json
 from s2i_eval.sim.hdf5 import LOW_FRACTION, GroundTruth, load_ground_truth, segment_ground_truth
 
@@ -52,7 +52,7 @@ class SimulatedUser:
 
 @dataclass(frozen=True)
 class Round:
-    """One run of a labeling session: the labels it was given, its output and run folder, and the
+    """One run of a labeling: the labels it was given, its output and run folder, and the
     answers to its queries (the next run's new labels), with the random state after them."""
 
     given: tuple[Label, ...]
@@ -62,19 +62,15 @@ class Round:
     seconds: float
     segments: list[dict]  # run_segments(run_dir)
     true_low: np.ndarray  # (N,) bool, each segment's truth under the user's rule
-    rng_state: dict  # the session's random state after the answers (to resume it)
+    rng_state: dict  # the labeling's random state after the answers (to resume it)
 
 
 def truth_of(gt: GroundTruth, segments: list[dict], rule: str) -> np.ndarray:
     """(N,) bool, True where a run's segment (``run_segments`` order: demo by demo) is low by ``rule``."""
-    by_demo: dict[str, list[dict]] = {}
-    for s in segments:
-        by_demo.setdefault(s["demo"], []).append(s)
-    out = [
-        segment_ground_truth(gt, demo, [segs[0]["start"], *(s["end"] for s in segs)], TRUTH_RULES[rule])
-        for demo, segs in by_demo.items()
-    ]
-    return np.concatenate(out) if out else np.zeros(0, dtype=bool)
+    out = np.zeros(len(segments), dtype=bool)
+    for demo, (idx, b) in demo_segments(segments).items():
+        out[idx] = segment_ground_truth(gt, demo, b, TRUTH_RULES[rule])
+    return out
 
 
 def label_rounds(
@@ -83,13 +79,13 @@ def label_rounds(
 ) -> Iterator[Round]:
     """Run S2I on ``mixed``, answer ``round_size`` segments, rerun with the labels so far, ... until
     ``budget`` labels are given; yield each run once its segments are answered (``budget //
-    round_size + 1`` runs; the last one's answers extend the session past the budget).
+    round_size + 1`` runs; the last one's answers extend the labeling past the budget).
 
     ``strategy`` ``"query"`` answers the run's own queries (:func:`s2i.review.queries.next_queries`);
     ``"random"`` answers segments drawn at random among the unlabeled ones (the baseline).
     ``config`` is the ``RunConfig`` of every run; runs write into ``work/round<k>/``.
-    ``resume``: the labels and random state of a session's last yielded round (its ``given``
-    plus ``answered``, and ``rng_state``): the session goes on from there.
+    ``resume``: the labels and random state of a labeling's last yielded round (its ``given``
+    plus ``answered``, and ``rng_state``): the labeling goes on from there.
     """
     from s2i.pipeline import run
 
@@ -134,7 +130,7 @@ def label_rounds(
 def labeled_annotation(
     mixed: Path, expert: Path, out: Path, config, budget: int, round_size: int, user: SimulatedUser = SimulatedUser(),
 ) -> Path:
-    """Write to ``out`` (atomically) S2I's output on ``mixed`` after a session of ``budget`` labels
+    """Write to ``out`` (atomically) S2I's output on ``mixed`` after ``budget`` labels
     in rounds of ``round_size``, answered by ``user`` to S2I's queries."""
     out = Path(out)
     with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name}.") as tmp:

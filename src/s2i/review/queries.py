@@ -52,6 +52,18 @@ def run_segments(run_dir: Path) -> list[dict]:
     ]
 
 
+def demo_segments(segments: list[dict]) -> dict[str, tuple[list[int], np.ndarray]]:
+    """Per demo of :func:`run_segments` rows (consecutive segments of each demo): the rows' indices
+    and the demo's (S+1,) segment boundaries."""
+    rows: dict[str, list[int]] = {}
+    for i, s in enumerate(segments):
+        rows.setdefault(s["demo"], []).append(i)
+    return {
+        demo: (idx, np.array([segments[idx[0]]["start"], *(segments[i]["end"] for i in idx)], dtype=np.int64))
+        for demo, idx in rows.items()
+    }
+
+
 def next_queries(run_dir: Path | str, n: int) -> list[dict]:
     """The ``n`` segments of the run in ``run_dir`` whose labels the vote needs most, best first,
     none of them marked by the run folder's ``labels.json``."""
@@ -72,13 +84,9 @@ def next_queries(run_dir: Path | str, n: int) -> list[dict]:
     z_mixed = z[mixed][np.array(rows, dtype=np.int64)] if segs else np.zeros((0, z.shape[1]), np.float32)
     labels = read_labels(run_dir / LABELS_FILE) if (run_dir / LABELS_FILE).is_file() else []
     labeled = np.zeros(len(segs), dtype=bool)
-    by_demo: dict[str, list[int]] = {}
-    for i, s in enumerate(segs):
-        by_demo.setdefault(s["demo"], []).append(i)
-    for demo, idx in by_demo.items():
+    for demo, (idx, b) in demo_segments(segs).items():
         mine = [lab for lab in labels if lab.demo == demo]
         if mine:
-            b = np.array([segs[idx[0]]["start"], *(segs[i]["end"] for i in idx)])
             labeled[idx] = segment_labels(b, mine) != NO_LABEL
     # The synthetic negatives are no evidence: a clean segment near them is what to ask about.
     evidence = np.concatenate([z[np.isin(kind, EVIDENCE_KINDS)], z_mixed[labeled]])
@@ -107,4 +115,4 @@ def write_queries(run_dir: Path | str, queries: list[dict]) -> Path:
     return path
 
 
-__all__ = ["LABELS_FILE", "QUERIES_FILE", "next_queries", "run_segments", "write_queries"]
+__all__ = ["LABELS_FILE", "QUERIES_FILE", "demo_segments", "next_queries", "run_segments", "write_queries"]

@@ -7,7 +7,7 @@ grid on another machine, whose selector may flip a label, trains on the same lab
 copy of the dataset that the run wrote. Kinds (:data:`ANNOTATIONS`):
 
 - ``"s2i"``: S2I as shipped, on the expert demos alone;
-- ``"labels10"``: S2I after a labeling session of 10 labels in two rounds of 5, a careful
+- ``"labels10"``: S2I after 10 labels given in two rounds of 5, a careful
   simulated user answering S2I's own queries from the simulator's truth (the 20 % rule;
   :mod:`s2i_eval.simuser`): the documented workflow with labels.
 

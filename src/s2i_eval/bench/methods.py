@@ -32,7 +32,7 @@ s2i_hold            segment    yes           yes         S2I, steps where the fi
 s2i_reseq           segment    yes           resequence  high segments + tau' of the low ones,
                                                          target-relabeled actions
 s2i_weighted        segment    yes           yes         s2i's data, windows drawn by weight
-s2i_labels10        labeled    yes           yes         S2I after a session of 10 labels (a simulated user)
+s2i_labels10        labeled    yes           yes         S2I after 10 labels from a simulated user
 s2i_labels10_target labeled    yes           target      s2i_labels10 with the paper's target relabeling
 s2i_gt              truth      yes           yes         S2I with the simulator's ground-truth labels
 s2i_gt_target       truth      yes           target      s2i_gt with the paper's target relabeling

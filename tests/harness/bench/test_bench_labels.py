@@ -19,7 +19,7 @@ from s2i_eval import simuser
 from s2i_eval.sim import ground_truth_path, load_ground_truth
 from s2i_eval.simuser import SimulatedUser, label_rounds, truth_of
 
-# A small fit (few augmentations, one epoch): the rounds test the session, not the selector.
+# A small fit (few augmentations, one epoch): the rounds test the labeling, not the selector.
 CONFIG = RunConfig(selection=SelectionConfig(seed=0, train_threads=1, n_positive_per_demo=30, n_negative_per_demo=30,
                                              epochs=1, label_views=10))
 
@@ -78,7 +78,7 @@ def test_each_round_answers_the_previous_runs_queries_from_the_truth(truthful: P
     for lab in rounds[-1].given:
         assert last[(lab.demo, lab.start)]["quality"] == lab.quality
         assert sources[(lab.demo, lab.start)] == "user"
-    # the last round's answers go on with the session: resumed there, it gives the next run those labels
+    # the last round's answers go on with the labeling: resumed there, it gives the next run those labels
     more = list(label_rounds(truthful, truthful, tmp_path / "more", CONFIG, SimulatedUser(), budget=9, round_size=3,
                              resume=(rounds[-1].given + rounds[-1].answered, rounds[-1].rng_state)))
     assert len(more) == 1 and more[0].given == rounds[-1].given + rounds[-1].answered
@@ -95,21 +95,21 @@ def test_a_careless_user_gets_the_share_of_answers_wrong(truthful: Path, tmp_pat
 def test_random_picks_are_distinct_unlabeled_segments_reproducible_and_resumable(truthful: Path, tmp_path: Path) -> None:
     user = SimulatedUser(seed=3, careless=True)
 
-    def session(tag: str, budget: int, resume=None) -> list:
+    def labeling(tag: str, budget: int, resume=None) -> list:
         return list(label_rounds(truthful, truthful, tmp_path / tag, CONFIG, user, budget, 4, "random", resume))
 
-    whole = session("a", 8)
+    whole = labeling("a", 8)
     picks = [(lab.demo, lab.start) for lab in whole[-1].given]
     assert len(picks) == len(set(picks)) == 8
-    assert session("b", 8)[-1].given == whole[-1].given
-    # stopped after the first run and resumed: the same picks and mistakes as the whole session
-    first = session("c", 0)
-    resumed = session("d", 8, (first[0].given + first[0].answered, first[0].rng_state))
+    assert labeling("b", 8)[-1].given == whole[-1].given
+    # stopped after the first run and resumed: the same picks and mistakes as the whole labeling
+    first = labeling("c", 0)
+    resumed = labeling("d", 8, (first[0].given + first[0].answered, first[0].rng_state))
     assert [len(r.given) for r in resumed] == [4, 8]
     assert resumed[-1].given + resumed[-1].answered == whole[-1].given + whole[-1].answered
 
 
-def test_bad_sessions_are_refused(truthful: Path, tmp_path: Path) -> None:
+def test_bad_labelings_are_refused(truthful: Path, tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="truth rule"):
         SimulatedUser(rule="half")
     with pytest.raises(ConfigError, match="strategy"):
@@ -118,7 +118,7 @@ def test_bad_sessions_are_refused(truthful: Path, tmp_path: Path) -> None:
         next(label_rounds(truthful, truthful, tmp_path, CONFIG, SimulatedUser(), 4, 0))
 
 
-def test_the_benchmark_trains_the_labels_methods_on_the_session_of_10_labels(
+def test_the_benchmark_trains_the_labels_methods_after_10_labels(
     truthful: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     from s2i_eval.bench import annotation
@@ -141,7 +141,7 @@ def test_the_benchmark_trains_the_labels_methods_on_the_session_of_10_labels(
         assert a.quality[i] == (LOW if lab["quality"] == "low" else HIGH)
     # the two relabelings of one labeled annotation train on other actions
     assert res["s2i_labels10"].digest != res["s2i_labels10_target"].digest
-    # reused on a second call, not made again; no session folder left behind
+    # reused on a second call, not made again; no temporary folder left behind
     stamp = (d / annotation.ANNOTATIONS["labels10"]).stat().st_mtime_ns
     prepare_setting("lift-10", prof, out, DataSource(truthful, truthful), progress=False)
     assert (d / annotation.ANNOTATIONS["labels10"]).stat().st_mtime_ns == stamp
