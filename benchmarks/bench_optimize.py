@@ -5,7 +5,9 @@ gripper flips, pauses, jitter and detours), then on one core:
   * segmentation steps/s over all demos,
   * optimization (greedy waypoints + relabeling of every segment) steps/s,
   * AWE's ``dp_waypoint_selection`` (package ``robot-awe``, position-only, error threshold 0.005,
-    its robomimic default) on a random sample of the same segments, and ours on that sample.
+    its robomimic default) on a random sample of the same demos, whole, as AWE is used
+    (``--awe-unit demo``, the default), or of the same segments (``--awe-unit segment``), and
+    ours on that sample.
 
 AWE's package imports ``wandb`` and a top-level ``utils`` (cv2, imageio) that its dynamic program
 never calls; the benchmark puts empty stand-ins for those two modules in ``sys.modules`` so the
@@ -20,7 +22,7 @@ the machine inflates them less; steps/s is therefore per core. s2i's stages run 
 ``--data FILE`` runs the same on a dataset's demos (e.g. ``s2i sim generate`` output, with its
 rotations) instead of the synthetic ones.
 
-Usage: python benchmarks/bench_optimize.py [--demos 300] [--length 400] [--awe-segments 20] [--data FILE]
+Usage: python benchmarks/bench_optimize.py [--demos 300] [--length 400] [--awe-segments 20] [--awe-unit demo] [--data FILE]
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ import io
 import json
 import os
 import platform
+import subprocess
 import sys
 import time
 import types
@@ -93,7 +96,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--demos", type=int, default=300)
     ap.add_argument("--length", type=int, default=400)
-    ap.add_argument("--awe-segments", type=int, default=20, help="segments sampled for the AWE comparison")
+    ap.add_argument("--awe-segments", type=int, default=20, help="demos or segments sampled for the AWE comparison")
+    ap.add_argument("--awe-unit", choices=("demo", "segment"), default="demo",
+                    help="AWE runs on whole demos (as it is used) or on s2i's segments")
     ap.add_argument("--awe-site", default=None, help="folder where robot-awe is installed (pip --target)")
     ap.add_argument("--awe-threshold", type=float, default=0.005)
     ap.add_argument("--seed", type=int, default=0)
@@ -134,6 +139,8 @@ def main() -> None:
         ("optimization (Algorithm 1 + relabeling)", steps, t_opt, steps / t_opt),
     ]
     result: dict = {
+        "command": "python benchmarks/bench_optimize.py " + " ".join(sys.argv[1:]),
+        "commit": subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip(),
         "date": date.today().isoformat(), "repeat": args.repeat, "data": str(args.data) if args.data else "synthetic",
         "action_type": action_type, "relabel_mode": config.relabel_mode,
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, 1 thread used",
@@ -144,7 +151,10 @@ def main() -> None:
 
     dp = load_awe(args.awe_site)
     if dp is not None:
-        segs = [(ep, int(a), int(b)) for ep, bb in zip(episodes, bounds) for a, b in zip(bb[:-1], bb[1:])]
+        if args.awe_unit == "demo":
+            segs = [(ep, 0, ep.length) for ep in episodes]
+        else:
+            segs = [(ep, int(a), int(b)) for ep, bb in zip(episodes, bounds) for a, b in zip(bb[:-1], bb[1:])]
         pick = rng.choice(len(segs), size=min(args.awe_segments, len(segs)), replace=False)
         sample = [segs[i] for i in pick]
         sample_steps = sum(b - a for _, a, b in sample)
@@ -159,11 +169,11 @@ def main() -> None:
         t_ours, ours = best_of(lambda: [greedy_waypoints(ep.eef_pos[a:b]) for ep, a, b in sample])
         ours_kept = sum(len(w) for w in ours)
         rows += [
-            (f"AWE dp_waypoint_selection ({len(sample)} segments)", sample_steps, t_awe, sample_steps / t_awe),
-            (f"s2i greedy_waypoints (same {len(sample)} segments)", sample_steps, t_ours, sample_steps / t_ours),
+            (f"AWE dp_waypoint_selection ({len(sample)} {args.awe_unit}s)", sample_steps, t_awe, sample_steps / t_awe),
+            (f"s2i greedy_waypoints (same {len(sample)} {args.awe_unit}s)", sample_steps, t_ours, sample_steps / t_ours),
         ]
         result.update(
-            awe_sample_segments=len(sample), awe_sample_steps=sample_steps,
+            awe_unit=args.awe_unit, awe_sample_segments=len(sample), awe_sample_steps=sample_steps,
             awe_steps_per_s=sample_steps / t_awe, ours_on_sample_steps_per_s=sample_steps / t_ours,
             ratio_on_sample=t_awe / t_ours, ratio_full_optimizer_vs_awe=(steps / t_opt) / (sample_steps / t_awe),
             ratio_segmentation_and_optimizer_vs_awe=(steps / (t_seg + t_opt)) / (sample_steps / t_awe),
@@ -175,7 +185,7 @@ def main() -> None:
     for name, n, secs, rate in rows:
         print(f"{name:<52} {n:>9} {secs:>9.3f} {rate:>12,.0f}")
     if dp is not None:
-        print(f"greedy vs AWE on the same segments: {result['ratio_on_sample']:,.0f}x faster; "
+        print(f"greedy vs AWE on the same {args.awe_unit}s: {result['ratio_on_sample']:,.0f}x faster; "
               f"full optimizer (with relabeling) vs AWE: {result['ratio_full_optimizer_vs_awe']:,.0f}x; "
               f"segmentation + optimizer vs AWE: {result['ratio_segmentation_and_optimizer_vs_awe']:,.0f}x")
         print(f"waypoints kept: AWE {result['awe_kept_share']:.1%}, s2i {result['ours_kept_share_on_sample']:.1%}")
