@@ -23,6 +23,7 @@ from s2i.selection.labels import NO_LABEL, Label, segment_labels
 
 if TYPE_CHECKING:  # torch is an optional dependency, imported only when selection runs
     from s2i.selection import SegmentSelector, SelectionConfig
+    from s2i.selection.selector import Judgement
 
 
 @dataclass(frozen=True)
@@ -68,7 +69,7 @@ def annotate_episode(
     boundaries: np.ndarray | None = None,
     quality: np.ndarray | None = None,
     labels: Sequence[Label] = (),
-) -> tuple[Annotation, np.ndarray | None]:
+) -> tuple[Annotation, Judgement | None]:
     """Segment (III-B), judge (III-C) and optimize (III-D, Algorithm 1) one episode.
 
     Args:
@@ -78,24 +79,26 @@ def annotate_episode(
             mark keeps that label whatever the vote says (its score stays the vote's).
 
     Returns:
-        The episode's annotation and the (S, D) representations of its segments (None without
+        The episode's annotation and the selector's judgement of its S segments (None without
         a selector).
     """
     if boundaries is None:
         boundaries = segment_episode(episode, config.segmentation)
     segs = segments_of(episode, boundaries)
-    z = None
+    judged = None
     ann = Annotation.unlabeled(boundaries)
     if selector is not None:
-        score, z = selector.score_and_embed(segs)
-        ann = Annotation(boundaries=ann.boundaries, quality=selector.labels(score), score=score.astype(np.float32))
+        judged = selector.judge(segs)
+        ann = Annotation(
+            boundaries=ann.boundaries, quality=selector.labels(judged.score), score=judged.score.astype(np.float32)
+        )
     elif quality is not None:
         ann = replace(ann, quality=np.asarray(quality, dtype=np.int8))
     if labels:
         user = segment_labels(boundaries, labels)
         ann = replace(ann, quality=np.where(user != NO_LABEL, user, ann.quality).astype(np.int8))
     if config.optimize == "none":
-        return ann, z
+        return ann, judged
     if config.optimize == "low":
         which = ann.quality == LOW
     else:
@@ -103,7 +106,7 @@ def annotate_episode(
     if which.any():
         actions, kept = optimize_episode(episode, boundaries, which, config.optimization, action_type)
         ann = replace(ann, actions=actions, kept=kept)
-    return ann, z
+    return ann, judged
 
 
 def action_type_of(first: Episode, config: OptimizationConfig) -> str:
@@ -168,11 +171,12 @@ class EpisodeWork:
 
 @dataclass
 class EpisodeResult:
-    """What one episode's work returns: its annotation (None for ``check``) and representations."""
+    """What one episode's work returns: its annotation (None for ``check``) and the selector's
+    judgement of its segments (``run`` only)."""
 
     name: str
     annotation: Annotation | None
-    z: np.ndarray | None = None
+    judged: Judgement | None = None
 
 
 def process_episode(
@@ -193,10 +197,10 @@ def process_episode(
     if work.step == "segment":
         return EpisodeResult(name, annotate_episode(ep, work.config, work.action_type)[0])
     if work.step == "run":
-        ann, z = annotate_episode(
+        ann, judged = annotate_episode(
             ep, work.config, work.action_type, selector, labels=[lab for lab in work.labels if lab.demo == name]
         )
-        return EpisodeResult(name, ann, z)
+        return EpisodeResult(name, ann, judged)
     prior = reader.annotation(name)
     if work.only_low and prior is None:
         raise DataError(f"{reader.path}: demo {name} has no s2i quality labels; run `s2i run` first or drop --only-low")

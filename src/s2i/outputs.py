@@ -30,6 +30,7 @@ from s2i.selection.labels import NO_LABEL, Label, segment_labels
 
 if TYPE_CHECKING:
     from s2i.selection import SegmentSelector
+    from s2i.selection.selector import Judgement
 
 RUN_MARKER = ".s2i-run"  # in every run folder s2i writes: only such a folder may be replaced
 
@@ -258,11 +259,12 @@ class RunRecords:
         self._labeled = np.asarray(selector.labeled_embeddings_, dtype=np.float32)
         self._kinds = np.asarray(selector.labeled_kinds_).astype(str)
         self._name_dtype = np.dtype(f"<U{max([1, *map(len, names)])}")
-        self._rows = {k: (self.dir / f".{k}.part").open("wb") for k in ("z", "episode", "segment")}
+        self._rows = {k: (self.dir / f".{k}.part").open("wb") for k in _ROW_PARTS}
         self._n_rows = 0
+        self._rough_rows = 0
 
-    def add(self, name: str, ann: Annotation, z: np.ndarray | None) -> None:
-        """Record demo ``name``: its annotation and its (S, D) segment representations."""
+    def add(self, name: str, ann: Annotation, judged: Judgement | None) -> None:
+        """Record demo ``name``: its annotation and the selector's judgement of its segments."""
         self.tally.add(ann)
         user = self.labels.add(name, ann) if self.labels is not None else None
         text = json.dumps(demo_record(name, ann, user), indent=1, allow_nan=True)
@@ -278,11 +280,15 @@ class RunRecords:
                 f"{_mean_score(ann):.4f}",
             ]
         )
-        if z is not None and len(z):
+        if judged is not None and len(judged.z):
+            z = judged.z
             self._rows["z"].write(np.ascontiguousarray(z, dtype=np.float32).tobytes())
             self._rows["episode"].write(np.full(len(z), name, dtype=self._name_dtype).tobytes())
             self._rows["segment"].write(np.arange(len(z), dtype=np.int64).tobytes())
             self._n_rows += len(z)
+            if judged.roughness is not None:
+                self._rows["roughness"].write(np.ascontiguousarray(judged.roughness, dtype=np.float64).tobytes())
+                self._rough_rows += len(z)
 
     def close(self) -> None:
         for f in (self._demos, self._csv_file, *self._rows.values()):
@@ -294,12 +300,14 @@ class RunRecords:
         self.close()
         _dump_with_list(self.dir / "summary.json", head, "demos", self.dir / ".demos.part", self._n_demos, tail)
         self._write_representations(self.dir / "representations.npz")
-        for part in ("demos", "z", "episode", "segment"):
+        for part in ("demos", *_ROW_PARTS):
             (self.dir / f".{part}.part").unlink()
 
     def _write_representations(self, path: Path) -> None:
         """``z`` (N, D) float32, ``kind``, ``episode`` (N,) str, ``segment`` (N,) int64: the labeled
-        set (kind positive/negative, episode "", segment -1), then every mixed segment."""
+        set (kind positive/negative, episode "", segment -1), then every mixed segment; and, where
+        the selector has a roughness reference, ``roughness`` (N_mixed,) float64: each mixed
+        segment's roughness ratio r / r*_phase (``smoothness.py``), in the mixed rows' order."""
         n_lab, m = len(self._labeled), self._n_rows
         kind_dtype = np.result_type(self._kinds.dtype, np.dtype("<U5"))
         with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, allowZip64=True) as zf:
@@ -334,6 +342,11 @@ class RunRecords:
                 [np.full(n_lab, -1, np.int64).tobytes()],
                 self.dir / ".segment.part",
             )
+            if m and self._rough_rows == m:
+                _npy_member(zf, "roughness", np.dtype(np.float64), (m,), [], self.dir / ".roughness.part")
+
+
+_ROW_PARTS = ("z", "episode", "segment", "roughness")
 
 
 def _npy_member(

@@ -211,7 +211,7 @@ def annotate(
             if res.annotation is None:  # only ``check`` work annotates nothing
                 raise ConfigError(f"annotate() was given {work.step!r} work, which produces no annotations")
             if records is not None:
-                records.add(res.name, res.annotation, res.z)
+                records.add(res.name, res.annotation, res.judged)
             yield res.name, res.annotation
     finally:
         results.close()

@@ -33,6 +33,27 @@ def _segments(run_dir):
             for s in d["segments"]}
 
 
+def _index(segs, demo, start) -> int:
+    """A segment's index in its demo."""
+    return sorted(st for d, st, _ in segs if d == demo).index(start)
+
+
+def _ratios(mixed, expert) -> dict:
+    """(demo, segment index) -> roughness ratio against the expert demos, computed here."""
+    from s2i.formats import open_dataset
+    from s2i.segmentation import segment_episode, segments_of
+    from s2i.selection.smoothness import RoughnessReference
+
+    with open_dataset(expert) as r:
+        ref = RoughnessReference.fit([s for ep in r.episodes() for s in segments_of(ep, segment_episode(ep))])
+    out = {}
+    with open_dataset(mixed) as r:
+        for ep in r.episodes():
+            segs = segments_of(ep, segment_episode(ep))
+            out.update({(ep.name, i): x for i, x in enumerate(ref.ratio(segs))})
+    return out
+
+
 def test_run_asks_query_skips_the_answered_and_the_refit_keeps_every_label(tmp_path, data):
     mixed, expert = data
     r = run(mixed, "--expert", expert, "-o", tmp_path / "a.hdf5", "--queries", "4", *FAST)
@@ -43,6 +64,19 @@ def test_run_asks_query_skips_the_answered_and_the_refit_keeps_every_label(tmp_p
     assert all(set(q) == {"demo", "start", "end", "score", "reason"} for q in queries)
     segs = _segments(first)
     assert all((q["demo"], q["start"], q["end"]) in segs for q in queries)
+    # each segment's roughness ratio is stored beside its representation, as the check computes it
+    ratio = _ratios(mixed, expert)
+    with np.load(first / "representations.npz") as f:
+        mixed_rows = f["kind"].astype(str) == "mixed"
+        stored = dict(zip(zip(f["episode"][mixed_rows].astype(str), f["segment"][mixed_rows].tolist()), f["roughness"]))
+    assert len(stored) == len(segs) == len(ratio)
+    for key, r in ratio.items():
+        assert stored[key] == pytest.approx(r, rel=1e-12)
+    # the questions: flagged segments first, the smoothest first
+    flagged = [segs[(q["demo"], q["start"], q["end"])]["quality"] == 0 for q in queries]
+    assert flagged == sorted(flagged, reverse=True)
+    rough = [stored[(q["demo"], _index(segs, q["demo"], q["start"]))] for q, fl in zip(queries, flagged) if fl]
+    assert rough == sorted(rough)
     # A person answers the first two, against the vote: a labeled segment keeps its label.
     answers = [{"demo": q["demo"], "start": q["start"], "end": q["end"],
                 "quality": "low" if segs[(q["demo"], q["start"], q["end"])]["quality"] == 1 else "high"}

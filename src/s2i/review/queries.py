@@ -1,9 +1,8 @@
 """Queries of a finished run folder: the segments a person should label next, without refitting.
 
-Reads what ``s2i run`` wrote into ``RUN_DIR``: ``representations.npz`` (the labeled set's and every
-mixed segment's representation), ``summary.json`` (each segment's steps and vote) and, where
-present, ``labels.json`` (the labels given so far: they are evidence, and their segments are
-never asked again). Writes ``queries.json``::
+Reads what ``s2i run`` wrote into ``RUN_DIR``: ``summary.json`` (each segment's steps and vote),
+``representations.npz`` (every mixed segment's roughness ratio) and, where present,
+``labels.json`` (the labels given so far: their segments are never asked again). Writes ``queries.json``::
 
     {"queries": [{"demo": ..., "start": ..., "end": ..., "score": ..., "reason": ...}, ...]}
 
@@ -17,9 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
+from s2i.episode import LOW
 from s2i.errors import DataError
 from s2i.io import atomic_path
-from s2i.selection.labels import EVIDENCE_KINDS, NO_LABEL, read_labels, segment_labels
+from s2i.selection.labels import NO_LABEL, read_labels, segment_labels
 from s2i.selection.queries import choose_queries
 
 LABELS_FILE = "labels.json"
@@ -65,8 +65,9 @@ def demo_segments(segments: list[dict]) -> dict[str, tuple[list[int], np.ndarray
 
 
 def next_queries(run_dir: Path | str, n: int) -> list[dict]:
-    """The ``n`` segments of the run in ``run_dir`` whose labels the vote needs most, best first,
-    none of them marked by the run folder's ``labels.json``."""
+    """The ``n`` segments of the run in ``run_dir`` whose labels the vote needs most, best first
+    (:func:`s2i.selection.queries.choose_queries`), none of them marked by the run folder's
+    ``labels.json``."""
     run_dir = Path(run_dir)
     if n < 1:
         raise DataError(f"the number of queries must be >= 1, got {n}")
@@ -74,36 +75,37 @@ def next_queries(run_dir: Path | str, n: int) -> list[dict]:
     if not rep.is_file():
         raise DataError(f"{run_dir} has no representations.npz; give the run folder of a finished `s2i run`")
     with np.load(rep) as f:
-        z, kind, episode, segment = f["z"], f["kind"].astype(str), f["episode"].astype(str), f["segment"]
+        kind, episode, segment = f["kind"].astype(str), f["episode"].astype(str), f["segment"]
+        roughness = f["roughness"] if "roughness" in f.files else None
     segs = run_segments(run_dir)
     mixed = kind == "mixed"
     index = {(d, int(i)): row for row, (d, i) in enumerate(zip(episode[mixed], segment[mixed]))}
     rows = [index.get((s["demo"], s["index"])) for s in segs]
-    if any(r is None for r in rows):
+    if any(r is None for r in rows) or (roughness is not None and len(roughness) != mixed.sum()):
         raise DataError(f"{rep} and summary.json of {run_dir} do not describe the same segments; rerun `s2i run`")
-    z_mixed = z[mixed][np.array(rows, dtype=np.int64)] if segs else np.zeros((0, z.shape[1]), np.float32)
+    if roughness is not None:
+        roughness = roughness[np.array(rows, dtype=np.int64)]
     labels = read_labels(run_dir / LABELS_FILE) if (run_dir / LABELS_FILE).is_file() else []
     labeled = np.zeros(len(segs), dtype=bool)
     for demo, (idx, b) in demo_segments(segs).items():
         mine = [lab for lab in labels if lab.demo == demo]
         if mine:
             labeled[idx] = segment_labels(b, mine) != NO_LABEL
-    # The synthetic negatives are no evidence: a clean segment near them is what to ask about.
-    evidence = np.concatenate([z[np.isin(kind, EVIDENCE_KINDS)], z_mixed[labeled]])
-    picks, dist, dens = choose_queries(z_mixed, evidence, n, exclude=labeled)
+    flagged = np.array([s["quality"] == LOW for s in segs], dtype=bool)
+    score = np.array([s["score"] for s in segs], dtype=np.float64)
     out = []
-    for i, d, m in zip(picks, dist, dens):
+    for i in choose_queries(flagged, roughness, score, n, exclude=labeled):
         s = segs[i]
-        out.append(
-            {
-                "demo": s["demo"],
-                "start": s["start"],
-                "end": s["end"],
-                "score": s["score"],
-                "reason": f"far from every reference and label (distance {d:.2f}), and like {m:.1f} other "
-                "segments (density)",
-            }
-        )
+        verdict = "voted low" if flagged[i] else "voted high"
+        if roughness is None:
+            reason = f"{verdict}, score {s['score']:.2f}: the nearest the threshold"
+        else:
+            look = "smoother" if roughness[i] < 1 else "rougher"
+            reason = (
+                f"{verdict}, path {look} than the roughest expert segment of its phase (ratio {roughness[i]:.2f}): "
+                + ("a possible false alarm" if flagged[i] else "a possible missed mistake")
+            )
+        out.append({"demo": s["demo"], "start": s["start"], "end": s["end"], "score": s["score"], "reason": reason})
     return out
 
 

@@ -32,8 +32,6 @@ NO_LABEL = -1
 #: Kinds of the selector's labeled samples (:attr:`SegmentSelector.labeled_kinds_`) that vote
 #: "low quality"; every other kind votes "high".
 NEGATIVE_KINDS = ("negative", "user_low", "user_low_view")
-#: Kinds of labeled samples that are real segments or views of one, not synthetic noise.
-EVIDENCE_KINDS = ("expert", "positive", "user_high", "user_high_view", "user_low", "user_low_view")
 
 
 @dataclass(frozen=True)
@@ -148,7 +146,6 @@ def labels_json(labels: Iterable[Label]) -> str:
 
 
 __all__ = [
-    "EVIDENCE_KINDS",
     "Label",
     "NEGATIVE_KINDS",
     "NO_LABEL",

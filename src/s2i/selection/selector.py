@@ -16,6 +16,7 @@ import hashlib
 import time
 from collections.abc import Iterable, Sequence, Sized
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -36,6 +37,14 @@ from s2i.selection.vote import knn_vote
 MODEL_FORMAT = "s2i.selection/1"
 
 _EMBED_BATCH = 256
+
+
+class Judgement(NamedTuple):
+    """What :meth:`SegmentSelector.judge` says of N segments."""
+
+    score: np.ndarray  # (N,) float64 in [0, 1]: the vote, moved by the roughness check
+    z: np.ndarray  # (N, D) float32 L2-normalised representations
+    roughness: np.ndarray | None  # (N,) float64 r / r*_phase; None for a model without a roughness reference
 
 
 def _check_segments(segments: Sequence[Segment], config: SelectionConfig, what: str) -> list[Segment]:
@@ -426,8 +435,8 @@ class SegmentSelector:
         self.timings_["embed_s"] = time.perf_counter() - t0
         return z
 
-    def score_and_embed(self, segments: Sequence[Segment]) -> tuple[np.ndarray, np.ndarray]:
-        """The vote scores (N,) float64 and the representations z (N, D) float32 of ``segments``.
+    def judge(self, segments: Sequence[Segment]) -> Judgement:
+        """The selector's judgement of ``segments``: vote scores, representations and roughness.
 
         A score is the weighted positive share of the segment's distance-weighted k-NN vote
         among the labeled set (section III-C), moved by the roughness check when
@@ -437,21 +446,23 @@ class SegmentSelector:
         t0 = time.perf_counter()
         positive = ~np.isin(self.labeled_kinds_, NEGATIVE_KINDS)
         s = knn_vote(z, self.labeled_embeddings_, positive, k=self.config.k)
+        ratio = None
+        if self.roughness_ is not None:
+            ratio = self.roughness_.ratio([context_window(x, self.config.context_length) for x in segments])
         w = self.config.smoothness_weight
         if w > 0:
-            if self.roughness_ is None:
+            if ratio is None:
                 raise ConfigError(
                     "this selection model has no roughness reference (it was saved before the roughness "
                     "check), so smoothness_weight must be 0 for it; refit the model to use the check"
                 )
-            segs = [context_window(x, self.config.context_length) for x in segments]
-            s = adjust_scores(s, self.roughness_.ratio(segs), w)
+            s = adjust_scores(s, ratio, w)
         self.timings_["vote_s"] = time.perf_counter() - t0
-        return s, z
+        return Judgement(s, z, ratio)
 
     def score(self, segments: Sequence[Segment]) -> np.ndarray:
-        """(N,) float64 scores in [0, 1] of ``segments`` (see :meth:`score_and_embed`)."""
-        return self.score_and_embed(segments)[0]
+        """(N,) float64 scores in [0, 1] of ``segments`` (see :meth:`judge`)."""
+        return self.judge(segments).score
 
     def labels(self, scores: np.ndarray) -> np.ndarray:
         """(N,) int8 labels of (N,) vote scores: ``HIGH`` (1) iff score >= delta_c, else ``LOW`` (0)."""
