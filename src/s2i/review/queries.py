@@ -2,7 +2,8 @@
 
 Reads what ``s2i run`` wrote into ``RUN_DIR``: ``summary.json`` (each segment's steps and vote),
 ``representations.npz`` (every mixed segment's roughness ratio) and, where present,
-``labels.json`` (the labels given so far: their segments are never asked again). Writes ``queries.json``::
+``labels.json`` (the labels given so far: their segments are never asked again). Writes
+``queries.json``::
 
     {"queries": [{"demo": ..., "start": ..., "end": ..., "score": ..., "reason": ...}, ...]}
 
@@ -96,14 +97,18 @@ def next_queries(run_dir: Path | str, n: int) -> list[dict]:
     out = []
     for i in choose_queries(flagged, roughness, score, n, exclude=labeled):
         s = segs[i]
-        verdict = "voted low" if flagged[i] else "voted high"
         if roughness is None:
-            reason = f"{verdict}, score {s['score']:.2f}: the nearest the threshold"
-        else:
-            look = "smoother" if roughness[i] < 1 else "rougher"
+            side = "voted low" if flagged[i] else "voted high"
+            reason = f"{side}, score {s['score']:.2f}: of its side the nearest the threshold left"
+        elif flagged[i]:
             reason = (
-                f"{verdict}, path {look} than the roughest expert segment of its phase (ratio {roughness[i]:.2f}): "
-                + ("a possible false alarm" if flagged[i] else "a possible missed mistake")
+                f"voted low; roughness {roughness[i]:.2f} x the roughest expert segment of its phase: of the "
+                "flagged the smoothest left, the likeliest false alarm"
+            )
+        else:
+            reason = (
+                f"voted high; roughness {roughness[i]:.2f} x the roughest expert segment of its phase: of the "
+                "passed the roughest left, the likeliest missed mistake"
             )
         out.append({"demo": s["demo"], "start": s["start"], "end": s["end"], "score": s["score"], "reason": reason})
     return out
