@@ -31,12 +31,12 @@ import numpy as np
 from s2i.episode import LOW
 from s2i.io import atomic_path
 from s2i.pipeline import RunConfig
+from s2i.review.queries import segment_marks
 from s2i.selection import SelectionConfig
+from s2i.selection.labels import NO_LABEL, parse_labels
 from s2i_eval.bench.machine import machine
-from s2i_eval.selection import low_quality_metrics
-from s2i.review.queries import demo_segments
-from s2i.selection.labels import NO_LABEL, parse_labels, segment_labels
 from s2i_eval.bench.policies import training_digest
+from s2i_eval.selection import low_quality_metrics
 from s2i_eval.simuser import STRATEGIES, TRUTH_RULES, SimulatedUser, label_rounds
 
 
@@ -107,12 +107,9 @@ def command(args: argparse.Namespace) -> str:
 
 def contradicted(rnd) -> int:
     """Segments of the run whose output label contradicts a label it was given (majority-inside rule)."""
-    n = 0
-    for demo, (idx, b) in demo_segments(rnd.segments).items():
-        mine = [lab for lab in rnd.given if lab.demo == demo]
-        if mine:
-            n += sum(int(m != NO_LABEL and m != rnd.segments[i]["quality"]) for m, i in zip(segment_labels(b, mine), idx))
-    return n
+    marks = segment_marks(rnd.segments, list(rnd.given))
+    return int(sum(m != NO_LABEL and m != s["quality"] for m, s in zip(marks, rnd.segments)))
+
 
 if __name__ == "__main__":
     main()

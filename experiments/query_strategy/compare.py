@@ -33,9 +33,9 @@ import numpy as np
 from s2i.episode import HIGH, LOW
 from s2i.io import atomic_path
 from s2i.pipeline import RunConfig, run
-from s2i.review.queries import demo_segments, next_queries, run_segments
+from s2i.review.queries import next_queries, run_segments, segment_marks
 from s2i.selection import SelectionConfig
-from s2i.selection.labels import NO_LABEL, Label, labels_json, segment_labels
+from s2i.selection.labels import NO_LABEL, Label, labels_json
 from s2i_eval.bench.machine import machine
 from s2i_eval.bench.policies import training_digest
 from s2i_eval.selection import low_quality_metrics
@@ -74,15 +74,6 @@ def far_queries(run_dir: Path, labeled: np.ndarray, n: int) -> list[int]:
     return picks
 
 
-def labeled_mask(segs: list[dict], labels: list[Label]) -> np.ndarray:
-    out = np.zeros(len(segs), dtype=bool)
-    for demo, (idx, b) in demo_segments(segs).items():
-        mine = [lab for lab in labels if lab.demo == demo]
-        if mine:
-            out[idx] = segment_labels(b, mine) != NO_LABEL
-    return out
-
-
 def one_run(data: Path, expert: Path, d: Path, labels: list[Label], seed: int, views: int) -> Path:
     """``s2i run`` with ``labels`` into ``d`` (kept when finished: a rerun reuses it)."""
     if (d / "out_s2i" / "summary.json").is_file():
@@ -114,7 +105,7 @@ def labeling(args: argparse.Namespace, strategy: str) -> list[dict]:
         print(f"{args.name} seed {args.seed} {strategy}: {len(labels)} labels, F1 {m['f1']:.3f}", flush=True)
         if r == BUDGET // ROUND:
             break
-        labeled = labeled_mask(segs, labels)
+        labeled = segment_marks(segs, labels) != NO_LABEL
         if strategy == "query":
             key = {(s["demo"], s["start"]): i for i, s in enumerate(segs)}
             picks = [key[(q["demo"], q["start"])] for q in next_queries(run_dir, ROUND)]

@@ -20,7 +20,7 @@ import numpy as np
 from s2i.episode import LOW
 from s2i.errors import DataError
 from s2i.io import atomic_path
-from s2i.selection.labels import NO_LABEL, read_labels, segment_labels
+from s2i.selection.labels import NO_LABEL, Label, read_labels, segment_labels
 from s2i.selection.queries import choose_queries
 
 LABELS_FILE = "labels.json"
@@ -65,6 +65,17 @@ def demo_segments(segments: list[dict]) -> dict[str, tuple[list[int], np.ndarray
     }
 
 
+def segment_marks(segments: list[dict], labels: list[Label]) -> np.ndarray:
+    """(N,) int8: the quality ``labels`` give each of :func:`run_segments`'s rows (the
+    majority-inside rule of :func:`s2i.selection.labels.segment_labels`), ``NO_LABEL`` where none."""
+    marks = np.full(len(segments), NO_LABEL, dtype=np.int8)
+    for demo, (idx, b) in demo_segments(segments).items():
+        mine = [lab for lab in labels if lab.demo == demo]
+        if mine:
+            marks[idx] = segment_labels(b, mine)
+    return marks
+
+
 def next_queries(run_dir: Path | str, n: int) -> list[dict]:
     """The ``n`` segments of the run in ``run_dir`` whose labels the vote needs most, best first
     (:func:`s2i.selection.queries.choose_queries`), none of them marked by the run folder's
@@ -87,11 +98,7 @@ def next_queries(run_dir: Path | str, n: int) -> list[dict]:
     if roughness is not None:
         roughness = roughness[np.array(rows, dtype=np.int64)]
     labels = read_labels(run_dir / LABELS_FILE) if (run_dir / LABELS_FILE).is_file() else []
-    labeled = np.zeros(len(segs), dtype=bool)
-    for demo, (idx, b) in demo_segments(segs).items():
-        mine = [lab for lab in labels if lab.demo == demo]
-        if mine:
-            labeled[idx] = segment_labels(b, mine) != NO_LABEL
+    labeled = segment_marks(segs, labels) != NO_LABEL
     flagged = np.array([s["quality"] == LOW for s in segs], dtype=bool)
     score = np.array([s["score"] for s in segs], dtype=np.float64)
     out = []
@@ -122,4 +129,12 @@ def write_queries(run_dir: Path | str, queries: list[dict]) -> Path:
     return path
 
 
-__all__ = ["LABELS_FILE", "QUERIES_FILE", "demo_segments", "next_queries", "run_segments", "write_queries"]
+__all__ = [
+    "LABELS_FILE",
+    "QUERIES_FILE",
+    "demo_segments",
+    "next_queries",
+    "run_segments",
+    "segment_marks",
+    "write_queries",
+]
