@@ -4,6 +4,7 @@ evidence for the vote (hand-made segments and tiny synthetic demos)."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -140,7 +141,7 @@ def test_labels_in_the_vote_alone_keep_the_encoder_and_move_only_their_neighbour
     experts = expert_segments(n_demos=2, seed=0)
     labeled = _styled_segments(n_demos=2, seed=5)
     judged = [_noisy(s, np.random.default_rng(9)) for s in labeled]
-    cfg = tiny_config(label_views=24, smoothness_weight=0.0, label_training=False)
+    cfg = tiny_config(label_views=12, smoothness_weight=0.0, label_training=False)
     plain = SegmentSelector(cfg).fit(experts)
     voted = SegmentSelector(cfg).fit(experts, labeled=[(s, HIGH) for s in labeled])
     # the encoder is the one fitted without labels, weight for weight
@@ -150,8 +151,12 @@ def test_labels_in_the_vote_alone_keep_the_encoder_and_move_only_their_neighbour
     np.testing.assert_array_equal(voted.labeled_embeddings_[:n], plain.labeled_embeddings_)
     # appended: each labeled segment and its views, embedded by that encoder, with the label's kind
     added = voted.labeled_kinds_[n:]
-    assert len(added) == len(labeled) * (1 + 24)
+    assert len(added) == len(labeled) * (1 + 12)
     assert set(added) == {"user_high", "user_high_view"} and (added == "user_high").sum() == len(labeled)
+    # many views asked: all labels' views together stay within the experts' augmentations
+    capped = SegmentSelector(replace(cfg, label_views=200)).fit(experts, labeled=[(s, HIGH) for s in labeled])
+    views = (capped.labeled_kinds_[n:] == "user_high_view").sum()
+    assert views == len(labeled) * (n // len(labeled)) and 0 < n - views < len(labeled)
     np.testing.assert_allclose(voted.labeled_embeddings_[n:][added == "user_high"], plain.embed(labeled), atol=1e-6)
     # the vote is the paper's over the grown labeled set, and it lifts the labeled style
     z = plain.embed(judged)

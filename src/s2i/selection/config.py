@@ -200,9 +200,10 @@ class SelectionConfig:
             expert demo").
         label_views: viewpoint augmentations (those of the positives, which keep a path's
             quality) of each segment a person labeled, added to the labeled set with its label
-            beside the segment itself (ours; ``SegmentSelector.fit``'s ``labeled``): about what
-            one expert segment gets of its demo's positive budget, so a label weighs like an
-            expert segment.
+            beside the segment itself (ours; ``SegmentSelector.fit``'s ``labeled``). Fewer when
+            the labels' views together would outnumber the experts' augmentations
+            (``selector.views_per_label``). The default was chosen on the tuning family
+            (docs/results.md, "Selection with a few labels from the user").
         label_training: the labeled segments and their views join the encoder's training as
             well as the vote (True), or the vote alone (False: the encoder is the one fitted on
             the experts, so a label moves only the votes of the segments near it).
@@ -252,7 +253,7 @@ class SelectionConfig:
     mismatch_fraction: float = 0.25
     smoothness_weight: float = 1.0
     self_training: float | None = None
-    label_views: int = 100
+    label_views: int = 300
     label_training: bool = True
     seed: int = 0
     train_threads: int = 2

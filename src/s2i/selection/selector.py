@@ -80,18 +80,20 @@ def labeled_samples(
     paths: Sequence[np.ndarray],
     qualities: Sequence[int],
     first: int,
+    views: int,
     config: SelectionConfig,
     frame: RenderFrame,
     rng: np.random.Generator,
 ) -> list[Sample]:
     """Training samples of segments a person judged: each segment itself (kind ``user_high`` or
-    ``user_low``) and ``config.label_views`` viewpoint augmentations of it with its label (kind
+    ``user_low``) and ``views`` viewpoint augmentations of it with its label (kind
     ``user_high_view`` or ``user_low_view``).
 
     Args:
         paths: (L_i, D) path of each labeled segment.
         qualities: its label, HIGH or LOW.
         first: index of the first labeled segment among all segments rendered (experts first).
+        views: augmentations per labeled segment (:func:`views_per_label`).
     """
     out: list[Sample] = []
     for i, (p, q) in enumerate(zip(paths, qualities)):
@@ -102,9 +104,19 @@ def labeled_samples(
         kind = "user_high_view" if high else "user_low_view"
         out += [
             Sample(positive_view(p, rng, config, frame), first + i, first + i, high, kind)
-            for _ in range(config.label_views)
+            for _ in range(views)
         ]
     return out
+
+
+def views_per_label(n_labeled: int, n_expert_samples: int, config: SelectionConfig) -> int:
+    """``config.label_views``, or fewer when the labels' views would outnumber the experts'
+    augmentations: all labels' views together stay within ``n_expert_samples``, split evenly,
+    so that training on labels costs at most one more fit on the experts however many there are.
+    """
+    if n_labeled == 0:
+        return 0
+    return min(config.label_views, n_expert_samples // n_labeled)
 
 
 def segment_path(segment: Segment) -> np.ndarray:
@@ -224,7 +236,7 @@ class SegmentSelector:
             labeled: segments a person judged, with their label (HIGH or LOW;
                 :mod:`s2i.selection.labels`). Each joins the labeled set with its label, a high one
                 as a reference beside the experts', a low one as a real negative, together with
-                ``config.label_views`` views of it (the positives' viewpoint augmentation, which
+                :func:`views_per_label` views of it (the positives' viewpoint augmentation, which
                 keeps a path's quality) under the same label: in training and in the vote
                 (``config.label_training``; in the vote alone when it is False).
 
@@ -252,6 +264,7 @@ class SegmentSelector:
             [segment_path(s) for s in user],
             [q for _, q in labeled],
             len(segs),
+            views_per_label(len(user), len(samples), cfg),
             cfg,
             self.frame_,
             np.random.default_rng([cfg.seed, 1]),
