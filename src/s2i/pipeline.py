@@ -36,7 +36,7 @@ from s2i.engine import Engine, map_episodes
 from s2i.episode import Annotation, KeyMap, Segment
 from s2i.errors import ConfigError, DataError, MissingDependencyError, OutputError, S2IError, S2IWarning
 from s2i.formats import DatasetReader, get_format, open_dataset
-from s2i.io import check_output_path, commit, deferred_signals, remove
+from s2i.io import check_output_path, commit, deferred_signals, output_lock, remove
 from s2i.optimization import OptimizationConfig
 from s2i.outputs import (  # noqa: F401  (re-exported: the run folder's helpers)
     RUN_MARKER,
@@ -108,15 +108,19 @@ def fit_selector(
     from s2i.selection import SegmentSelector
     from s2i.selection.selector import round_two_checkpoint
 
-    if checkpoint is not None and checkpoint.exists():
+    if checkpoint is None:  # nothing of training outlives the run
+        return SegmentSelector(config).fit(segments, progress=progress, unlabeled=unlabeled, labeled=labeled)
+    if checkpoint.exists():
         return SegmentSelector.load(checkpoint, config=config)
-    # Resumable training only where the user asked for it (--checkpoint): its state sits beside
-    # that path; otherwise nothing of training outlives the run.
-    state = None if checkpoint is None else training_state_path(checkpoint)
-    selector = SegmentSelector(config).fit(
-        segments, checkpoint=state, progress=progress, unlabeled=unlabeled, labeled=labeled
-    )
-    if checkpoint is not None and state is not None:  # state is None exactly when checkpoint is
+    # Resumable training where the user asked for it: its state sits beside the model's path. One
+    # process trains into it at a time, and a killed one's temporaries go with the next.
+    state = training_state_path(checkpoint)
+    with output_lock(checkpoint, also=(state, round_two_checkpoint(state))):
+        if checkpoint.exists():  # saved by a process that held the lock a moment ago
+            return SegmentSelector.load(checkpoint, config=config)
+        selector = SegmentSelector(config).fit(
+            segments, checkpoint=state, progress=progress, unlabeled=unlabeled, labeled=labeled
+        )
         selector.save(checkpoint)
         state.unlink(missing_ok=True)
         round_two_checkpoint(state).unlink(missing_ok=True)

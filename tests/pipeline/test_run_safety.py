@@ -183,6 +183,38 @@ def test_checkpoint_keeps_resumable_training_state_beside_it(tmp_path, data, mon
     assert listing(work) == ["clean.hdf5", "clean_s2i", "expert.hdf5", "mixed.hdf5"]
 
 
+def test_a_killed_trainings_temporaries_beside_checkpoint_go_with_the_next_run(tmp_path, data):
+    # SIGKILL mid-save leaves temporaries of the model, its training state and the second fit's
+    # state, and the lock file naming the dead writer.
+    from s2i.io.atomic import _lock_record, lock_path
+
+    work, mixed, expert = data
+    models = tmp_path / "models"
+    models.mkdir()
+    ckpt = models / "model.pt"
+    left = [".model.pt.abcdefgh.tmp", ".model.training.pt.k2j4h5g6.tmp", ".model.training.round2.pt.ab3_9xyz.tmp"]
+    for name in [*left, "notes.txt"]:
+        (models / name).write_text("x")
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait(timeout=60)
+    record = {**_lock_record(), "pid": dead.pid}
+    lock_path(ckpt).write_text(f"pid {dead.pid}\n{json.dumps(record)}\n")
+    r = run(mixed, "--expert", expert, "-o", work / "clean.hdf5", "--checkpoint", ckpt, *FAST)
+    assert r.exit_code == 0, r.output
+    assert listing(models) == ["model.pt", "notes.txt"]
+
+
+def test_a_second_run_training_into_the_same_checkpoint_is_refused(tmp_path, data):
+    from s2i.io import output_lock
+
+    work, mixed, expert = data
+    ckpt = tmp_path / "model.pt"
+    with output_lock(ckpt):  # another process training into it
+        r = run(mixed, "--expert", expert, "-o", work / "clean.hdf5", "--checkpoint", ckpt, *FAST)
+    assert r.exit_code != 0 and "being written by another s2i process" in r.output, r.output
+    assert listing(tmp_path) == ["work"] and listing(work) == ["expert.hdf5", "mixed.hdf5"]
+
+
 def test_checkpoint_inside_the_run_folder_is_refused(data):
     # Reusing the model of an earlier run in place: --overwrite would replace the folder holding it.
     work, mixed, expert = data

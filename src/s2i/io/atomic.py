@@ -258,13 +258,14 @@ def _clean_abandoned(out: Path) -> None:
 
 
 @contextlib.contextmanager
-def output_lock(out: Path) -> Iterator[Path]:
+def output_lock(out: Path, also: Sequence[Path] = ()) -> Iterator[Path]:
     """Hold an exclusive lock on the output path ``out`` while writing it.
 
     A second s2i process asking for the same path gets an OutputError naming the holder,
     instead of both writing and one result silently replacing the other. A lock file left by a
     writer that was killed (its pid is gone) has its writer's temporaries removed
-    (:func:`temporaries_of`).
+    (:func:`temporaries_of`): those of ``out`` and of the files in ``also`` that the lock's
+    holder writes as well.
     """
     import fcntl  # POSIX only, like the rest of s2i's I/O
 
@@ -299,7 +300,8 @@ def output_lock(out: Path) -> Iterator[Path]:
         # its temporaries are removed now.
         previous = os.pread(fd, 4096, 0).decode("utf-8", "replace")
         if previous and _owner_died(previous):
-            _clean_abandoned(out)
+            for path in (out, *also):
+                _clean_abandoned(Path(path))
         os.ftruncate(fd, 0)
         cmd = " ".join(os.path.basename(a) if i == 0 else a for i, a in enumerate(sys.argv)).replace("\n", " ")
         human = f"pid {os.getpid()} on {socket.gethostname()} since {time.strftime('%H:%M:%S')}: {cmd}"
