@@ -14,8 +14,11 @@ shared by the strategies of one set and seed (it does not depend on them). Strat
         --name lift-30_a --seed 1 --strategies query,far,random --work /tmp/qs --out experiments/query_strategy/results
 
 ``--label-views N`` gives each labeled segment N views instead of the default (the labels'
-weight in training and in the vote). Writes ``OUT/<name>_<strategy>[_views<N>]_seed<seed>.json``:
-F1, precision and recall at 0 / 5 / 10 labels, with the data digest, command, commit and machine.
+weight in training and in the vote); ``--label-epochs N`` trains on from the encoder of the run
+without labels for N epochs (``SelectionConfig.label_epochs``). Writes
+``OUT/<name>_<strategy>[_views<N>][_epochs<N>]_seed<seed>.json`` (no views tag: 100 views, the
+default when those files were written): F1, precision and recall at 0 / 5 / 10 labels, with the
+data digest, command, commit and machine.
 """
 
 from __future__ import annotations
@@ -43,7 +46,7 @@ from s2i_eval.sim.hdf5 import load_ground_truth
 from s2i_eval.simuser import truth_of
 
 ROUND, BUDGET = 5, 10
-DEFAULT_VIEWS = SelectionConfig().label_views
+UNTAGGED_VIEWS = 100  # the views of the files and run folders named without a views tag
 EVIDENCE_KINDS = ("expert", "positive", "user_high", "user_high_view", "user_low", "user_low_view")
 
 
@@ -74,7 +77,12 @@ def far_queries(run_dir: Path, labeled: np.ndarray, n: int) -> list[int]:
     return picks
 
 
-def one_run(data: Path, expert: Path, d: Path, labels: list[Label], seed: int, views: int) -> Path:
+def tag(args: argparse.Namespace) -> str:
+    views = "" if args.label_views == UNTAGGED_VIEWS else f"_views{args.label_views}"
+    return views + ("" if args.label_epochs is None else f"_epochs{args.label_epochs}")
+
+
+def one_run(data: Path, expert: Path, d: Path, labels: list[Label], seed: int, views: int, epochs: int | None) -> Path:
     """``s2i run`` with ``labels`` into ``d`` (kept when finished: a rerun reuses it)."""
     if (d / "out_s2i" / "summary.json").is_file():
         return d / "out_s2i"
@@ -82,7 +90,7 @@ def one_run(data: Path, expert: Path, d: Path, labels: list[Label], seed: int, v
         shutil.rmtree(d)
     d.mkdir(parents=True)
     (d / "given.json").write_text(labels_json(labels))
-    config = RunConfig(selection=SelectionConfig(seed=seed, train_threads=1, label_views=views))
+    config = RunConfig(selection=SelectionConfig(seed=seed, train_threads=1, label_views=views, label_epochs=epochs))
     run(data, d / "out.hdf5", expert=expert, config=config, labels=d / "given.json" if labels else None,
         queries=ROUND, report=False, progress=False)
     return d / "out_s2i"
@@ -92,12 +100,11 @@ def labeling(args: argparse.Namespace, strategy: str) -> list[dict]:
     gt = load_ground_truth(args.data.with_name(args.data.stem + ".gt.hdf5"))
     rng = np.random.default_rng([args.seed, 7])
     base = args.work / f"{args.name}_seed{args.seed}"
-    tag = "" if args.label_views == DEFAULT_VIEWS else f"_views{args.label_views}"
     labels: list[Label] = []
     rows = []
     for r in range(BUDGET // ROUND + 1):
-        d = base / ("round0" if r == 0 else f"{strategy}{tag}_round{r}")  # no labels: the views do not matter
-        run_dir = one_run(args.data, args.expert, d, labels, args.seed, args.label_views)
+        d = base / ("round0" if r == 0 else f"{strategy}{tag(args)}_round{r}")  # no labels: the options do not matter
+        run_dir = one_run(args.data, args.expert, d, labels, args.seed, args.label_views, args.label_epochs)
         segs = run_segments(run_dir)
         truth = truth_of(gt, segs, "20pct")
         m = low_quality_metrics(np.array([s["quality"] == LOW for s in segs]), truth)
@@ -125,14 +132,14 @@ def main() -> None:
     ap.add_argument("--name", required=True)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--strategies", default="query,far,random")
-    ap.add_argument("--label-views", type=int, default=DEFAULT_VIEWS, help="views of each labeled segment")
+    ap.add_argument("--label-views", type=int, default=SelectionConfig().label_views, help="views of each labeled segment")
+    ap.add_argument("--label-epochs", type=int, default=None, help="epochs on the labels from the encoder without them")
     ap.add_argument("--work", type=Path, required=True, help="run folders, kept so that a rerun goes on")
     ap.add_argument("--out", type=Path, default=Path("experiments/query_strategy/results"))
     args = ap.parse_args()
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     for strategy in args.strategies.split(","):
-        views = "" if args.label_views == DEFAULT_VIEWS else f"_views{args.label_views}"
-        out = args.out / f"{args.name}_{strategy}{views}_seed{args.seed}.json"
+        out = args.out / f"{args.name}_{strategy}{tag(args)}_seed{args.seed}.json"
         if out.exists():
             print(f"{out}: done")
             continue
@@ -141,7 +148,8 @@ def main() -> None:
         with atomic_path(out) as part:
             part.write_text(json.dumps({
                 "command": "python -m experiments.query_strategy.compare " + " ".join(sys.argv[1:]),
-                "strategy": strategy, "seed": args.seed, "label_views": args.label_views, "data": str(args.data),
+                "strategy": strategy, "seed": args.seed, "label_views": args.label_views,
+                "label_epochs": args.label_epochs, "data": str(args.data),
                 "data_digest": training_digest(args.data), "commit": commit, "date": str(date.today()),
                 "machine": machine(), "rows": rows}, indent=1) + "\n")
 
