@@ -14,11 +14,11 @@ shared by the strategies of one set and seed (it does not depend on them). Strat
         --name lift-30_a --seed 1 --strategies query,far,random --work /tmp/qs --out experiments/query_strategy/results
 
 ``--label-views N`` gives each labeled segment N views instead of the default (the labels'
-weight in training and in the vote); ``--label-epochs N`` trains on from the encoder of the run
-without labels for N epochs (``SelectionConfig.label_epochs``). Writes
-``OUT/<name>_<strategy>[_views<N>][_epochs<N>]_seed<seed>.json`` (no views tag: 100 views, the
-default when those files were written): F1, precision and recall at 0 / 5 / 10 labels, with the
-data digest, command, commit and machine.
+weight in training and in the vote). Writes ``OUT/<name>_<strategy>[_views<N>]_seed<seed>.json``
+(no views tag: 100 views, the default when those files were written): F1, precision and recall
+at 0 / 5 / 10 labels, with the data digest, command, commit and machine. (The ``_epochs1`` files
+were written at commit ``e67472a``, whose ``--label-epochs`` trained on from the encoder of the
+run without labels.)
 """
 
 from __future__ import annotations
@@ -78,11 +78,10 @@ def far_queries(run_dir: Path, labeled: np.ndarray, n: int) -> list[int]:
 
 
 def tag(args: argparse.Namespace) -> str:
-    views = "" if args.label_views == UNTAGGED_VIEWS else f"_views{args.label_views}"
-    return views + ("" if args.label_epochs is None else f"_epochs{args.label_epochs}")
+    return "" if args.label_views == UNTAGGED_VIEWS else f"_views{args.label_views}"
 
 
-def one_run(data: Path, expert: Path, d: Path, labels: list[Label], seed: int, views: int, epochs: int | None) -> Path:
+def one_run(data: Path, expert: Path, d: Path, labels: list[Label], seed: int, views: int) -> Path:
     """``s2i run`` with ``labels`` into ``d`` (kept when finished: a rerun reuses it)."""
     if (d / "out_s2i" / "summary.json").is_file():
         return d / "out_s2i"
@@ -90,7 +89,7 @@ def one_run(data: Path, expert: Path, d: Path, labels: list[Label], seed: int, v
         shutil.rmtree(d)
     d.mkdir(parents=True)
     (d / "given.json").write_text(labels_json(labels))
-    config = RunConfig(selection=SelectionConfig(seed=seed, train_threads=1, label_views=views, label_epochs=epochs))
+    config = RunConfig(selection=SelectionConfig(seed=seed, train_threads=1, label_views=views))
     run(data, d / "out.hdf5", expert=expert, config=config, labels=d / "given.json" if labels else None,
         queries=ROUND, report=False, progress=False)
     return d / "out_s2i"
@@ -104,7 +103,7 @@ def labeling(args: argparse.Namespace, strategy: str) -> list[dict]:
     rows = []
     for r in range(BUDGET // ROUND + 1):
         d = base / ("round0" if r == 0 else f"{strategy}{tag(args)}_round{r}")  # no labels: the options do not matter
-        run_dir = one_run(args.data, args.expert, d, labels, args.seed, args.label_views, args.label_epochs)
+        run_dir = one_run(args.data, args.expert, d, labels, args.seed, args.label_views)
         segs = run_segments(run_dir)
         truth = truth_of(gt, segs, "20pct")
         m = low_quality_metrics(np.array([s["quality"] == LOW for s in segs]), truth)
@@ -133,7 +132,6 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--strategies", default="query,far,random")
     ap.add_argument("--label-views", type=int, default=SelectionConfig().label_views, help="views of each labeled segment")
-    ap.add_argument("--label-epochs", type=int, default=None, help="epochs on the labels from the encoder without them")
     ap.add_argument("--work", type=Path, required=True, help="run folders, kept so that a rerun goes on")
     ap.add_argument("--out", type=Path, default=Path("experiments/query_strategy/results"))
     args = ap.parse_args()
@@ -148,8 +146,7 @@ def main() -> None:
         with atomic_path(out) as part:
             part.write_text(json.dumps({
                 "command": "python -m experiments.query_strategy.compare " + " ".join(sys.argv[1:]),
-                "strategy": strategy, "seed": args.seed, "label_views": args.label_views,
-                "label_epochs": args.label_epochs, "data": str(args.data),
+                "strategy": strategy, "seed": args.seed, "label_views": args.label_views, "data": str(args.data),
                 "data_digest": training_digest(args.data), "commit": commit, "date": str(date.today()),
                 "machine": machine(), "rows": rows}, indent=1) + "\n")
 

@@ -106,7 +106,7 @@ def fit_selector(
     ``unlabeled``: the judged demos' segments, one demo at a time, for ``config.self_training``.
     """
     from s2i.selection import SegmentSelector
-    from s2i.selection.selector import label_checkpoint, round_two_checkpoint
+    from s2i.selection.selector import round_two_checkpoint
 
     if checkpoint is None:  # nothing of training outlives the run
         return SegmentSelector(config).fit(segments, progress=progress, unlabeled=unlabeled, labeled=labeled)
@@ -115,16 +115,15 @@ def fit_selector(
     # Resumable training where the user asked for it: its state sits beside the model's path. One
     # process trains into it at a time, and a killed one's temporaries go with the next.
     state = training_state_path(checkpoint)
-    states = (state, round_two_checkpoint(state), label_checkpoint(state))
-    with output_lock(checkpoint, also=states):
+    with output_lock(checkpoint, also=(state, round_two_checkpoint(state))):
         if checkpoint.exists():  # saved by a process that held the lock a moment ago
             return SegmentSelector.load(checkpoint, config=config)
         selector = SegmentSelector(config).fit(
             segments, checkpoint=state, progress=progress, unlabeled=unlabeled, labeled=labeled
         )
         selector.save(checkpoint)
-        for path in states:
-            path.unlink(missing_ok=True)
+        state.unlink(missing_ok=True)
+        round_two_checkpoint(state).unlink(missing_ok=True)
     return selector
 
 
@@ -310,10 +309,9 @@ def run(
         read_labels(label_file) if label_file is not None else list(cast("Sequence[Label]", labels or ()))
     )  # a bad file fails first
     if ckpt is not None:
-        from s2i.selection.selector import label_checkpoint, round_two_checkpoint
+        from s2i.selection.selector import round_two_checkpoint
 
-        state = training_state_path(ckpt)
-        inputs += (ckpt, state, round_two_checkpoint(state), label_checkpoint(state))
+        inputs += (ckpt, training_state_path(ckpt), round_two_checkpoint(training_state_path(ckpt)))
     if ckpt is not None and ckpt.is_dir():
         raise ConfigError(
             f"--checkpoint {ckpt} is a folder; give the model file's path, e.g. {ckpt / 'model.pt'} "

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from s2i.episode import HIGH, LOW, Segment
-from s2i.errors import ConfigError, DataError
+from s2i.errors import DataError
 from s2i.selection.labels import NO_LABEL, Label, parse_labels, read_labels, segment_labels
 
 
@@ -167,42 +167,3 @@ def test_labels_in_the_vote_alone_keep_the_encoder_and_move_only_their_neighbour
     low = SegmentSelector(cfg).fit(experts, labeled=[(s, LOW) for s in labeled])
     for segs in (judged, experts):
         assert (low.score(segs) <= plain.score(segs) + 1e-12).all()
-
-
-def test_label_epochs_train_on_from_the_encoder_of_a_fit_without_labels(monkeypatch):
-    pytest.importorskip("torch")
-    import torch
-
-    import s2i.selection.selector as selector_module
-    from selection_data import expert_segments, tiny_config
-    from s2i.selection import SegmentSelector
-
-    experts = expert_segments(n_demos=2, seed=0)
-    labeled = [(s, HIGH) for s in _styled_segments(n_demos=2, seed=5)]
-    cfg = tiny_config(label_views=12, smoothness_weight=0.0, epochs=2, label_epochs=3)
-    plain = SegmentSelector(replace(cfg, label_epochs=None)).fit(experts)
-    calls = []
-    real = selector_module.train_encoder
-
-    def spy(model, start, *args, **kwargs):
-        calls.append(({k: v.clone() for k, v in model.state_dict().items()}, start.shape[0], args[2].epochs))
-        return real(model, start, *args, **kwargs)
-
-    monkeypatch.setattr(selector_module, "train_encoder", spy)
-    warm = SegmentSelector(cfg).fit(experts, labeled=labeled)
-    (_, n_experts, epochs), (initial, n_all, label_epochs) = calls
-    assert (epochs, label_epochs) == (2, 3) and n_all == n_experts + len(labeled) * 13
-    # the label epochs start from the weights of the fit without labels, and move them
-    for name, w in plain.model_.state_dict().items():
-        assert torch.equal(initial[name], w), name
-    assert not all(torch.equal(a, b) for a, b in zip(warm.model_.state_dict().values(), plain.model_.state_dict().values()))
-    np.testing.assert_array_equal(warm.train_losses_[:2], plain.train_losses_)
-    assert len(warm.train_losses_) == 5
-    # without labels there is nothing to train on: the fit without labels itself
-    calls.clear()
-    alone = SegmentSelector(cfg).fit(experts)
-    assert len(calls) == 1
-    np.testing.assert_array_equal(alone.labeled_embeddings_, plain.labeled_embeddings_)
-    for bad in (0, True, 1.5):
-        with pytest.raises(ConfigError, match="label_epochs"):
-            replace(cfg, label_epochs=bad)

@@ -207,11 +207,6 @@ class SelectionConfig:
         label_training: the labeled segments and their views join the encoder's training as
             well as the vote (True), or the vote alone (False: the encoder is the one fitted on
             the experts, so a label moves only the votes of the segments near it).
-        label_epochs: with ``label_training``, how the encoder learns the labels: None (default)
-            = trained anew on the experts and the labels (``epochs`` epochs from a fresh
-            initialisation); N = the encoder of a fit without labels (the same weights), then N
-            more epochs on the experts and the labels from those weights, so that a refit moves
-            the encoder by what the labels teach rather than by a new draw of the fit.
         seed: seeds augmentation, initialisation and batch order.
         train_threads: torch threads while the encoder trains (the caller's count is restored
             after). Fixed, not the machine's core count: CPU kernels split the batch sums of the
@@ -260,7 +255,6 @@ class SelectionConfig:
     self_training: float | None = None
     label_views: int = 300
     label_training: bool = True
-    label_epochs: int | None = None
     seed: int = 0
     train_threads: int = 2
 
@@ -344,14 +338,6 @@ class SelectionConfig:
         ):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
-        if self.label_epochs is not None and (
-            not isinstance(self.label_epochs, (int, np.integer))
-            or isinstance(self.label_epochs, bool)
-            or self.label_epochs < 1
-        ):
-            raise ConfigError(
-                f"label_epochs must be None (train anew) or a positive integer, got {self.label_epochs!r}"
-            )
         if self.self_training is not None and not (
             isinstance(self.self_training, (int, float, np.floating))
             and not isinstance(self.self_training, bool)

@@ -102,7 +102,10 @@ def labeled_samples(
             Sample(np.asarray(p, dtype=np.float64), first + i, first + i, high, "user_high" if high else "user_low")
         )
         kind = "user_high_view" if high else "user_low_view"
-        out += [Sample(positive_view(p, rng, config, frame), first + i, first + i, high, kind) for _ in range(views)]
+        out += [
+            Sample(positive_view(p, rng, config, frame), first + i, first + i, high, kind)
+            for _ in range(views)
+        ]
     return out
 
 
@@ -143,13 +146,6 @@ def context_window(segment: Segment, length: int) -> Segment:
     total = segment.episode.length
     start = 0 if segment.start == 0 else max(0, segment.stop - length)
     return Segment(segment.episode, start, min(total, start + length), segment.index)
-
-
-def label_checkpoint(checkpoint: str | Path) -> Path:
-    """Training checkpoint of the epochs on the labels after a fit without them (``label_epochs``;
-    a.pt -> a.labels.pt)."""
-    checkpoint = Path(checkpoint)
-    return checkpoint.with_name(f"{checkpoint.stem}.labels{checkpoint.suffix}")
 
 
 def round_two_checkpoint(checkpoint: str | Path) -> Path:
@@ -205,16 +201,13 @@ class SegmentSelector:
             ``config.smoothness_weight`` > 0).
         references_: number of unlabeled segments that joined D*_s by self-training (0 when
             ``config.self_training`` is None).
-        train_losses_: mean loss per epoch (of the second fit, with self-training; the fit without
-            labels, then the epochs on the labels, with ``label_epochs``).
+        train_losses_: mean loss per epoch (of the second fit, with self-training).
         timings_: seconds per stage (render, augment, train, embed_labeled; embed, vote after
             the latest ``score``).
     """
 
     labeled_embeddings_: np.ndarray
     labeled_kinds_: np.ndarray
-
-    train_losses_: list[float]
 
     def __init__(self, config: SelectionConfig | None = None) -> None:
         self.config = config if config is not None else SelectionConfig()
@@ -277,23 +270,10 @@ class SegmentSelector:
             np.random.default_rng([cfg.seed, 1]),
         )
         t1 = time.perf_counter()
-        if cfg.label_training and (cfg.label_epochs is None or not user_samples):
+        if cfg.label_training:
             stages = self._learn(
                 samples + user_samples, segs + user, renderer, checkpoint=checkpoint, progress=progress
             )
-        elif cfg.label_training:  # the encoder of a fit without labels, trained on from its weights
-            stages = self._learn(samples, segs, renderer, checkpoint=checkpoint, progress=progress)
-            losses: list[float] = list(self.train_losses_)
-            more = self._learn(
-                samples + user_samples,
-                segs + user,
-                renderer,
-                checkpoint=None if checkpoint is None else label_checkpoint(checkpoint),
-                progress=progress,
-                start_from=self.model_,
-            )
-            stages.update({f"labels_{k}": v for k, v in more.items()})
-            self.train_losses_ = losses + self.train_losses_
         else:  # the encoder of a fit without labels; the labels join the vote
             stages = self._learn(samples, segs, renderer, checkpoint=checkpoint, progress=progress)
             if user_samples:
@@ -371,10 +351,8 @@ class SegmentSelector:
         renderer: SegmentRenderer,
         checkpoint: str | Path | None = None,
         progress: bool = False,
-        start_from: SegmentEncoder | None = None,
     ) -> dict[str, float]:
-        """Render the labeled samples, train an encoder on them and embed them: a fresh one for
-        ``config.epochs`` epochs, or ``start_from`` (trained in place) for ``config.label_epochs``.
+        """Render the labeled samples, train a fresh encoder on them and embed them.
 
         Sets ``model_``, ``train_losses_``, ``labeled_embeddings_`` and ``labeled_kinds_``;
         returns the seconds of each stage (render, train, embed_labeled).
@@ -384,14 +362,10 @@ class SegmentSelector:
         start, end = self._render_samples(samples, segs, renderer)
         t1 = time.perf_counter()
         positive = torch.tensor([s.positive for s in samples])
-        if start_from is not None:
-            self.model_ = start_from
-            cfg = dataclasses.replace(cfg, epochs=cfg.label_epochs or cfg.epochs)
-        else:
-            with torch.random.fork_rng(devices=[]):
-                # Initialisation from the config's seed without touching the caller's global RNG.
-                torch.manual_seed(cfg.seed)
-                self.model_ = SegmentEncoder(cfg, renderer.start_channels, renderer.end_channels)
+        with torch.random.fork_rng(devices=[]):
+            # Initialisation from the config's seed without touching the caller's global RNG.
+            torch.manual_seed(cfg.seed)
+            self.model_ = SegmentEncoder(cfg, renderer.start_channels, renderer.end_channels)
         threads = torch.get_num_threads()
         torch.set_num_threads(cfg.train_threads)
         try:
