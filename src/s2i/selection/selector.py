@@ -102,10 +102,7 @@ def labeled_samples(
             Sample(np.asarray(p, dtype=np.float64), first + i, first + i, high, "user_high" if high else "user_low")
         )
         kind = "user_high_view" if high else "user_low_view"
-        out += [
-            Sample(positive_view(p, rng, config, frame), first + i, first + i, high, kind)
-            for _ in range(views)
-        ]
+        out += [Sample(positive_view(p, rng, config, frame), first + i, first + i, high, kind) for _ in range(views)]
     return out
 
 
