@@ -33,6 +33,10 @@ from s2i.optimization import OptimizationConfig
 #: Labels of the labeled annotation, asked in rounds of this many.
 LABEL_BUDGET, LABEL_ROUND = 10, 5
 
+#: Settings that act on a person's labels alone: an annotation made without labels is the same
+#: whatever they are.
+LABELS_ONLY = ("selection.label_views", "selection.label_training")
+
 #: Kind -> the pinned annotation's file name in a setting's data folder.
 ANNOTATIONS = {"s2i": "s2i_annotation.json", "labels10": "s2i_labels10_annotation.json"}
 #: Kind -> the ``s2i run`` output that grids kept before annotations were pinned (read, then pinned).
@@ -127,7 +131,8 @@ def s2i_run_config(seed: int, action_type: str):
 def check_annotation(annotated: Path, config: Mapping[str, object]) -> None:
     """Refuse to reuse an S2I annotation made with other settings than ``config`` (a
     ``RunConfig.to_dict()``): a changed default of s2i must not leave a grid on the old labels."""
-    made = _read_annotated(Path(annotated))[1].get("config")
+    record = _read_annotated(Path(annotated))[1]
+    made = record.get("config")
     from s2i.pipeline import RunConfig
     from s2i.selection import SelectionConfig
 
@@ -138,6 +143,8 @@ def check_annotation(annotated: Path, config: Mapping[str, object]) -> None:
                        optimization=OptimizationConfig(**OptimizationConfig.BEFORE_ADDED)).to_dict()
     removed = {"selection": dict(SelectionConfig.REMOVED), "optimization": dict(OptimizationConfig.REMOVED)}
     changes = _changes(made, as_recorded(config), as_recorded(before), removed)
+    if not record.get("labels"):  # made without labels: the options that act on labels alone did nothing
+        changes = [c for c in changes if c.split(" ")[0] not in LABELS_ONLY]
     if changes:
         shown = "; ".join(changes[:4]) + ("; ..." if len(changes) > 4 else "")
         raise DataError(f"{annotated} was made with other S2I settings than this version's ({shown}); remove it and "

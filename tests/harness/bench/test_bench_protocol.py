@@ -221,13 +221,15 @@ def test_a_reused_s2i_annotation_made_with_other_settings_is_refused(
     d.mkdir(parents=True)
     annotated = d / "s2i_annotated.hdf5"
 
-    def annotate_with(seed: int, lacking: str = "") -> None:
+    def annotate_with(seed: int, lacking: str = "", labels: list | None = None, **selection) -> None:
         (d / "s2i_annotation.json").unlink(missing_ok=True)  # pinned from the output kept there
         shutil.copyfile(annotated_h5, annotated)
         cfg = s2i_run_config(seed, prof.action_space).to_dict()
         cfg["selection"].pop(lacking, None)  # recorded before that option existed
+        cfg["selection"].update(selection)
+        record = {"config": cfg, "action_type": "relative", **({"labels": labels} if labels else {})}
         with h5py.File(annotated, "a") as f:
-            f["data"].attrs["s2i"] = json.dumps({"config": cfg, "action_type": "relative"})
+            f["data"].attrs["s2i"] = json.dumps(record)
 
     src = {"lift-10": DataSource(mixed_h5, mixed_h5)}
     annotate_with(prof.data_seed, lacking="pace")
@@ -240,6 +242,14 @@ def test_a_reused_s2i_annotation_made_with_other_settings_is_refused(
     # made before the roughness check existed, i.e. with lambda 0, while today's default is 1
     annotate_with(prof.data_seed, lacking="smoothness_weight")
     with pytest.raises(DataError, match=r"selection.smoothness_weight 0.0 \(not recorded\) -> 1.0"):
+        run_profile(prof, out, src, progress=False, runner=_fake_runner([]))
+    # the weight of labels changes nothing of a run without labels, and refuses one with them
+    annotate_with(prof.data_seed, label_views=7, label_training=False)
+    run_profile(prof, out, src, progress=False, runner=_fake_runner([]))
+    annotate_with(prof.data_seed, label_views=7, labels=[{"demo": "demo_0", "start": 0, "end": 5, "quality": "low"}])
+    for f in d.glob("s2i.*"):
+        f.unlink()
+    with pytest.raises(DataError, match=r"selection.label_views 7 -> 300"):
         run_profile(prof, out, src, progress=False, runner=_fake_runner([]))
 
 
