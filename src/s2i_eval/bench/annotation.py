@@ -98,8 +98,10 @@ def annotations_of(annotated: Path) -> tuple[dict[str, Annotation], Optimization
 _MISSING = object()
 
 
-def _changes(old: object, new: object, before: object = _MISSING, removed: object = _MISSING, key: str = "") -> list[str]:
-    """The settings that differ between a recorded config ``old`` and ``new``, as ``"key old -> new"``.
+def _changes(old: object, new: object, before: object = _MISSING, removed: object = _MISSING, key: str = "",
+             ignore: tuple[str, ...] = ()) -> list[str]:
+    """The settings that differ between a recorded config ``old`` and ``new``, as ``"key old -> new"``,
+    leaving out the dotted keys in ``ignore``.
 
     A key the record lacks is an option added to s2i after the record was made; ``before`` holds
     the value each option has that reproduces s2i before it existed, and the record counts as made
@@ -109,9 +111,10 @@ def _changes(old: object, new: object, before: object = _MISSING, removed: objec
     if isinstance(old, dict) and isinstance(new, dict):
         b = before if isinstance(before, dict) else {}
         r = removed if isinstance(removed, dict) else {}
-        return [c for k in sorted(set(old) | set(new), key=str)
+        keys = ((k, f"{key}.{k}" if key else str(k)) for k in sorted(set(old) | set(new), key=str))
+        return [c for k, name in keys if name not in ignore
                 for c in _changes(old.get(k, _MISSING), new.get(k, _MISSING), b.get(k, _MISSING), r.get(k, _MISSING),
-                                  f"{key}.{k}" if key else str(k))]
+                                  name, ignore)]
     if old is _MISSING and before is not _MISSING:
         return [] if new == before else [f"{key} {before!r} (not recorded) -> {new!r}"]
     if new is _MISSING and removed is not _MISSING:
@@ -142,9 +145,9 @@ def check_annotation(annotated: Path, config: Mapping[str, object]) -> None:
     before = RunConfig(selection=SelectionConfig(**SelectionConfig.BEFORE_ADDED),
                        optimization=OptimizationConfig(**OptimizationConfig.BEFORE_ADDED)).to_dict()
     removed = {"selection": dict(SelectionConfig.REMOVED), "optimization": dict(OptimizationConfig.REMOVED)}
-    changes = _changes(made, as_recorded(config), as_recorded(before), removed)
-    if not record.get("labels"):  # made without labels: the options that act on labels alone did nothing
-        changes = [c for c in changes if c.split(" ")[0] not in LABELS_ONLY]
+    # made without labels, the options that act on labels alone did nothing
+    ignore = () if record.get("labels") else LABELS_ONLY
+    changes = _changes(made, as_recorded(config), as_recorded(before), removed, ignore=ignore)
     if changes:
         shown = "; ".join(changes[:4]) + ("; ..." if len(changes) > 4 else "")
         raise DataError(f"{annotated} was made with other S2I settings than this version's ({shown}); remove it and "
