@@ -1,1 +1,1 @@
-"""Operator calibration: does a level's data train a policy as well as its label says (issue 11, item 1)?"""
+"""Operator calibration: does a level's data train a policy as well as its label says?"""

@@ -1,4 +1,4 @@
-"""Operator calibration (project issue 11): does a level's data train a policy as well as its label says?
+"""Operator calibration: does a level's data train a policy as well as its label says?
 
 Per task (Lift, Can) it generates one dataset with the default operator model (v2) and an equal
 number of demos per level, splits it into ``better_only``, ``okay_only`` and ``worse_only``

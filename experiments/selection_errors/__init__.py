@@ -1,1 +1,1 @@
-"""Where the selector's errors fall, and whether any cut of the vote score removes them (issue 12)."""
+"""Where the selector's errors fall, and whether any cut of the vote score removes them."""

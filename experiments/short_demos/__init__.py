@@ -1,1 +1,1 @@
-"""Selection on demos that end at their first success: short last segments (issue 12)."""
+"""Selection on demos that end at their first success: short last segments."""

@@ -1,7 +1,7 @@
 """Copy a generated set with every demo ending at its first successful step.
 
 ``s2i sim generate`` holds each demo for ``hold_steps`` (10) steps after the task first succeeds;
-robomimic's human demos, and the held-out selection set of issue 12, stop at the first success.
+robomimic's human demos, and the held-out selection set, stop at the first success.
 This script makes such a set from a generated one, for measuring selection on its short last
 segments (``SelectionConfig.context_length``). From the repository root::
 

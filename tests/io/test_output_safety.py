@@ -1,7 +1,7 @@
 """Never lose a user's data: what an output path may be, what --overwrite may replace, locks.
 
-Each case here is a way s2i once deleted or replaced something it had not written
-(issue 10): an input inside the output folder, a foreign folder or file at the output path,
+Each case here is a way s2i once deleted or replaced something it had not written: an
+input inside the output folder, a foreign folder or file at the output path,
 a trailing '/' for a single file, two writers racing for one path.
 """
 
@@ -46,7 +46,7 @@ def tree(path: Path) -> dict[str, str]:
 
 
 def test_optimize_into_the_folder_holding_the_input_is_refused(tmp_path):
-    # The issue's case: `s2i optimize box/in.hdf5 -o box --overwrite` deleted box/ and exited 0.
+    # The case that once did harm: `s2i optimize box/in.hdf5 -o box --overwrite` deleted box/ and exited 0.
     box = tmp_path / "box"
     box.mkdir()
     data = make_robomimic(box / "in.hdf5")

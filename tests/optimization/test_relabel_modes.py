@@ -1,4 +1,4 @@
-"""The relabeling modes of issue 11: "speed" (the default), "pace", "target" (the paper's rule), "resequence" and "none".
+"""The relabeling modes: "speed" (the default), "pace", "target" (the paper's rule), "resequence" and "none".
 
 Hand-made segments with ideally tracked commands (``p_{t+1} = p_t + s_p a_t``), where the right
 relabeled actions can be worked out by hand.

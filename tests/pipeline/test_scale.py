@@ -1,4 +1,4 @@
-"""Datasets bigger than one process (issue 13): streaming, worker pools, faults.
+"""Datasets bigger than one process: streaming, worker pools, faults.
 
 * A pool of 2 workers writes the same bytes as one process, for optimize, segment and run.
 * A worker that dies mid-run gives one clear error and leaves no output and no temporaries.

@@ -1,4 +1,4 @@
-"""``--engine ray``: the same shards as Ray tasks write the same bytes as one process (issue 13)."""
+"""``--engine ray``: the same shards as Ray tasks write the same bytes as one process."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Bad input as a new user makes it, one table row per kind (issue: never lose or corrupt data).
+"""Bad input as a new user makes it, one table row per kind: never lose or corrupt data.
 
 Every row builds a small damaged dataset (or a bad option) in its own folder and runs the real
 CLI on it. Rows that must be refused assert: exit code 2, exactly one ``error:`` line that names

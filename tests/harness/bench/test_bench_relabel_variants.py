@@ -1,4 +1,4 @@
-"""The relabeling variants of issue 11 as benchmark methods: s2i (speed, the default), s2i_target, s2i_reseq, s2i_weighted."""
+"""The relabeling variants as benchmark methods: s2i (speed, the default), s2i_target, s2i_reseq, s2i_weighted."""
 
 from __future__ import annotations
 
