@@ -18,11 +18,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping
 
-import h5py
 import numpy as np
 
 from s2i_eval.bench.policies import OBS_KEYS, Policy
 from s2i.errors import ConfigError, DataError, MissingDependencyError
+from s2i.formats.robomimic import RobomimicReader
 
 #: robosuite env name -> rollout horizon in steps: robomimic's (its base config's
 #: ``experiment.rollout.horizon``) for every task. A tighter horizon would reward fast demos, not
@@ -52,10 +52,10 @@ ENV_OBS_KEYS = {"object": "object-state"}
 
 def read_env_args(dataset: Path) -> dict:
     """The ``env_args`` dict robomimic stores in ``data.attrs`` of a dataset."""
-    if not Path(dataset).is_file() or not h5py.is_hdf5(dataset):
-        raise DataError(f"{dataset} is not an HDF5 file (or does not exist); pass a robomimic dataset")
-    with h5py.File(dataset, "r") as f:
-        raw = f["data"].attrs.get("env_args") if "data" in f else None
+    if not Path(dataset).is_file():
+        raise DataError(f"{dataset} does not exist; pass a robomimic dataset")
+    with RobomimicReader(dataset) as reader:
+        raw = reader.attrs.get("env_args")
     if raw is None:
         raise DataError(f"{dataset}: no data.attrs['env_args']; it is needed to build the simulation env")
     args = json.loads(raw)
