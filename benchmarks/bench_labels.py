@@ -53,17 +53,14 @@ def main() -> None:
     ap.add_argument("--train-threads", type=int, default=2)
     ap.add_argument("--label-views", type=int, default=SelectionConfig().label_views,
                     help="views per labeled segment (SelectionConfig.label_views)")
-    ap.add_argument("--label-training", action=argparse.BooleanOptionalAction, default=True,
-                    help="labels join the encoder's training and the vote (default), or the vote alone")
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args()
     config = RunConfig(selection=SelectionConfig(seed=args.seed, train_threads=args.train_threads,
-                                                 label_views=args.label_views, label_training=args.label_training))
+                                                 label_views=args.label_views))
     user = SimulatedUser(args.truth, args.user == "careless", args.seed)
     setup = {"data": str(args.data), "data_digest": training_digest(args.data), "expert": str(args.expert),
                "strategy": args.strategy, "user": args.user, "truth": args.truth, "seed": args.seed,
-               "round": args.round, "train_threads": args.train_threads, "label_views": args.label_views,
-               "label_training": args.label_training}
+               "round": args.round, "train_threads": args.train_threads, "label_views": args.label_views}
     rows: list[dict] = []
     resume = None
     if args.out.exists():  # a labeling stopped (or finished at a smaller budget) goes on where it stopped
@@ -72,7 +69,7 @@ def main() -> None:
         # made with the value s2i used then
         old = {**SelectionConfig.BEFORE_ADDED, **old}
         same = [k for k in setup if k not in ("data", "expert")]
-        if any(old.get(k) != setup[k] for k in same):
+        if any(old.get(k) != setup[k] for k in same) or old.get("label_training") is False:
             raise SystemExit(f"{args.out} holds another labeling ({old.get('strategy')}, {old.get('data')}, "
                              f"{old['label_views']} views per label); choose another --out")
         rows = old["rows"]

@@ -8,9 +8,7 @@
 #
 # Passes: 10 (every set, seed 0, query and random, careful user, up to 10 labels), 20, 40,
 # careless (seed 0, up to 20 labels), seeds (seeds 1 and 2, up to 20 labels), any (the "any
-# perturbed step" truth, seed 0, up to 20 labels; results under OUT_any), vote (labels in the
-# vote alone, s2i's questions, the family-A sets only, seeds 0-2, up to 10 labels: the tuning
-# family decides SelectionConfig.label_training; results under OUT_vote).
+# perturbed step" truth, seed 0, up to 20 labels; results under OUT_any).
 set -euo pipefail
 DATA=${DATA:-/tmp/s2i_labels_data}
 OUT=${OUT:-benchmarks/results/bench_labels}
@@ -49,10 +47,6 @@ for pass in "${@:-10 20 careless seeds 40}"; do
         seeds) for sd in 1 2; do for st in query random; do labeling "$s" "$st" careful "$sd" 20; done; done ;;
         any) mkdir -p "${OUT}_any"
              for st in query random; do labeling "$s" "$st" careful 0 20 "--truth any" "${OUT}_any"; done ;;
-        vote) if [ "${s#*:}" = a ]; then
-                mkdir -p "${OUT}_vote"
-                for sd in 0 1 2; do labeling "$s" query careful "$sd" 10 --no-label-training "${OUT}_vote"; done
-              fi ;;
       esac
     done
   done

@@ -130,40 +130,24 @@ def test_without_labels_the_fit_is_unchanged():
     np.testing.assert_array_equal(a.labeled_embeddings_, b.labeled_embeddings_)
 
 
-def test_labels_in_the_vote_alone_keep_the_encoder_and_move_only_their_neighbours():
+def test_each_label_joins_the_labeled_set_with_its_views_within_the_experts_budget():
     pytest.importorskip("torch")
-    import torch
-
     from selection_data import expert_segments, tiny_config
     from s2i.selection import SegmentSelector
-    from s2i.selection.vote import knn_vote
 
     experts = expert_segments(n_demos=2, seed=0)
     labeled = _styled_segments(n_demos=2, seed=5)
-    judged = [_noisy(s, np.random.default_rng(9)) for s in labeled]
-    cfg = tiny_config(label_views=12, smoothness_weight=0.0, label_training=False)
-    plain = SegmentSelector(cfg).fit(experts)
+    cfg = tiny_config(label_views=12, smoothness_weight=0.0)
+    n = len(SegmentSelector(cfg).fit(experts).labeled_kinds_)
     voted = SegmentSelector(cfg).fit(experts, labeled=[(s, HIGH) for s in labeled])
-    # the encoder is the one fitted without labels, weight for weight
-    for a, b in zip(plain.model_.state_dict().values(), voted.model_.state_dict().values()):
-        assert torch.equal(a, b)
-    n = len(plain.labeled_kinds_)
-    np.testing.assert_array_equal(voted.labeled_embeddings_[:n], plain.labeled_embeddings_)
-    # appended: each labeled segment and its views, embedded by that encoder, with the label's kind
+    # after the experts' samples: each labeled segment and its views, with the label's kind
     added = voted.labeled_kinds_[n:]
+    assert len(voted.labeled_kinds_) == len(voted.labeled_embeddings_)
     assert len(added) == len(labeled) * (1 + 12)
     assert set(added) == {"user_high", "user_high_view"} and (added == "user_high").sum() == len(labeled)
     # many views asked: all labels' views together stay within the experts' augmentations
-    capped = SegmentSelector(replace(cfg, label_views=200)).fit(experts, labeled=[(s, HIGH) for s in labeled])
-    views = (capped.labeled_kinds_[n:] == "user_high_view").sum()
+    capped = SegmentSelector(replace(cfg, label_views=200)).fit(experts, labeled=[(s, LOW) for s in labeled])
+    added = capped.labeled_kinds_[n:]
+    assert set(added) == {"user_low", "user_low_view"}
+    views = (added == "user_low_view").sum()
     assert views == len(labeled) * (n // len(labeled)) and 0 < n - views < len(labeled)
-    np.testing.assert_allclose(voted.labeled_embeddings_[n:][added == "user_high"], plain.embed(labeled), atol=1e-6)
-    # the vote is the paper's over the grown labeled set, and it lifts the labeled style
-    z = plain.embed(judged)
-    want = knn_vote(z, voted.labeled_embeddings_, ~np.isin(voted.labeled_kinds_, ("negative",)), k=cfg.k)
-    np.testing.assert_allclose(voted.score(judged), want, atol=1e-12)
-    assert voted.score(judged).mean() > plain.score(judged).mean() + 0.2
-    # labeled low, they only add negatives to the vote: no segment's vote goes up
-    low = SegmentSelector(cfg).fit(experts, labeled=[(s, LOW) for s in labeled])
-    for segs in (judged, experts):
-        assert (low.score(segs) <= plain.score(segs) + 1e-12).all()

@@ -204,9 +204,6 @@ class SelectionConfig:
             the labels' views together would outnumber the experts' augmentations
             (``selector.views_per_label``). The default was chosen on the tuning family
             (docs/results.md, "Selection with a few labels from the user").
-        label_training: the labeled segments and their views join the encoder's training as
-            well as the vote (True), or the vote alone (False: the encoder is the one fitted on
-            the experts, so a label moves only the votes of the segments near it).
         seed: seeds augmentation, initialisation and batch order.
         train_threads: torch threads while the encoder trains (the caller's count is restored
             after). Fixed, not the machine's core count: CPU kernels split the batch sums of the
@@ -254,24 +251,23 @@ class SelectionConfig:
     smoothness_weight: float = 1.0
     self_training: float | None = None
     label_views: int = 300
-    label_training: bool = True
     seed: int = 0
     train_threads: int = 2
 
     # Options whose default is not what s2i did before the option existed, with the value that
     # did: a record written before then (a model file, an annotated dataset) lacks the key and
     # was made with this value, not with today's default.
-    BEFORE_ADDED: ClassVar[Mapping[str, Any]] = {"smoothness_weight": 0.0, "label_views": 100, "label_training": True}
-    # Options earlier versions had (positive augmentations whose measured effect was nil or
-    # negative), with the value that switched them off: a record holding one at that value
-    # reads as today's configuration; at any other value it describes a model this version
-    # cannot make.
+    BEFORE_ADDED: ClassVar[Mapping[str, Any]] = {"smoothness_weight": 0.0, "label_views": 100}
+    # Options earlier versions had (variants whose measured effect was nil or negative), with
+    # the value that gives today's behaviour: a record holding one at that value reads as
+    # today's configuration; at any other value it describes a model this version cannot make.
     REMOVED: ClassVar[Mapping[str, Any]] = {
         "pace_warp": 0.0,
         "positive_crop": 1.0,
         "style_bow": 0.0,
         "style_profile": 0.0,
         "start_shift": 0.0,
+        "label_training": True,  # False put the labels in the vote alone
     }
 
     def __post_init__(self) -> None:
@@ -297,8 +293,6 @@ class SelectionConfig:
             or self.label_views < 0
         ):
             raise ConfigError(f"label_views must be an integer >= 0, got {self.label_views!r}")
-        if not isinstance(self.label_training, (bool, np.bool_)):
-            raise ConfigError(f"label_training must be true or false, got {self.label_training!r}")
         # Both classes are needed: without positives (or negatives) the kNN vote can only say one label.
         for name in ("n_positive_per_demo", "n_negative_per_demo"):
             positive_int(name)

@@ -234,8 +234,7 @@ class SegmentSelector:
                 :mod:`s2i.selection.labels`). Each joins the labeled set with its label, a high one
                 as a reference beside the experts', a low one as a real negative, together with
                 :func:`views_per_label` views of it (the positives' viewpoint augmentation, which
-                keeps a path's quality) under the same label: in training and in the vote
-                (``config.label_training``; in the vote alone when it is False).
+                keeps a path's quality) under the same label, in training and in the vote.
 
         Returns:
             self.
@@ -267,16 +266,7 @@ class SegmentSelector:
             np.random.default_rng([cfg.seed, 1]),
         )
         t1 = time.perf_counter()
-        if cfg.label_training:
-            stages = self._learn(
-                samples + user_samples, segs + user, renderer, checkpoint=checkpoint, progress=progress
-            )
-        else:  # the encoder of a fit without labels; the labels join the vote
-            stages = self._learn(samples, segs, renderer, checkpoint=checkpoint, progress=progress)
-            if user_samples:
-                start, end = self._render_samples(user_samples, segs + user, renderer)
-                self.labeled_embeddings_ = np.concatenate([self.labeled_embeddings_, self._embed_tensors(start, end)])
-                self.labeled_kinds_ = np.concatenate([self.labeled_kinds_, [x.kind for x in user_samples]])
+        stages = self._learn(samples + user_samples, segs + user, renderer, checkpoint=checkpoint, progress=progress)
         self.roughness_: RoughnessReference | None = RoughnessReference.fit(segs)
         self.timings_ = {"augment_s": t1 - t0, **stages}
         self.references_ = 0

@@ -35,7 +35,7 @@ LABEL_BUDGET, LABEL_ROUND = 10, 5
 
 #: Settings that act on a person's labels alone: an annotation made without labels is the same
 #: whatever they are.
-LABELS_ONLY = ("selection.label_views", "selection.label_training")
+LABELS_ONLY = ("selection.label_views",)
 
 #: Kind -> the pinned annotation's file name in a setting's data folder.
 ANNOTATIONS = {"s2i": "s2i_annotation.json", "labels10": "s2i_labels10_annotation.json"}

@@ -72,7 +72,7 @@ def test_table_shows_every_method_with_cells_even_if_the_last_run_named_fewer(tm
 def test_to_absolute_refuses_a_missing_or_non_hdf5_input(tmp_path: Path) -> None:
     bad = tmp_path / "bad.hdf5"
     bad.write_text("not hdf5")
-    for src in (tmp_path / "missing.hdf5", bad):
+    for src, why in ((tmp_path / "missing.hdf5", "does not exist"), (bad, "not an HDF5 file")):
         r = runner.invoke(app, ["to-absolute", str(src), "-o", str(tmp_path / "out.hdf5")])
-        assert r.exit_code == 2 and "not an HDF5 file" in r.output
+        assert r.exit_code == 2 and why in r.output
         assert not (tmp_path / "out.hdf5").exists()

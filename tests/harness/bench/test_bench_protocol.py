@@ -244,7 +244,7 @@ def test_a_reused_s2i_annotation_made_with_other_settings_is_refused(
     with pytest.raises(DataError, match=r"selection.smoothness_weight 0.0 \(not recorded\) -> 1.0"):
         run_profile(prof, out, src, progress=False, runner=_fake_runner([]))
     # the weight of labels changes nothing of a run without labels, and refuses one with them
-    annotate_with(prof.data_seed, label_views=7, label_training=False)
+    annotate_with(prof.data_seed, label_views=7)
     run_profile(prof, out, src, progress=False, runner=_fake_runner([]))
     annotate_with(prof.data_seed, label_views=7, labels=[{"demo": "demo_0", "start": 0, "end": 5, "quality": "low"}])
     for f in d.glob("s2i.*"):
