@@ -69,7 +69,10 @@ def main() -> None:
         # made with the value s2i used then
         old = {**SelectionConfig.BEFORE_ADDED, **old}
         same = [k for k in setup if k not in ("data", "expert")]
-        if any(old.get(k) != setup[k] for k in same) or old.get("label_training") is False:
+        # an option s2i has since removed must have had the value that gives today's behaviour
+        if any(old.get(k) != setup[k] for k in same) or any(
+            old.get(k, v) != v for k, v in SelectionConfig.REMOVED.items()
+        ):
             raise SystemExit(f"{args.out} holds another labeling ({old.get('strategy')}, {old.get('data')}, "
                              f"{old['label_views']} views per label); choose another --out")
         rows = old["rows"]

@@ -35,7 +35,7 @@ from s2i.io import atomic_path
 from s2i.review.queries import demo_segments, run_segments
 from s2i.selection.vote import knn_vote
 from s2i_eval.bench.machine import machine
-from s2i_eval.sim.hdf5 import load_ground_truth
+from s2i_eval.sim.hdf5 import flagged_fraction, load_ground_truth
 from s2i_eval.selection import low_quality_metrics
 from s2i_eval.simuser import truth_of
 
@@ -89,16 +89,14 @@ def main() -> None:
     z = z["z"][z["kind"] == "mixed"]
     demos = np.array([s["demo"] for s in segs])
     gt = load_ground_truth(args.data.with_name(args.data.stem + ".gt.hdf5"))
+    x = np.zeros((len(segs), 13))
+    fraction = np.zeros(len(segs))
     with open_dataset(args.data) as reader:
-        stats = []
-        for s in segs:
-            ep = reader.load(s["demo"])
-            stats.append(path_stats(ep.eef_pos[s["start"] : s["end"]], ep.actions[s["start"] : s["end"]]))
-    x = np.asarray(stats)
+        for d, (idx, b) in demo_segments(segs).items():
+            ep = reader.load(d)
+            x[idx] = [path_stats(ep.eef_pos[s:e], ep.actions[s:e]) for s, e in zip(b[:-1], b[1:])]
+            fraction[idx] = flagged_fraction(gt, d, b)
     x = (x - x.mean(0)) / (x.std(0) + 1e-9)
-    fraction = np.concatenate([
-        np.add.reduceat(gt[d].flags.astype(np.int64), b[:-1]) / np.diff(b) for d, (_, b) in demo_segments(segs).items()
-    ])
 
     def fitted(model):
         return lambda train, test, t: model().fit(x[train], t[train]).predict(x[test]).astype(bool)

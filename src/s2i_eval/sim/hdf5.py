@@ -221,25 +221,17 @@ def _decode(v: Any) -> Any:
     return v.item() if isinstance(v, np.generic) else v
 
 
-def segment_ground_truth(
-    gt: GroundTruth | Path | str,
-    demo_name: str,
-    boundaries: Sequence[int] | np.ndarray,
-    low_fraction: float = LOW_FRACTION,
+def flagged_fraction(
+    gt: GroundTruth | Path | str, demo_name: str, boundaries: Sequence[int] | np.ndarray
 ) -> np.ndarray:
-    """(S,) bool, True where segment ``[b_i, b_{i+1})`` of ``demo_name`` is low quality.
-
-    A segment is low quality when more than ``low_fraction`` of its steps are flagged (an
-    operator mistake acted there, or the arm was recovering from one).
+    """(S,) float, the share of flagged steps (an operator mistake acted there, or the arm was
+    recovering from one) in each segment ``[b_i, b_{i+1})`` of ``demo_name``.
 
     Args:
         gt: a loaded :class:`GroundTruth` or the path of an ``.gt.hdf5`` file.
         demo_name: e.g. ``demo_7``.
         boundaries: (S+1,) offsets ``0 = b_0 < ... < b_S = T`` (an s2i Annotation's boundaries).
-        low_fraction: threshold in [0, 1).
     """
-    if not 0.0 <= low_fraction < 1.0:
-        raise ConfigError(f"low_fraction must be in [0, 1), got {low_fraction}")
     truth = (gt if isinstance(gt, GroundTruth) else load_ground_truth(gt))[demo_name]
     b = np.asarray(boundaries, dtype=np.int64)
     if b.ndim != 1 or len(b) < 2 or b[0] != 0 or b[-1] != truth.length or np.any(np.diff(b) <= 0):
@@ -247,5 +239,17 @@ def segment_ground_truth(
             f"{demo_name}: boundaries must increase strictly from 0 to the demo's length {truth.length}, "
             f"got {b.tolist()[:6]}{'...' if len(b) > 6 else ''}"
         )
-    flagged = np.add.reduceat(truth.flags.astype(np.int64), b[:-1])
-    return flagged / np.diff(b) > low_fraction
+    return np.add.reduceat(truth.flags.astype(np.int64), b[:-1]) / np.diff(b)
+
+
+def segment_ground_truth(
+    gt: GroundTruth | Path | str,
+    demo_name: str,
+    boundaries: Sequence[int] | np.ndarray,
+    low_fraction: float = LOW_FRACTION,
+) -> np.ndarray:
+    """(S,) bool, True where segment ``[b_i, b_{i+1})`` of ``demo_name`` is low quality: more than
+    ``low_fraction`` (in [0, 1)) of its steps are flagged (:func:`flagged_fraction`)."""
+    if not 0.0 <= low_fraction < 1.0:
+        raise ConfigError(f"low_fraction must be in [0, 1), got {low_fraction}")
+    return flagged_fraction(gt, demo_name, boundaries) > low_fraction
