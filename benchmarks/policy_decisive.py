@@ -8,7 +8,9 @@ the best checkpoint per seed (``best``), the same last-8 mean counting successes
 only (``within_200``), with ``horizon``, ``checkpoints`` (the iterations read) and ``last_n``;
 ``gains`` (last-8) and ``gains_best`` pair each method with Original by seed and start state.
 ``gain`` and ``s2i_against`` are those of S2I as shipped (:data:`SHIPPED`: its documented default
-workflow and relabeling).
+workflow and relabeling). ``rules`` applies docs/results.md's rules W and R to the last-8 gains
+(:func:`s2i_eval.bench.stats.default_rules`): ``decided`` once their methods have every seed on
+both settings.
 
 Everything below describes the 3-seed grid before it (``"three_seed"``: 3 seeds, the last of 4
 checkpoints, Lift rollouts stopped at 200 steps), whose rows of methods the new grid does not
@@ -142,8 +144,20 @@ def protocol_summary() -> dict:
             for setting, gain in paired(method, baseline, records, **last_n).items():
                 (against if method == SHIPPED else variants.setdefault(method, {})).setdefault(setting, {})[baseline] = gain
     return {**summary, "shipped": SHIPPED, "s2i_against": against, "variants_against": variants,
+            "rules": rules(summary["settings"]),
             "complete": not missing, "missing": missing, "seeds": list(PROTOCOL_SEEDS),
             "folders": {s: str(f.relative_to(RESULTS.parent.parent)) for s, f in PROTOCOL.items()}}
+
+
+def rules(settings: dict) -> dict:
+    """Rules W and R of docs/results.md applied to the last-N gains; ``decided`` once every method
+    they compare has all of ``PROTOCOL_SEEDS`` on every setting (until then the picks are provisional)."""
+    from s2i_eval.bench.stats import RULE_METHODS, RULE_SETTINGS, default_rules
+
+    gains = {s: {m: g["mean"] for m, g in settings.get(s, {}).get("gains", {}).items()} for s in RULE_SETTINGS}
+    seeds = [settings.get(s, {}).get("gains", {}).get(m, {}).get("seeds", [])
+             for s in RULE_SETTINGS for modes in RULE_METHODS.values() for m in modes.values()]
+    return {**default_rules(gains), "decided": all(sorted(k) == sorted(PROTOCOL_SEEDS) for k in seeds)}
 
 
 def three_seed_summary(cells: list[Path], dp_cells: Path) -> dict:
@@ -252,6 +266,10 @@ def main() -> None:
     with atomic_path(args.out) as tmp:
         tmp.write_text(json.dumps(result, indent=1))
     show(result, "h400")
+    r = result["rules"]
+    print(f"rules W and R ({'decided' if r['decided'] else 'provisional: seeds or a setting missing'}): "
+          f"G {', '.join(f'{m} {100 * g:+.1f}%' for m, g in r['G'].items()) or 'none yet'}; "
+          f"workflow {r['workflow']}, relabeling {r['relabel_mode']} ({r['method']})")
     show(result["three_seed"], "3-seed")
     for setting, swaps in sorted(result["three_seed"]["components"].items()):
         for swap, g in swaps.items():

@@ -181,3 +181,41 @@ def decisive_summary(
             entry["gain"] = entry["gains"]["s2i"]
     return {"settings": out, "reference": reference, "checkpoint": reading if checkpoint is None else checkpoint,
             "last_n": last_n, "within": within}
+
+
+#: Rules R and W of docs/results.md ("Policy benchmark at robomimic's horizon"), written before
+#: the runs: the workflow (labels or none) and, inside it, the relabeling mode, each by the mean
+#: over ``RULE_SETTINGS`` of the last-N point gain over Original.
+RULE_SETTINGS = ("lift-10", "can-30")
+RULE_MARGIN = 0.02
+RULE_METHODS = {
+    "none": {"speed": "s2i", "target": "s2i_target"},
+    "labels": {"speed": "s2i_labels10", "target": "s2i_labels10_target"},
+}
+
+
+def default_rules(gains: dict[str, dict[str, float]]) -> dict:
+    """Rule W, then rule R inside the workflow it picks.
+
+    Args:
+        gains: ``{setting: {method: gain}}``, point gains over Original.
+
+    Returns:
+        ``{"G": {method: mean gain over RULE_SETTINGS}, "W": {"labels", "none"}, "workflow",
+        "relabel_mode", "method"}``; the picks are None while a method of ``RULE_METHODS`` lacks
+        a setting.
+    """
+    methods = [m for modes in RULE_METHODS.values() for m in modes.values()]
+    g = {
+        m: float(np.mean([gains[s][m] for s in RULE_SETTINGS]))
+        for m in methods
+        if all(m in gains.get(s, {}) for s in RULE_SETTINGS)
+    }
+    out: dict = {"G": g, "W": None, "workflow": None, "relabel_mode": None, "method": None}
+    if len(g) < len(methods):
+        return out
+    w = {flow: max(g[m] for m in modes.values()) for flow, modes in RULE_METHODS.items()}
+    flow = "labels" if w["labels"] - w["none"] >= RULE_MARGIN else "none"
+    speed, target = (g[RULE_METHODS[flow][mode]] for mode in ("speed", "target"))
+    mode = "target" if abs(speed - target) < RULE_MARGIN or target > speed else "speed"
+    return {**out, "W": w, "workflow": flow, "relabel_mode": mode, "method": RULE_METHODS[flow][mode]}

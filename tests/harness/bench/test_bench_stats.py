@@ -156,3 +156,36 @@ def test_decisive_summary_last_n_gain_is_paired_by_start_state():
     # Our successes contain the reference's on every start state at every checkpoint: every
     # paired resample's gain is >= 0.
     assert lift["gain"]["ci95"][0] >= 0
+
+
+def _gains(**g):
+    """{setting: {method: gain}} from keyword pairs ``method=(lift gain, can gain)``."""
+    return {s: {m: v[i] for m, v in g.items()} for i, s in enumerate(("lift-10", "can-30"))}
+
+
+def test_default_rules_follow_the_written_rules():
+    from s2i_eval.bench.stats import default_rules
+
+    # W: labels 0.25 (target) against none 0.10: labels. R inside it: target 0.25 > speed 0.15.
+    r = default_rules(_gains(s2i=(0.1, 0.1), s2i_target=(0.0, 0.0), s2i_labels10=(0.1, 0.2),
+                             s2i_labels10_target=(0.4, 0.1)))
+    assert r["G"]["s2i_labels10"] == pytest.approx(0.15) and r["W"] == pytest.approx({"labels": 0.25, "none": 0.1})
+    assert (r["workflow"], r["relabel_mode"], r["method"]) == ("labels", "target", "s2i_labels10_target")
+    # W: labels ahead by less than 0.02: no labels. R: speed ahead by 0.05 (lift +0.2, can -0.1 for target).
+    r = default_rules(_gains(s2i=(0.1, 0.1), s2i_target=(0.2, -0.1), s2i_labels10=(0.11, 0.1),
+                             s2i_labels10_target=(0.0, 0.0)))
+    assert (r["workflow"], r["relabel_mode"], r["method"]) == ("none", "speed", "s2i")
+    # R's tie: speed ahead by 0.01 ships the paper's target.
+    r = default_rules(_gains(s2i=(0.11, 0.11), s2i_target=(0.1, 0.1), s2i_labels10=(0.0, 0.0),
+                             s2i_labels10_target=(0.0, 0.0)))
+    assert (r["workflow"], r["relabel_mode"]) == ("none", "target")
+
+
+def test_default_rules_pick_nothing_while_a_setting_is_missing():
+    from s2i_eval.bench.stats import default_rules
+
+    g = _gains(s2i=(0.1, 0.1), s2i_target=(0.2, 0.2), s2i_labels10=(0.3, 0.3), s2i_labels10_target=(0.0, 0.0))
+    del g["can-30"]["s2i_target"]
+    r = default_rules(g)
+    assert r["method"] is None and r["workflow"] is None and "s2i_target" not in r["G"]
+    assert r["G"]["s2i_labels10"] == pytest.approx(0.3)
