@@ -11,7 +11,15 @@ import pytest
 
 from s2i.episode import HIGH, LOW, Segment
 from s2i.errors import DataError
-from s2i.selection.labels import NO_LABEL, Label, parse_labels, read_labels, segment_labels
+from s2i.selection.labels import (
+    NO_LABEL,
+    Label,
+    check_labels,
+    labels_json,
+    parse_labels,
+    read_labels,
+    segment_labels,
+)
 
 
 def _lab(start, end, q=HIGH, demo="d"):
@@ -32,6 +40,9 @@ def test_a_label_marks_the_segments_it_holds_more_than_half_of():
     np.testing.assert_array_equal(segment_labels(b, [_lab(36, 60, LOW)]), [NO_LABEL, NO_LABEL, NO_LABEL, NO_LABEL])
     np.testing.assert_array_equal(segment_labels(b, [_lab(35, 60, LOW)]), [NO_LABEL, NO_LABEL, NO_LABEL, LOW])
     assert segment_labels(b, []).tolist() == [NO_LABEL] * 4
+    assert segment_labels(b, [_lab(0, 5)]).dtype == np.int8
+    # boundaries as floats (read from JSON, say) give the same labels
+    np.testing.assert_array_equal(segment_labels(b.astype(float), [_lab(5, 16)]), [NO_LABEL, HIGH, NO_LABEL, NO_LABEL])
 
 
 def test_the_rule_matches_a_plain_loop():
@@ -53,7 +64,15 @@ def test_the_rule_matches_a_plain_loop():
     ({"labels": [{"demo": "d", "start": -1, "end": 5, "quality": "low"}]}, r"labels\[0\]: start must be a step index"),
     ({"labels": [{"demo": "d", "start": 0, "end": 5}]}, r"labels\[0\] must have exactly the keys"),
     ({"labels": [{"demo": "", "start": 0, "end": 5, "quality": "low"}]}, r"labels\[0\]: demo must be a demo name"),
-    ({"labels": {"demo": "d"}}, "a labels file is"),
+    ({"labels": [{"demo": "d", "start": 2.5, "end": 5, "quality": "low"}]}, r"labels\[0\]: start must be a step index"),
+    ({"labels": [{"demo": "d", "start": 0, "end": True, "quality": "low"}]}, r"labels\[0\]: end must be a step index"),
+    ({"labels": {"demo": "d"}}, r'a labels file is \{"labels": \[\{"demo": \.\.\., "start": \.\.\., "end": \.\.\., '
+                                r'"quality": "high" \| "low"\}, \.\.\.\]\}'),
+    # neighbours in the file are compared too, whichever of the two starts first
+    ({"labels": [{"demo": "d", "start": 10, "end": 20, "quality": "high"},
+                 {"demo": "d", "start": 5, "end": 11, "quality": "low"}]},
+     r"f.json: labels\[0\] and labels\[1\] contradict each other: steps \[10, 11\) of d are both high and "
+     "low; remove or narrow one of them"),
     ({"labels": [{"demo": "d", "start": 0, "end": 10, "quality": "low"},
                  {"demo": "e", "start": 0, "end": 10, "quality": "high"},
                  {"demo": "d", "start": 9, "end": 20, "quality": "high"}]},
@@ -67,14 +86,38 @@ def test_a_bad_entry_is_refused_by_name(data, message):
 def test_labels_that_touch_without_overlap_or_agree_are_accepted(tmp_path):
     data = {"labels": [{"demo": "d", "start": 0, "end": 10, "quality": "low"},
                        {"demo": "d", "start": 10, "end": 20, "quality": "high"},
-                       {"demo": "d", "start": 15, "end": 25, "quality": "high"}]}
+                       {"demo": "d", "start": 15, "end": 25, "quality": "high"},
+                       {"demo": "d", "start": 30, "end": 40, "quality": "high"},
+                       {"demo": "d", "start": 25, "end": 30, "quality": "low"}]}
     (tmp_path / "l.json").write_text(json.dumps(data))
-    assert read_labels(tmp_path / "l.json") == [Label("d", 0, 10, LOW), Label("d", 10, 20, HIGH), Label("d", 15, 25, HIGH)]
+    labels = read_labels(tmp_path / "l.json")
+    assert labels == [Label("d", 0, 10, LOW), Label("d", 10, 20, HIGH), Label("d", 15, 25, HIGH),
+                      Label("d", 30, 40, HIGH), Label("d", 25, 30, LOW)]
+    # the file s2i writes reads back as the same labels
+    assert json.loads(labels_json(labels)) == data
+    (tmp_path / "w.json").write_text(labels_json(labels))
+    assert read_labels(tmp_path / "w.json") == labels
+    # an error found while parsing names the file
+    (tmp_path / "c.json").write_text(json.dumps({"labels": data["labels"] + [data["labels"][0] | {"quality": "high"}]}))
+    with pytest.raises(DataError, match=r"^.*c\.json: labels\[0\] and labels\[5\] contradict"):
+        read_labels(tmp_path / "c.json")
+    with pytest.raises(DataError, match=r"cannot read labels file .*: \[Errno 21\]"):
+        read_labels(tmp_path)  # a folder
     (tmp_path / "bad.json").write_text("{labels: ")
     with pytest.raises(DataError, match="is not JSON"):
         read_labels(tmp_path / "bad.json")
     with pytest.raises(DataError, match="does not exist"):
         read_labels(tmp_path / "none.json")
+
+
+def test_a_label_of_a_demo_not_run_or_past_its_end_is_refused_by_name():
+    lengths = {"demo_0": 50, "demo_1": 30}
+    check_labels([_lab(0, 50, demo="demo_0"), _lab(0, 30, LOW, demo="demo_1")], lengths, "l.json")  # fits exactly
+    with pytest.raises(DataError, match=r"l.json: labels\[1\] names demo 'demo_2', which this run does not process "
+                       r"\(a demo of MIXED, inside --demos if given\)"):
+        check_labels([_lab(0, 5, demo="demo_0"), _lab(0, 5, demo="demo_2")], lengths, "l.json")
+    with pytest.raises(DataError, match=r"l.json: labels\[0\] ends at step 31, past the end of demo_1 \(30 steps\)"):
+        check_labels([_lab(0, 31, demo="demo_1")], lengths, "l.json")
 
 
 def _styled_segments(n_demos: int, seed: int) -> list[Segment]:

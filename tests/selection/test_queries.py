@@ -59,6 +59,13 @@ def test_agrees_with_a_plain_loop_on_pools_with_ties(seed: int) -> None:
             assert got == _reference(flagged, r, score, k, exclude)
 
 
+def test_plain_lists_of_zeros_and_ones_read_as_flags() -> None:
+    # 0/1 ints for flagged and exclude (a list from JSON): read as bools, where `~` on ints would
+    # give -1/-2 and sort every segment to one side; the indices come back as int64
+    got = choose_queries([1, 0, 1, 0], [1.0, 2, 3, 4], [0, 0, 0, 0], 4, exclude=[0, 0, 1, 0])
+    assert got.tolist() == [0, 3, 1] and got.dtype == np.int64
+
+
 def test_mismatched_lengths_are_refused() -> None:
     with pytest.raises(DataError, match="one length"):
         choose_queries(np.zeros(3, bool), np.ones(4), np.zeros(3), 2)
