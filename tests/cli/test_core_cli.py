@@ -162,3 +162,18 @@ def test_the_command_uses_a_pool_that_returns_memory_unless_the_user_chose_one(c
     code = "import s2i.cli.main, pyarrow as pa; print(pa.default_memory_pool().backend_name)"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == (chosen or "jemalloc")
+
+
+@pytest.mark.parametrize("command", ["run", "inspect", "report", "query", "review"])
+def test_help_paragraphs_flow_with_the_terminal(command):
+    # A docstring's own line breaks must not reach the help: at 2000 columns every paragraph of a
+    # command's description is one line, and RST's double backticks read as single ones.
+    from s2i.cli.common import flowed
+
+    doc = next(c.callback.__doc__ for c in app.registered_commands if (c.name or c.callback.__name__) == command)
+    r = runner.invoke(app, [command, "--help"], env={"COLUMNS": "2000"})
+    assert r.exit_code == 0, r.output
+    paragraphs = flowed(doc).split("\n\n")
+    assert len(paragraphs) >= 2 or command != "run"
+    for p in paragraphs:
+        assert p in r.output and "``" not in p

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import inspect
 import os
 import signal
 import sys
@@ -108,6 +109,23 @@ def report_done(line: str) -> None:
             devnull = os.open(os.devnull, os.O_WRONLY)
             os.dup2(devnull, sys.stdout.fileno())
             os.close(devnull)
+
+
+def flowed(doc: str) -> str:
+    """A docstring as help text: each paragraph on one line (typer keeps a docstring's line
+    breaks, which then break the terminal's own wrapping mid-sentence); ````x```` becomes ```x```."""
+    paragraphs = inspect.cleandoc(doc).split("\n\n")
+    return "\n\n".join(" ".join(p.split()) for p in paragraphs).replace("``", "`")
+
+
+def flow_help(app: typer.Typer) -> None:
+    """Give every command of ``app`` (and of its sub-apps) its docstring as :func:`flowed` help."""
+    for cmd in app.registered_commands:
+        if cmd.help is None and cmd.callback is not None and cmd.callback.__doc__:
+            cmd.help = flowed(cmd.callback.__doc__)
+    for group in app.registered_groups:
+        if group.typer_instance is not None:
+            flow_help(group.typer_instance)
 
 
 # click's exception classes as typer uses them (recent typer releases vendor click).

@@ -36,6 +36,7 @@ review.register(app)
 for _plugin in sorted(entry_points(group=PLUGIN_GROUP), key=lambda e: e.name):
     # Listed after s2i's own commands, under a panel of their own.
     app.add_typer(_plugin.load(), name=_plugin.name, rich_help_panel="Evaluation harness")
+common.flow_help(app)
 
 
 def main() -> None:  # pragma: no cover - console script

@@ -14,8 +14,11 @@ def report(
         ..., metavar="RUN_DIR", help="Run folder written by `s2i run` (<OUT stem>_s2i/, holds summary.json)."
     ),
 ) -> None:
-    """Render RUN_DIR/report/index.html: segment timelines, low-quality paths before/after
-    optimization, a t-SNE of segment representations, and per-demo scores against the dataset's labels."""
+    """Render a run folder's HTML report into RUN_DIR/report/index.html.
+
+    It shows segment timelines, low-quality paths before and after optimization, a t-SNE of
+    segment representations, and per-demo scores against the dataset's labels.
+    """
     from s2i.report import write_report
 
     report_done(str(write_report(run_dir)))
