@@ -23,7 +23,7 @@ import numpy as np
 
 from s2i.annotate import Tally
 from s2i.episode import HIGH, LOW, Annotation
-from s2i.errors import OutputError
+from s2i.errors import DataError, OutputError
 from s2i.formats import DatasetFormat
 from s2i.io import claim_output, foreign_refusal
 from s2i.selection.labels import NO_LABEL, Label, segment_labels
@@ -31,6 +31,14 @@ from s2i.selection.labels import NO_LABEL, Label, segment_labels
 if TYPE_CHECKING:
     from s2i.selection import SegmentSelector
     from s2i.selection.selector import Judgement
+
+
+def check_run_dir(run_dir: Path) -> None:
+    """Refuse a folder that is not the run folder of a finished ``s2i run``."""
+    if not (Path(run_dir) / "summary.json").is_file():
+        what = "is not a finished run folder (no summary.json)" if Path(run_dir).is_dir() else "does not exist"
+        raise DataError(f"{run_dir} {what}; give the <OUT stem>_s2i/ folder that `s2i run` wrote")
+
 
 RUN_MARKER = ".s2i-run"  # in every run folder s2i writes: only such a folder may be replaced
 
@@ -389,6 +397,7 @@ def _dump_with_list(path: Path, head: dict, key: str, items: Path, n_items: int,
 __all__ = [
     "RUN_MARKER",
     "claim_dataset_output",
+    "check_run_dir",
     "claim_run_dir",
     "run_dir_for",
     "is_run_dir",

@@ -89,4 +89,7 @@ def test_cli_report_command(tmp_path):
     assert result.exit_code == 0, result.output
     assert result.output.strip().endswith("index.html")
     bad = CliRunner().invoke(app, ["report", str(tmp_path / "nowhere")])
-    assert bad.exit_code == 2 and "summary.json" in bad.output
+    assert bad.exit_code == 2 and "nowhere does not exist; give the <OUT stem>_s2i/ folder" in bad.output
+    (tmp_path / "empty").mkdir()
+    bad = CliRunner().invoke(app, ["report", str(tmp_path / "empty")])
+    assert bad.exit_code == 2 and "empty is not a finished run folder (no summary.json)" in bad.output

@@ -148,3 +148,18 @@ def test_the_page_in_a_headless_browser(fresh, monkeypatch):
         browser.quit()
         server.shutdown()
         thread.join(5)
+
+
+@pytest.mark.parametrize("command", [["query", "-n", "2"], ["review", "--no-browser"]])
+def test_a_folder_that_is_not_a_run_is_refused_in_one_line(tmp_path, command):
+    from typer.testing import CliRunner
+
+    from s2i.cli.main import app
+
+    (tmp_path / "empty").mkdir()
+    for folder, what in ((tmp_path / "nowhere", "does not exist"),
+                         (tmp_path / "empty", "is not a finished run folder (no summary.json)")):
+        r = CliRunner().invoke(app, [command[0], str(folder), *command[1:]])
+        assert r.exit_code == 2 and r.output.count("\n") == 1, r.output
+        assert f"error: {folder} {what}; give the <OUT stem>_s2i/ folder that `s2i run` wrote" in r.output
+    assert not (tmp_path / "empty" / "queries.json").exists() and not (tmp_path / "nowhere").exists()

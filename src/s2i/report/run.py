@@ -25,6 +25,7 @@ import numpy as np
 
 from s2i.episode import LOW, KeyMap
 from s2i.errors import DataError, S2IError
+from s2i.outputs import check_run_dir
 
 #: Dataset label masks that grade demos (robomimic's MH datasets), best first, with their rank.
 LABEL_RANKS = {"better": 2, "okay": 1, "worse": 0}
@@ -80,9 +81,8 @@ def load_summary(run_dir: Path) -> dict:
     Raises:
         DataError: no summary, invalid JSON, or a demo without name/length/segments.
     """
+    check_run_dir(run_dir)
     path = Path(run_dir) / "summary.json"
-    if not path.is_file():
-        raise DataError(f"{run_dir} has no summary.json; give the run folder that `s2i run` wrote (<OUT stem>_s2i/)")
     try:
         summary = json.loads(path.read_text())
     except ValueError as exc:

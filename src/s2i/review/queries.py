@@ -20,6 +20,7 @@ import numpy as np
 from s2i.episode import LOW
 from s2i.errors import DataError
 from s2i.io import atomic_path
+from s2i.outputs import check_run_dir
 from s2i.selection.labels import NO_LABEL, Label, read_labels, segment_labels
 from s2i.selection.queries import choose_queries
 
@@ -30,11 +31,10 @@ QUERIES_FILE = "queries.json"
 def run_segments(run_dir: Path) -> list[dict]:
     """Every mixed segment of a run, in the order of ``representations.npz``'s mixed rows:
     ``{"demo", "start", "end", "score", "quality", "index"}``."""
+    check_run_dir(run_dir)
     path = Path(run_dir) / "summary.json"
     try:
         demos = json.loads(path.read_text())["demos"]
-    except FileNotFoundError:
-        raise DataError(f"{run_dir} has no summary.json; give the run folder of a finished `s2i run`") from None
     except (ValueError, KeyError) as exc:
         raise DataError(
             f"{path} is not an s2i run summary ({exc}); give the run folder of a finished `s2i run`"
@@ -83,6 +83,7 @@ def next_queries(run_dir: Path | str, n: int) -> list[dict]:
     run_dir = Path(run_dir)
     if n < 1:
         raise DataError(f"the number of queries must be >= 1, got {n}")
+    check_run_dir(run_dir)
     rep = run_dir / "representations.npz"
     if not rep.is_file():
         raise DataError(f"{run_dir} has no representations.npz; give the run folder of a finished `s2i run`")

@@ -19,6 +19,7 @@ from s2i.episode import HIGH, LOW, Episode, KeyMap
 from s2i.errors import DataError
 from s2i.formats import open_dataset
 from s2i.io import atomic_path
+from s2i.outputs import check_run_dir
 from s2i.review.queries import (
     LABELS_FILE,
     QUERIES_FILE,
@@ -54,11 +55,7 @@ class Review:
 
     def __init__(self, run_dir: Path | str) -> None:
         self.run_dir = Path(run_dir)
-        if not (self.run_dir / "summary.json").is_file():
-            raise DataError(
-                f"{self.run_dir} is not a finished run folder (no summary.json); give the <OUT stem>_s2i/ "
-                "folder that `s2i run` wrote"
-            )
+        check_run_dir(self.run_dir)
         if not (self.run_dir / QUERIES_FILE).is_file():
             write_queries(self.run_dir, next_queries(self.run_dir, DEFAULT_QUERIES))
         self.queries = json.loads((self.run_dir / QUERIES_FILE).read_text())["queries"]
