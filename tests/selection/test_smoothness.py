@@ -91,6 +91,34 @@ def test_reference_per_phase_and_for_an_unknown_phase() -> None:
     assert again.per_phase == ref.per_phase and again.overall == ref.overall
 
 
+def test_the_reference_is_the_roughest_expert_segment_of_its_phase_in_any_order() -> None:
+    ep = _episode()
+    t = np.linspace(0.0, 1.0, 10)
+    pos = ep.eef_pos.copy()
+    pos[:10] = np.stack([t, 0.1 * t**2, np.zeros(10)], axis=1)  # phase 0: a smooth arc
+    ep = dataclasses.replace(ep, eef_pos=pos)
+    segs = [Segment(ep, 0, 10, 0), Segment(ep, 10, 20, 1), Segment(ep, 20, 30, 2), Segment(ep, 30, 40, 3)]
+    r = [roughness(s.eef_pos) for s in segs]
+    assert r[0] < 1.0 and r[0] < min(r[1:]) and r[1] != r[2]  # the premise: phase 0's reference is not the overall
+    for order in (segs, segs[::-1]):
+        ref = RoughnessReference.fit(order)
+        assert ref.per_phase == pytest.approx({0: r[0], 1: max(r[1], r[2]), 2: r[3]})
+        np.testing.assert_allclose(ref.ratio([segs[0], segs[2]]), [1.0, r[2] / max(r[1], r[2])], rtol=1e-12)
+    # no expert segment: an empty reference whose ratios stand against the floor, not an error
+    empty = RoughnessReference.fit([])
+    assert empty.per_phase == {} and empty.overall == 0.0
+    assert empty.ratio([segs[1]])[0] == pytest.approx(r[1] / 1e-9)
+
+
+def test_phases_come_from_the_finger_opening_when_the_actions_carry_no_gripper_sign() -> None:
+    ep = _episode(changes=())
+    actions = ep.actions.copy()
+    actions[:, -1] = 0.0  # no sign change in the command: the phases come from the fingers
+    opening = np.where(np.arange(40) < 15, 0.04, 0.0)
+    ep = dataclasses.replace(ep, actions=actions, gripper=np.stack([opening, -opening], axis=1))
+    assert gripper_phases([Segment(ep, 0, 10, 0), Segment(ep, 25, 40, 1)]) == [0, 1]
+
+
 def test_adjust_scores_by_hand() -> None:
     s = np.array([0.2, 0.5, 0.9, 0.4])
     ratio = np.array([0.5, 1.0, 1.6, 3.0])
