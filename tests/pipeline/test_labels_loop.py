@@ -139,3 +139,17 @@ def test_labels_and_a_checkpoint_are_not_mixed(tmp_path, data):
     r = run(mixed, "--expert", expert, "-o", tmp_path / "o.hdf5", "--labels", labels, "--checkpoint",
             tmp_path / "m.pt", *FAST)
     assert r.exit_code == 2 and "not both" in r.output
+
+
+def test_a_refit_cannot_overwrite_the_run_folder_that_holds_its_labels(tmp_path, data):
+    # The labels file is an input: --overwrite of the run it lies in would delete it mid-run.
+    mixed, expert = data
+    out = tmp_path / "o.hdf5"
+    assert run(mixed, "--expert", expert, "-o", out, *FAST).exit_code == 0
+    labels = tmp_path / "o_s2i" / "labels.json"
+    labels.write_text(json.dumps({"labels": [{"demo": "demo_0", "start": 0, "end": 30, "quality": "low"}]}))
+    before = {p.name: sha256(p) for p in [out, *(tmp_path / "o_s2i").iterdir()] if p.is_file()}
+    r = run(mixed, "--expert", expert, "-o", out, "--labels", labels, "--overwrite", *FAST)
+    errors = [x for x in r.output.splitlines() if x.startswith("error:")]
+    assert r.exit_code == 2 and len(errors) == 1 and "labels.json" in errors[0], r.output
+    assert {p.name: sha256(p) for p in [out, *(tmp_path / "o_s2i").iterdir()] if p.is_file()} == before
