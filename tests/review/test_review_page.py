@@ -163,3 +163,21 @@ def test_a_folder_that_is_not_a_run_is_refused_in_one_line(tmp_path, command):
         assert r.exit_code == 2 and r.output.count("\n") == 1, r.output
         assert f"error: {folder} {what}; give the <OUT stem>_s2i/ folder that `s2i run` wrote" in r.output
     assert not (tmp_path / "empty" / "queries.json").exists() and not (tmp_path / "nowhere").exists()
+
+
+def test_the_refit_command_writes_the_next_round_to_a_new_output(fresh):
+    import tomllib
+
+    from s2i.review.review import Review
+
+    out = Path(tomllib.loads((fresh / "config.toml").read_text())["run"]["out"])
+    cmd = Review(fresh).refit_command()
+    assert f"--config {fresh / 'config.toml'} --labels {fresh / 'labels.json'} -o {out.parent / 'a_round2.hdf5'} " in cmd
+    (out.parent / "a_round2.hdf5").write_bytes(b"")  # taken: the next free round
+    try:
+        assert f"-o {out.parent / 'a_round3.hdf5'} " in Review(fresh).refit_command()
+    finally:
+        (out.parent / "a_round2.hdf5").unlink()
+    config = (fresh / "config.toml").read_text().replace(str(out), str(out.parent / "a_round7.hdf5"))
+    (fresh / "config.toml").write_text(config)
+    assert f"-o {out.parent / 'a_round8.hdf5'} " in Review(fresh).refit_command()

@@ -8,6 +8,7 @@ loses nothing, and a later review of the same folder starts where this one stopp
 from __future__ import annotations
 
 import json
+import re
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,7 +20,7 @@ from s2i.episode import HIGH, LOW, Episode, KeyMap
 from s2i.errors import DataError
 from s2i.formats import open_dataset
 from s2i.io import atomic_path
-from s2i.outputs import check_run_dir
+from s2i.outputs import check_run_dir, run_dir_for
 from s2i.review.queries import (
     LABELS_FILE,
     QUERIES_FILE,
@@ -125,10 +126,15 @@ class Review:
     # -- what a page shows -------------------------------------------------------------------
 
     def refit_command(self) -> str:
-        """The command that refits with the answers and asks the next queries."""
-        run = self._config.get("run", {})
-        out = Path(str(run.get("out", "OUT.hdf5")))
-        nxt = out.with_name(f"{out.stem}_next{out.suffix}")
+        """The command that refits with the answers and asks the next queries, into a new output:
+        OUT.hdf5 -> OUT_round2.hdf5, OUT_round2.hdf5 -> OUT_round3.hdf5, the first name free."""
+        out = Path(str(self._config.get("run", {}).get("out", "OUT.hdf5")))
+        numbered = re.fullmatch(r"(.+)_round(\d+)", out.stem)
+        stem, k = (numbered.group(1), int(numbered.group(2)) + 1) if numbered else (out.stem, 2)
+        nxt = out.with_name(f"{stem}_round{k}{out.suffix}")
+        while nxt.exists() or run_dir_for(nxt).exists():  # a new output, never --overwrite
+            k += 1
+            nxt = out.with_name(f"{stem}_round{k}{out.suffix}")
         return (
             f"s2i run --config {self.run_dir / 'config.toml'} --labels {self.run_dir / LABELS_FILE} "
             f"-o {nxt} --queries {len(self.queries)}"
