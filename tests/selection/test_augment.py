@@ -7,7 +7,8 @@ import pytest
 
 from s2i.selection import SelectionConfig
 from s2i.selection.augment import (
-    NOISES, Scale, augment, compose_noise, detour, hesitation, point_noise, positive_view, split_budget,
+    NOISES, Scale, augment, compose_noise, detour, gripper_flicker, hesitation, point_noise, positive_view,
+    split_budget,
 )
 from s2i.selection.render import RenderFrame
 
@@ -80,6 +81,41 @@ def test_every_noise_changes_the_path_and_keeps_columns(kind: str) -> None:
     if kind not in ("gripper_flicker",):
         # Only positions move: gripper values stay within the path's own ones.
         assert set(np.round(out[:, 3], 6)) <= set(np.round(p[:, 3], 6)) or kind in ("uneven_speed", "hesitation")
+
+
+def test_gripper_flicker_flips_the_gripper_on_one_window_while_the_hand_lifts_and_returns() -> None:
+    p = _path(40)  # gripper 0.04 on the first half, 0.0 on the second
+    sizes, heights = set(), []
+    for seed in range(20):
+        out = gripper_flicker(p, np.random.default_rng(seed), SCALE)
+        assert out.shape == p.shape
+        window = np.flatnonzero(out[:, 3] != p[:, 3])
+        a, b = window[0], window[-1] + 1
+        assert len(window) == b - a and 6 <= b - a <= 16  # one window of 15..40 % of 40 steps
+        sizes.add(b - a)
+        np.testing.assert_array_equal(out[a:b, 3], np.where(p[a:b, 3] > 0.02, 0.0, 0.04))  # the other extreme
+        np.testing.assert_array_equal(out[:, :2], p[:, :2])
+        outside = np.ones(len(p), bool)
+        outside[a:b] = False
+        np.testing.assert_array_equal(out[outside], p[outside])
+        # z: a lift of sin over the window, its height 1..3 reference steps
+        lift = out[a:b, 2] - p[a:b, 2]
+        bump = np.sin(np.linspace(0, np.pi, b - a))
+        height = lift[1:-1] / bump[1:-1]
+        np.testing.assert_allclose(height, height[0], rtol=1e-9)
+        assert SCALE.step <= height[0] <= 3 * SCALE.step and abs(lift[0]) < 1e-12 and abs(lift[-1]) < 1e-12
+        heights.append(height[0] / SCALE.step)
+    assert len(sizes) > 3 and min(heights) < 1.5 and max(heights) > 2.5  # the whole range is drawn
+    # A gripper that never moves flips by one range; a path without a gripper column gets a detour.
+    flat = p.copy()
+    flat[:, 3] = 0.04
+    out = gripper_flicker(flat, np.random.default_rng(0), SCALE)
+    assert set(np.round(out[:, 3], 9)) == {0.04, 1.04}
+    short = gripper_flicker(p[16:20], np.random.default_rng(0), SCALE)  # 4 steps: still a flicker
+    assert (short[:, 3] != p[16:20, 3]).sum() == 2
+    xyz = p[:, :3]
+    np.testing.assert_array_equal(gripper_flicker(xyz, np.random.default_rng(3), SCALE),
+                                  detour(xyz, np.random.default_rng(3), SCALE))
 
 
 def test_hesitation_inserts_a_stop_or_a_crawl() -> None:
