@@ -7,8 +7,8 @@ import pytest
 
 from s2i.selection import SelectionConfig
 from s2i.selection.augment import (
-    NOISES, Scale, augment, compose_noise, detour, gripper_flicker, hesitation, point_noise, positive_view,
-    split_budget,
+    NOISES, Scale, augment, compose_noise, detour, draw_kinds, gripper_flicker, hesitation, point_noise,
+    positive_view, split_budget,
 )
 from s2i.selection.render import RenderFrame
 
@@ -116,6 +116,25 @@ def test_gripper_flicker_flips_the_gripper_on_one_window_while_the_hand_lifts_an
     xyz = p[:, :3]
     np.testing.assert_array_equal(gripper_flicker(xyz, np.random.default_rng(3), SCALE),
                                   detour(xyz, np.random.default_rng(3), SCALE))
+
+
+def test_noise_scale_scales_both_reference_magnitudes() -> None:
+    one = Scale.of(FRAME)
+    assert (one.step, one.length) == (FRAME.ref_step, FRAME.ref_length)
+    double = Scale.of(FRAME, 2.0)
+    assert (double.step, double.length) == pytest.approx((2 * FRAME.ref_step, 2 * FRAME.ref_length))
+
+
+def test_a_negative_draws_1_to_max_compose_distinct_kinds_fewer_more_often() -> None:
+    cfg = SelectionConfig()
+    rng = np.random.default_rng(0)
+    draws = [draw_kinds(rng, cfg) for _ in range(6000)]
+    assert all(len(set(d)) == len(d) and set(d) <= set(cfg.noise_kinds) for d in draws)
+    counts = np.bincount([len(d) for d in draws], minlength=cfg.max_compose + 2) / len(draws)
+    weights = 1 / np.arange(1, cfg.max_compose + 1)
+    assert counts[0] == 0 and counts[cfg.max_compose + 1] == 0
+    np.testing.assert_allclose(counts[1 : cfg.max_compose + 1], weights / weights.sum(), atol=0.02)
+    assert {k for d in draws for k in d} == set(cfg.noise_kinds)
 
 
 def test_hesitation_inserts_a_stop_or_a_crawl() -> None:
