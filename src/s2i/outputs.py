@@ -33,13 +33,6 @@ if TYPE_CHECKING:
     from s2i.selection.selector import Judgement
 
 
-def check_run_dir(run_dir: Path) -> None:
-    """Refuse a folder that is not the run folder of a finished ``s2i run``."""
-    if not (Path(run_dir) / "summary.json").is_file():
-        what = "is not a finished run folder (no summary.json)" if Path(run_dir).is_dir() else "does not exist"
-        raise DataError(f"{run_dir} {what}; give the <OUT stem>_s2i/ folder that `s2i run` wrote")
-
-
 RUN_MARKER = ".s2i-run"  # in every run folder s2i writes: only such a folder may be replaced
 
 #: What a run folder of s2i 0.1 (written before the marker existed) holds, and nothing else.
@@ -130,6 +123,13 @@ def is_run_dir(path: Path) -> bool:
     except (OSError, ValueError):
         return False
     return isinstance(summary, dict) and {"counts", "config", "utilization"} <= set(summary)
+
+
+def check_run_dir(run_dir: Path) -> None:
+    """Refuse a folder that is not the run folder of a finished ``s2i run``."""
+    if not (Path(run_dir) / "summary.json").is_file():
+        what = "is not a finished run folder (no summary.json)" if Path(run_dir).is_dir() else "does not exist"
+        raise DataError(f"{run_dir} {what}; give the <OUT stem>_s2i/ folder that `s2i run` wrote")
 
 
 def run_dir_owner(path: Path) -> str | None:
