@@ -7,8 +7,8 @@ import pytest
 
 from s2i.selection import SelectionConfig
 from s2i.selection.augment import (
-    NOISES, Scale, augment, compose_noise, detour, draw_kinds, gripper_flicker, hesitation, point_noise,
-    positive_view, split_budget,
+    NOISES, Scale, augment, compose_noise, detour, draw_kinds, gripper_flicker, hesitation, loop, point_noise,
+    positive_view, split_budget, truncate,
 )
 from s2i.selection.render import RenderFrame
 
@@ -116,6 +116,74 @@ def test_gripper_flicker_flips_the_gripper_on_one_window_while_the_hand_lifts_an
     xyz = p[:, :3]
     np.testing.assert_array_equal(gripper_flicker(xyz, np.random.default_rng(3), SCALE),
                                   detour(xyz, np.random.default_rng(3), SCALE))
+
+
+def test_truncate_keeps_one_window_of_20_to_70_percent_at_the_start_the_end_or_inside() -> None:
+    p = _path(40)
+    where = []
+    for seed in range(300):
+        out = truncate(p, np.random.default_rng(seed), SCALE)
+        a = int(np.flatnonzero((p == out[0]).all(axis=1))[0])
+        np.testing.assert_array_equal(out, p[a : a + len(out)])
+        assert 8 <= len(out) <= 28  # round(40 x 0.2..0.7)
+        where.append("start" if a == 0 else "end" if a + len(out) == 40 else "inside")
+    share = {k: where.count(k) / len(where) for k in ("start", "end", "inside")}
+    assert 0.3 < share["start"] < 0.5 and 0.3 < share["end"] < 0.5 and 0.1 < share["inside"] < 0.3
+    out = truncate(p, np.random.default_rng(0), SCALE)
+    out[:] = 0.0
+    assert np.abs(p).sum() > 0  # a copy, not a view of the input
+    np.testing.assert_array_equal(truncate(p[:4], np.random.default_rng(0), SCALE), p[:4])
+
+
+def test_detour_is_a_sin2_bump_of_one_direction_perpendicular_to_the_path() -> None:
+    p = _path(40)
+    for seed in range(20):
+        d = detour(p, np.random.default_rng(seed), SCALE) - p
+        assert (d[:, 3] == 0).all()
+        moved = np.flatnonzero(np.linalg.norm(d, axis=1) > 1e-12)
+        a, b = moved[0] - 1, moved[-1] + 2  # the window's ends have sin^2 = 0
+        assert len(moved) == moved[-1] - moved[0] + 1 and 12 <= b - a <= 32  # 30..80 % of 40 steps
+        size = np.linalg.norm(d[:, :3], axis=1)
+        u = d[moved[0], :3] / size[moved[0]]
+        np.testing.assert_allclose(d[moved, :3] / size[moved, None], np.tile(u, (len(moved), 1)), atol=1e-9)
+        prof = np.sin(np.linspace(0, np.pi, b - a)) ** 2
+        height = size[a + 1 : b - 1] / prof[1:-1]
+        np.testing.assert_allclose(height, height[0], rtol=1e-9)
+        assert max(0.15 * SCALE.length, 3 * SCALE.step) - 1e-12 <= height[0] <= 0.4 * SCALE.length
+        mid = (a + b - 1) // 2
+        tangent = p[mid + 1, :3] - p[mid - 1, :3]
+        assert abs(u @ tangent) < 1e-9 * np.linalg.norm(tangent)
+    short = detour(p[:2], np.random.default_rng(0), SCALE) - p[:2]  # too short for a window: a shift
+    np.testing.assert_allclose(short[0], short[1])
+    assert np.linalg.norm(short[0, :3]) == pytest.approx(3 * SCALE.step) and abs(short[0, 0]) < 1e-12
+
+
+def test_loop_inserts_a_full_circle_tangent_to_the_path_at_one_point() -> None:
+    p = _path(40)
+    for seed in range(20):
+        out = loop(p, np.random.default_rng(seed), SCALE)
+        m = len(out) - len(p)
+        assert m >= 8
+        k = int(np.flatnonzero((out[: len(p)] != p).any(axis=1))[0])  # the first inserted row
+        i = k - 1
+        np.testing.assert_array_equal(out[:k], p[:k])
+        np.testing.assert_array_equal(out[k + m :], p[k:])
+        circle = out[k : k + m]
+        assert (circle[:, 3] == p[i, 3]).all()  # the gripper held
+        np.testing.assert_allclose(circle[-1, :3], p[i, :3], atol=1e-12)  # a full turn back to the start
+        # the circle: equidistant from one centre, which lies off p[i] perpendicular to the tangent
+        pts = circle[:, :3]  # m equally spaced points of a full turn (the last back at p[i])
+        centre = pts.mean(axis=0)  # whose mean is the circle's centre
+        radius = np.linalg.norm(pts - centre, axis=1)
+        np.testing.assert_allclose(radius, radius[0], rtol=1e-6)
+        assert max(0.05 * SCALE.length, 2 * SCALE.step) - 1e-9 <= radius[0] <= 0.15 * SCALE.length + 1e-9
+        tangent = p[min(i + 1, 39), :3] - p[max(i - 1, 0), :3]
+        assert abs((centre - p[i, :3]) @ tangent) < 1e-6 * np.linalg.norm(tangent) * radius[0]
+        # traversed at the path's local speed: one step of the circle is one local step (within the
+        # clip of 0.3..1 reference steps), so the circle gets about 2 pi r / step points
+        local = np.linalg.norm(np.diff(p[max(i - 2, 0) : i + 3, :3], axis=0), axis=1).mean()
+        step = np.clip(local, 0.3 * SCALE.step, SCALE.step)
+        assert m == max(8, int(np.ceil(2 * np.pi * radius[0] / step - 1e-9)))
 
 
 def test_noise_scale_scales_both_reference_magnitudes() -> None:
