@@ -7,8 +7,8 @@ import pytest
 
 from s2i.selection import SelectionConfig
 from s2i.selection.augment import (
-    NOISES, Scale, augment, compose_noise, detour, draw_kinds, gripper_flicker, hesitation, loop, point_noise,
-    positive_view, split_budget, truncate,
+    NOISES, Scale, augment, compose_noise, detour, draw_kinds, gripper_flicker, hesitation, jitter_burst, loop,
+    point_noise, positive_view, split_budget, truncate, wobble,
 )
 from s2i.selection.render import RenderFrame
 
@@ -184,6 +184,42 @@ def test_loop_inserts_a_full_circle_tangent_to_the_path_at_one_point() -> None:
         local = np.linalg.norm(np.diff(p[max(i - 2, 0) : i + 3, :3], axis=0), axis=1).mean()
         step = np.clip(local, 0.3 * SCALE.step, SCALE.step)
         assert m == max(8, int(np.ceil(2 * np.pi * radius[0] / step - 1e-9)))
+
+
+def test_point_noise_and_jitter_bursts_are_gaussian_of_their_documented_size() -> None:
+    p = np.concatenate([_path(2000, grip=False), np.zeros((2000, 1))], axis=1)
+    sigmas = []
+    for seed in range(12):
+        d = point_noise(p, np.random.default_rng(seed), SCALE) - p
+        assert (d[:, 3] == 0).all() and (d[:, :3] != 0).all()
+        sigma = d[:, :3].std() / SCALE.step
+        assert 0.14 < sigma < 0.63 and abs(d[:, :3].mean()) < 0.1 * sigma * SCALE.step
+        sigmas.append(sigma)
+    assert min(sigmas) < 0.3 and max(sigmas) > 0.45  # the range is drawn
+    bursts = []
+    for seed in range(12):
+        d = jitter_burst(p, np.random.default_rng(seed), SCALE) - p
+        moved = np.flatnonzero((d[:, :3] != 0).any(axis=1))
+        a, b = moved[0], moved[-1] + 1
+        assert len(moved) == b - a and 300 <= b - a <= 800 and (d[:, 3] == 0).all()  # 15..40 % of 2000
+        bursts.append(d[a:b, :3].std() / SCALE.step)
+        assert 0.28 < bursts[-1] < 1.25
+    assert min(bursts) < 0.6 and max(bursts) > 0.9
+
+
+def test_wobble_is_a_slow_sway_faded_in_and_out_on_40_to_100_percent() -> None:
+    p = _path(200)
+    for seed in range(12):
+        d = wobble(p, np.random.default_rng(seed), SCALE) - p
+        assert (d[:, 3] == 0).all()
+        moved = np.flatnonzero(np.linalg.norm(d[:, :3], axis=1) > 1e-15)
+        a, b = moved[0] - 1, moved[-1] + 2  # faded in and out: zero at the window's ends
+        assert 80 <= b - a <= 200 and len(moved) == moved[-1] - moved[0] + 1
+        x = d[a:b, :3]
+        # smooth noise: neighbouring offsets nearly equal, unlike white noise
+        lag1 = (x[1:] * x[:-1]).sum() / (x * x).sum()
+        assert lag1 > 0.8
+        assert 0.02 * SCALE.step < np.abs(x).max() < 6 * SCALE.step
 
 
 def test_noise_scale_scales_both_reference_magnitudes() -> None:
