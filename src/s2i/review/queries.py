@@ -83,14 +83,13 @@ def next_queries(run_dir: Path | str, n: int) -> list[dict]:
     run_dir = Path(run_dir)
     if n < 1:
         raise DataError(f"the number of queries must be >= 1, got {n}")
-    check_run_dir(run_dir)
+    segs = run_segments(run_dir)  # refuses a folder that is not a finished run's first
     rep = run_dir / "representations.npz"
     if not rep.is_file():
         raise DataError(f"{run_dir} has no representations.npz; give the run folder of a finished `s2i run`")
     with np.load(rep) as f:
         kind, episode, segment = f["kind"].astype(str), f["episode"].astype(str), f["segment"]
         roughness = f["roughness"] if "roughness" in f.files else None
-    segs = run_segments(run_dir)
     mixed = kind == "mixed"
     index = {(d, int(i)): row for row, (d, i) in enumerate(zip(episode[mixed], segment[mixed]))}
     rows = [index.get((s["demo"], s["index"])) for s in segs]
