@@ -174,6 +174,7 @@ def test_help_paragraphs_flow_with_the_terminal(command):
     r = runner.invoke(app, [command, "--help"], env={"COLUMNS": "2000"})
     assert r.exit_code == 0, r.output
     paragraphs = flowed(doc).split("\n\n")
-    assert len(paragraphs) >= 2 or command != "run"
+    if command == "run":
+        assert len(paragraphs) >= 2  # run's description has paragraphs that wrap
     for p in paragraphs:
         assert p in r.output and "``" not in p

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from s2i_eval.bench.stats import decisive_summary, gain_ci, success_ci, success_matrix
+from s2i_eval.bench.stats import decisive_summary, default_rules, gain_ci, success_ci, success_matrix
 from s2i.errors import DataError
 
 
@@ -164,8 +164,6 @@ def _gains(**g):
 
 
 def test_default_rules_follow_the_written_rules():
-    from s2i_eval.bench.stats import default_rules
-
     # W: labels 0.25 (target) against none 0.10: labels. R inside it: target 0.25 > speed 0.15.
     r = default_rules(_gains(s2i=(0.1, 0.1), s2i_target=(0.0, 0.0), s2i_labels10=(0.1, 0.2),
                              s2i_labels10_target=(0.4, 0.1)))
@@ -182,8 +180,6 @@ def test_default_rules_follow_the_written_rules():
 
 
 def test_default_rules_pick_nothing_while_a_setting_is_missing():
-    from s2i_eval.bench.stats import default_rules
-
     g = _gains(s2i=(0.1, 0.1), s2i_target=(0.2, 0.2), s2i_labels10=(0.3, 0.3), s2i_labels10_target=(0.0, 0.0))
     del g["can-30"]["s2i_target"]
     r = default_rules(g)
