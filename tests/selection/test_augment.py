@@ -7,8 +7,21 @@ import pytest
 
 from s2i.selection import SelectionConfig
 from s2i.selection.augment import (
-    NOISES, Scale, augment, compose_noise, detour, draw_kinds, gripper_flicker, hesitation, jitter_burst, loop,
-    point_noise, positive_view, split_budget, truncate, wobble,
+    NOISES,
+    Scale,
+    augment,
+    compose_noise,
+    detour,
+    draw_kinds,
+    gripper_flicker,
+    hesitation,
+    jitter_burst,
+    loop,
+    point_noise,
+    positive_view,
+    split_budget,
+    truncate,
+    wobble,
 )
 from s2i.selection.render import RenderFrame
 
@@ -83,6 +96,22 @@ def test_every_noise_changes_the_path_and_keeps_columns(kind: str) -> None:
         assert set(np.round(out[:, 3], 6)) <= set(np.round(p[:, 3], 6)) or kind in ("uneven_speed", "hesitation")
 
 
+@pytest.mark.parametrize("kind", sorted(NOISES))
+def test_no_negative_is_a_copy_of_its_clean_path_however_short(kind: str) -> None:
+    # Short paths are where a window shrinks to 2 steps (a sin^2 bump zero at both ends) or a
+    # noise gives up (truncating 4 steps): composed, the path must still change.
+    for n in range(1, 13):
+        p = _path(n)
+        for seed in range(60):
+            out = compose_noise(p, (kind,), np.random.default_rng(seed), SCALE)
+            assert out.shape != p.shape or not np.allclose(out, p), (kind, n, seed)
+    # A path the noise does change gets nothing on top: the same bytes as the noise alone.
+    p = _path(40)
+    assert np.array_equal(
+        compose_noise(p, (kind,), np.random.default_rng(3), SCALE), NOISES[kind](p, np.random.default_rng(3), SCALE)
+    )
+
+
 def test_gripper_flicker_flips_the_gripper_on_one_window_while_the_hand_lifts_and_returns() -> None:
     p = _path(40)  # gripper 0.04 on the first half, 0.0 on the second
     sizes, heights = set(), []
@@ -114,8 +143,9 @@ def test_gripper_flicker_flips_the_gripper_on_one_window_while_the_hand_lifts_an
     short = gripper_flicker(p[16:20], np.random.default_rng(0), SCALE)  # 4 steps: still a flicker
     assert (short[:, 3] != p[16:20, 3]).sum() == 2
     xyz = p[:, :3]
-    np.testing.assert_array_equal(gripper_flicker(xyz, np.random.default_rng(3), SCALE),
-                                  detour(xyz, np.random.default_rng(3), SCALE))
+    np.testing.assert_array_equal(
+        gripper_flicker(xyz, np.random.default_rng(3), SCALE), detour(xyz, np.random.default_rng(3), SCALE)
+    )
 
 
 def test_truncate_keeps_one_window_of_20_to_70_percent_at_the_start_the_end_or_inside() -> None:
@@ -260,5 +290,3 @@ def test_positive_view_keeps_shape() -> None:
     # Rotations only: step lengths (hence speed profile) are preserved exactly.
     np.testing.assert_allclose(np.linalg.norm(np.diff(q, axis=0), axis=1), np.linalg.norm(np.diff(p, axis=0), axis=1))
     np.testing.assert_allclose(q[0], p[0])
-
-

@@ -347,15 +347,21 @@ NOISES: dict[str, Callable[[np.ndarray, np.random.Generator, Scale], np.ndarray]
 def compose_noise(points: np.ndarray, kinds: tuple[str, ...], rng: np.random.Generator, scale: Scale) -> np.ndarray:
     """Apply noises in order, each to the previous output (they compose, none is lost).
 
+    A path too short for the drawn kinds to change (a detour or a wobble on a 2-step window, a
+    truncation of 4 steps) gets point noise on top: a negative is never a copy of a clean path.
+
     Args:
         points: (L, D) path (columns 0..2 positions). kinds: names from ``NOISES``.
 
     Returns:
         (L', D) noisy path.
     """
-    out = np.asarray(points, dtype=np.float64)
+    clean = np.asarray(points, dtype=np.float64)
+    out = clean
     for kind in kinds:
         out = NOISES[kind](out, rng, scale)
+    if out.shape == clean.shape and np.abs(out - clean).max(initial=0.0) < 1e-6 * scale.step:
+        out = point_noise(out, rng, scale)
     return out
 
 
