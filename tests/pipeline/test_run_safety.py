@@ -275,17 +275,21 @@ app()
 '''
 
 
+def _default_signals():
+    for sig in (signal.SIGINT, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_DFL)
+
+
 def _interrupted_run(tmp_path, work, mixed, expert, phase, sig, extra=()):
     flag = tmp_path / f"{phase}.flag"
     out = work / "clean.hdf5"
     cmd = [sys.executable, "-c", DRIVER, phase, str(flag), "run", str(mixed), "--expert", str(expert), "-o", str(out),
            *FAST[:4], "--epochs", "3", *FAST[6:], *extra]
-    # SIGINT back to its default in the child: under nohup or as a background job of a script the
-    # test process ignores it, the child would inherit that, and Python then never raises
-    # KeyboardInterrupt.
+    # SIGINT and SIGHUP back to their defaults in the child: as a background job of a script the
+    # test process ignores SIGINT, under nohup SIGHUP, and the child would inherit that (Python then
+    # never raises KeyboardInterrupt; s2i keeps an ignored SIGHUP ignored, as nohup asks).
     proc = subprocess.Popen(cmd, env={**os.environ, "PYTHONPATH": str(SRC)}, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                            stderr=subprocess.PIPE, text=True, preexec_fn=_default_signals)
     deadline = time.monotonic() + 240
     while not flag.exists():
         if proc.poll() is not None or time.monotonic() > deadline:
