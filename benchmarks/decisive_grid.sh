@@ -4,6 +4,10 @@
 # the finished cells are kept, a stopped cell goes on from its last checkpoint.
 #
 #     benchmarks/decisive_grid.sh [lift] [family-b] [can]      # default: all three, in this order
+#     benchmarks/decisive_grid.sh unpack                       # the grids' inputs only
+#
+# The inputs (benchmarks/results/decisive/data) are committed xz-compressed; every call first
+# unpacks those missing and checks their bytes against data/SHA256SUMS.
 #
 # lift: Lift-10 (family A), 7 methods x 5 seeds. family-b: Lift-10 of the held-out operator
 # family B (generated here from seed 0; its digest is checked by the cells), Original, S2I as
@@ -14,6 +18,14 @@ S2I=${S2I:-s2i}
 R=benchmarks/results
 D=$R/decisive/data
 METHODS=original,s2i,s2i_target,s2i_labels10,s2i_labels10_target,demo_discard,l2d_oracle
+
+unpack() {
+  local z
+  for z in "$D"/*/*.hdf5.xz; do
+    [ -f "${z%.xz}" ] || { xz -dc "$z" > "${z%.xz}.tmp" && mv "${z%.xz}.tmp" "${z%.xz}"; }
+  done
+  (cd "$D" && sha256sum --quiet -c SHA256SUMS) || { echo "the grids' inputs under $D differ from SHA256SUMS" >&2; exit 1; }
+}
 
 lift() {
   "$S2I" bench run --profile decisive --settings lift-10 --workers 2 -q --methods "$METHODS" \
@@ -35,13 +47,15 @@ can() {
     --methods "$METHODS" --dataset "can-30=$D/can-30/mixed.hdf5:$D/can-30/mixed_expert.hdf5" -o "$R/h400_can30"
 }
 
+unpack
 for grid in "${@:-lift family-b can}"; do
   for g in $grid; do
     case $g in
+      unpack) ;;
       lift) lift ;;
       family-b) family_b ;;
       can) can ;;
-      *) echo "unknown grid $g (lift, family-b, can)" >&2; exit 2 ;;
+      *) echo "unknown grid $g (lift, family-b, can, unpack)" >&2; exit 2 ;;
     esac
   done
 done
