@@ -3,7 +3,7 @@
 # benchmark at robomimic's horizon"), one after another. Each is resumable: rerun this script and
 # the finished cells are kept, a stopped cell goes on from its last checkpoint.
 #
-#     benchmarks/decisive_grid.sh [lift] [family-b] [can]      # default: all three, in this order
+#     benchmarks/decisive_grid.sh [lift] [family-b] [can] [components]   # default: all, in this order
 #     benchmarks/decisive_grid.sh unpack                       # the grids' inputs only
 #
 # The inputs (benchmarks/results/decisive/data) are committed xz-compressed; every call first
@@ -12,7 +12,9 @@
 # lift: Lift-10 (family A), 7 methods x 5 seeds. family-b: Lift-10 of the held-out operator
 # family B (generated from seed 0 on the first run, then committed beside the other inputs), Original, S2I as
 # shipped and demo-level selection x 3 seeds. can: Can-30 at 48k iterations, 7 methods x 5 seeds,
-# on the pinned annotation of the 3-seed grid's Can-30 S2I (decisive_can_rough).
+# on the pinned annotation of the 3-seed grid's Can-30 S2I (decisive_can_rough). components: the
+# account by component on both settings (relabeling rules, true labels, optimization without
+# selection) x 3 seeds, in the same folders (Original's cells are shared).
 set -euo pipefail
 S2I=${S2I:-s2i}
 R=benchmarks/results
@@ -22,6 +24,7 @@ METHODS=original,s2i,s2i_target,s2i_labels10,s2i_labels10_target,demo_discard,l2
 unpack() {
   local z
   for z in "$D"/*/*.hdf5.xz; do
+    [ -f "$z" ] || continue
     [ -f "${z%.xz}" ] || { xz -dc "$z" > "${z%.xz}.tmp" && mv "${z%.xz}.tmp" "${z%.xz}"; }
   done
   (cd "$D" && sha256sum --quiet --ignore-missing -c SHA256SUMS) || { echo "the grids' inputs under $D differ from SHA256SUMS" >&2; exit 1; }
@@ -50,23 +53,38 @@ family_b() {
     --seeds 1,42,233 --dataset "lift-10=$f/mixed.hdf5:$f/mixed_expert.hdf5" -o "$R/h400_lift10_b"
 }
 
-can() {
+can_data() {
   local f=$R/h400_can30/data/can-30
   mkdir -p "$f"
   [ -f "$f/s2i_annotation.json" ] || cp "$R/decisive_can_rough/data/can-30/s2i_annotation.json" "$f/"
+}
+
+can() {
+  can_data
   "$S2I" bench run --profile decisive --settings can-30 --iterations 48000 --checkpoint-every 3000 --workers 2 -q \
     --methods "$METHODS" --dataset "can-30=$D/can-30/mixed.hdf5:$D/can-30/mixed_expert.hdf5" -o "$R/h400_can30"
 }
 
 unpack
-for grid in "${@:-lift family-b can}"; do
+components() {  # the account by component: one part of S2I swapped at a time, 3 seeds, both settings
+  local m=original,s2i_pace,s2i_reseq,s2i_gt,s2i_gt_pace,s2i_gt_target,s2i_gt_any_target,opt_all_target
+  "$S2I" bench run --profile decisive --settings lift-10 --workers 2 -q --methods "$m" --seeds 1,42,233 \
+    --dataset "lift-10=$D/lift-10/mixed.hdf5:$D/lift-10/mixed_expert.hdf5" -o "$R/h400_lift10"
+  can_data
+  "$S2I" bench run --profile decisive --settings can-30 --iterations 48000 --checkpoint-every 3000 --workers 2 -q \
+    --methods "$m" --seeds 1,42,233 --dataset "can-30=$D/can-30/mixed.hdf5:$D/can-30/mixed_expert.hdf5" -o "$R/h400_can30"
+}
+
+unpack
+for grid in "${@:-lift family-b can components}"; do
   for g in $grid; do
     case $g in
       unpack) ;;
       lift) lift ;;
       family-b) family_b ;;
       can) can ;;
-      *) echo "unknown grid $g (lift, family-b, can, unpack)" >&2; exit 2 ;;
+      components) components ;;
+      *) echo "unknown grid $g (lift, family-b, can, components, unpack)" >&2; exit 2 ;;
     esac
   done
 done
