@@ -30,8 +30,9 @@ unpack() {
   (cd "$D" && sha256sum --quiet --ignore-missing -c SHA256SUMS) || { echo "the grids' inputs under $D differ from SHA256SUMS" >&2; exit 1; }
 }
 
+# lift and can take the methods (default: METHODS) and further options of `s2i bench run`.
 lift() {
-  "$S2I" bench run --profile decisive --settings lift-10 --workers 2 -q --methods "$METHODS" \
+  "$S2I" bench run --profile decisive --settings lift-10 --workers 2 -q --methods "${1:-$METHODS}" "${@:2}" \
     --dataset "lift-10=$D/lift-10/mixed.hdf5:$D/lift-10/mixed_expert.hdf5" -o "$R/h400_lift10"
 }
 
@@ -53,26 +54,18 @@ family_b() {
     --seeds 1,42,233 --dataset "lift-10=$f/mixed.hdf5:$f/mixed_expert.hdf5" -o "$R/h400_lift10_b"
 }
 
-can_data() {
+can() {
   local f=$R/h400_can30/data/can-30
   mkdir -p "$f"
   [ -f "$f/s2i_annotation.json" ] || cp "$R/decisive_can_rough/data/can-30/s2i_annotation.json" "$f/"
-}
-
-can() {
-  can_data
   "$S2I" bench run --profile decisive --settings can-30 --iterations 48000 --checkpoint-every 3000 --workers 2 -q \
-    --methods "$METHODS" --dataset "can-30=$D/can-30/mixed.hdf5:$D/can-30/mixed_expert.hdf5" -o "$R/h400_can30"
+    --methods "${1:-$METHODS}" "${@:2}" --dataset "can-30=$D/can-30/mixed.hdf5:$D/can-30/mixed_expert.hdf5" -o "$R/h400_can30"
 }
 
-unpack
 components() {  # the account by component: one part of S2I swapped at a time, 3 seeds, both settings
   local m=original,s2i_pace,s2i_reseq,s2i_gt,s2i_gt_pace,s2i_gt_target,s2i_gt_any_target,opt_all_target
-  "$S2I" bench run --profile decisive --settings lift-10 --workers 2 -q --methods "$m" --seeds 1,42,233 \
-    --dataset "lift-10=$D/lift-10/mixed.hdf5:$D/lift-10/mixed_expert.hdf5" -o "$R/h400_lift10"
-  can_data
-  "$S2I" bench run --profile decisive --settings can-30 --iterations 48000 --checkpoint-every 3000 --workers 2 -q \
-    --methods "$m" --seeds 1,42,233 --dataset "can-30=$D/can-30/mixed.hdf5:$D/can-30/mixed_expert.hdf5" -o "$R/h400_can30"
+  lift "$m" --seeds 1,42,233
+  can "$m" --seeds 1,42,233
 }
 
 unpack
